@@ -1,0 +1,46 @@
+# softcut: two commands on a fresh Debian machine with Rust: `make demo` and `make test`.
+SHELL := /bin/bash
+.DEFAULT_GOAL := demo
+
+# apt-get as root, through sudo otherwise.
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+# System packages the build needs: OpenCV 4 headers and libraries, and libclang for the opencv crate's
+# binding generator.
+APT_PACKAGES := libopencv-dev clang libclang-dev pkg-config
+CARGO ?= cargo
+BIN := target/release/softcut
+PLAN ?= tasks/foam-block.yaml
+DEMO_DIR ?= runs/demo
+
+.PHONY: deps build demo test lint bench clean-runs
+
+deps:
+	@missing=""; for p in $(APT_PACKAGES); do \
+	  dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "install ok installed" || missing="$$missing $$p"; \
+	done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing system packages:$$missing"; \
+	  $(SUDO) apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y --no-install-recommends $$missing; \
+	else echo "system packages present: $(APT_PACKAGES)"; fi
+
+build: deps
+	$(CARGO) build --release --locked
+
+demo: build
+	$(BIN) validate $(PLAN)
+	$(BIN) plan $(PLAN)
+	$(BIN) dry-run $(PLAN) --out $(DEMO_DIR) --seed 1
+	$(BIN) report $(DEMO_DIR)/run.mcap --out $(DEMO_DIR)/report
+	@echo "recording: $(DEMO_DIR)/run.mcap   figures: $(DEMO_DIR)/report/index.html"
+
+lint: deps
+	$(CARGO) fmt --all -- --check
+	$(CARGO) clippy --all-targets --locked -- -D warnings
+
+test: deps lint
+	$(CARGO) test --locked --all-targets
+
+bench: deps
+	$(CARGO) bench --locked
+	$(CARGO) run --release --locked -- bench

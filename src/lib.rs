@@ -1,0 +1,19 @@
+//! softcut: the force/vision cutting controller of Long, Khalil & Martinet,
+//! "Force/vision control for robotic cutting of soft materials" (IROS 2014).
+//!
+//! See ARCHITECTURE.md for the module map and the invariants between modules.
+
+pub mod cell;
+pub mod cli;
+pub mod control;
+pub mod ik;
+pub mod kinematics;
+pub mod plan;
+pub mod qp;
+pub mod record;
+pub mod report;
+pub mod runner;
+pub mod sim;
+pub mod trajectory;
+pub mod units;
+pub mod vision;

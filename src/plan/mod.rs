@@ -1,0 +1,2 @@
+//! Cut-plan and calibration files: the only code that knows YAML.
+pub mod model;

@@ -1,0 +1,306 @@
+//! The validated cut plan: plain typed values in SI units, built once by the loader.
+//!
+//! Raw YAML never travels past `plan`; everything downstream (trajectory, control, sim, record)
+//! takes these types. All lengths are metres, angles radians, times seconds, forces newtons.
+//! Frame names follow the monogram convention of `../shared/notes/conventions.md`:
+//! `X_AB` is the pose of frame B expressed in frame A.
+#![allow(non_snake_case)]
+
+use nalgebra::{Isometry3, Vector3, Vector6};
+
+/// Number of joints of the arms softcut drives (KUKA LWR 4+). The kinematics module is generic;
+/// the controller, the QP and the cells use this.
+pub const DOF: usize = 7;
+
+/// A complete, validated cut plan with the calibrations it references.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// File stem of the plan, e.g. "foam-block".
+    pub name: String,
+    /// The object to cut (block geometry, pose, markers, simulated material).
+    pub object: ObjectSpec,
+    /// The cutting curve C (eqs. 9-10).
+    pub curve: CurveSpec,
+    /// The passages: feed, interpolation and depth schedule (Section V).
+    pub passages: PassageSpec,
+    /// Cutting angle theta: rotation about y_T, fixed for the whole cut (eq. 11).
+    pub cutting_angle_rad: f64,
+    /// Force controller (eq. 16).
+    pub force: ForceControlSpec,
+    /// Vision controller (eqs. 17-19).
+    pub vision: VisionControlSpec,
+    /// Combination of the terms into V* (Fig. 3).
+    pub tracking: TrackingSpec,
+    /// Pulling robot (eqs. 7-8).
+    pub pull: PullSpec,
+    /// Safety limits checked by the QP and again by the supervisor.
+    pub limits: LimitsSpec,
+    /// Calibrations the plan references.
+    pub calibration: Calibration,
+}
+
+/// The block to cut. Object frame O: origin at a bottom corner, x along the length, y across, z up.
+#[derive(Debug, Clone)]
+pub struct ObjectSpec {
+    /// Length (x), width (y), height h (z) of the block.
+    pub size: Vector3<f64>,
+    /// Pose of the object frame O in the world W, as the plan believes it (the simulator adds the
+    /// declared placement error on top of this).
+    pub X_WO: Isometry3<f64>,
+    /// Dots glued beside the cut line, tracked by the vision controller.
+    pub markers: MarkerSpec,
+    /// What only the dry-run uses.
+    pub material: MaterialSpec,
+}
+
+/// Marker dots placed beside the planned curve.
+#[derive(Debug, Clone)]
+pub struct MarkerSpec {
+    /// Signed lateral offset of the dot row from the curve along the curve's left normal
+    /// (-n of eq. 14 fixed, i.e. (-y', 1)/N): positive = +y side at zero slope.
+    pub offset_m: f64,
+    /// Spacing of the dots along the curve's arc length.
+    pub spacing_m: f64,
+    /// Dot diameter.
+    pub diameter_m: f64,
+}
+
+/// The simulated material (dry-run only). See ../shared/notes/cutting-mechanics.md.
+#[derive(Debug, Clone)]
+pub struct MaterialSpec {
+    /// Fracture toughness R (J/m^2 = N/m) everywhere not covered by a region.
+    pub toughness_n_per_m: f64,
+    /// Regions along x where the toughness differs.
+    pub regions: Vec<ToughnessRegion>,
+    /// Pre-rupture stiffness per unit engaged edge length: F = k * w * delta (N/m^2).
+    pub stiffness_n_per_m2: f64,
+    /// Shear stress tau_f on the blade faces (Pa), eq. 6.
+    pub friction_shear_pa: f64,
+    /// Contact length L of each blade face with the material without pulling (m), eq. 6.
+    pub contact_length_m: f64,
+    /// Fraction of the face contact removed by the nominal pull (0..1): L_eff = L (1 - r |f_p|/|f_p,nominal|).
+    pub pull_contact_reduction: f64,
+    /// Indentation beyond which the whole block deforms (global-deformation defect).
+    pub deformation_tolerance_m: f64,
+    /// Lateral (y in O) displacement of the cut line at full pull, before the end of separation.
+    pub pull_deformation_m: f64,
+    /// Placement error of the real block relative to the plan's X_WO.
+    pub placement_error: PlacementError,
+}
+
+/// A stretch of the curve (in x of O) with a different toughness.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ToughnessRegion {
+    pub x_from_m: f64,
+    pub x_to_m: f64,
+    pub toughness_n_per_m: f64,
+}
+
+/// Where the real block sits relative to where the plan says (object frame).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlacementError {
+    pub dx_m: f64,
+    pub dy_m: f64,
+    pub yaw_rad: f64,
+}
+
+/// The cutting curve y = a0 + a1 x + ... + an x^n in O, for x in [b, a] (eq. 9-10).
+#[derive(Debug, Clone)]
+pub struct CurveSpec {
+    /// Coefficients in ascending order: `coefficients[k]` multiplies x^k (x in metres, y in metres).
+    pub coefficients: Vec<f64>,
+    /// Start extremity b (x in O).
+    pub x_start_m: f64,
+    /// End extremity a (x in O).
+    pub x_end_m: f64,
+}
+
+/// Trajectory interpolation r(t) of eq. 9.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Interpolation {
+    /// Constant feed: r(t) = v t / D (with a short acceleration ramp of `ramp_s` at both ends).
+    ConstantFeed { ramp_s: f64 },
+    /// Quintic 10t^3 - 15t^4 + 6t^5 over the passage duration D / v.
+    Quintic,
+}
+
+/// The passages (Section V).
+#[derive(Debug, Clone)]
+pub struct PassageSpec {
+    /// Constant tangential speed along the curve (m/s).
+    pub feed_m_s: f64,
+    pub interpolation: Interpolation,
+    /// Depth below the top surface (m, positive down) of passage k; the last one repeats.
+    pub depths_m: Vec<f64>,
+    /// Hard cap on the number of passages.
+    pub max_passages: usize,
+    /// Height above the top surface where the approach and the return travel.
+    pub approach_height_m: f64,
+    /// Speed of the approach, descent, retract and return moves (m/s).
+    pub travel_speed_m_s: f64,
+}
+
+impl PassageSpec {
+    /// Depth of passage `k` (0-based): the schedule's entry, the last one repeating.
+    pub fn depth(&self, k: usize) -> f64 {
+        let i = k.min(self.depths_m.len().saturating_sub(1));
+        self.depths_m.get(i).copied().unwrap_or(0.0)
+    }
+}
+
+/// Force controller, eq. 16.
+#[derive(Debug, Clone)]
+pub struct ForceControlSpec {
+    /// k_z > 0: slicing speed per newton of resistive force (m/s/N).
+    pub k_z: f64,
+    /// First-order low-pass cutoff on the measured wrench (Hz).
+    pub filter_cutoff_hz: f64,
+    /// Upper bound on the slicing speed |zdot_T| (m/s).
+    pub max_slice_speed_m_s: f64,
+}
+
+/// Vision controller, eqs. 17-19.
+#[derive(Debug, Clone)]
+pub struct VisionControlSpec {
+    /// Gain on the lateral correction dp_y (1/s).
+    pub k_p: f64,
+    /// Gain on the orientation correction dR (1/s).
+    pub k_r: f64,
+    /// Distances ahead of the tool point along the curve at which markers are used (m).
+    pub lookahead_m: Vec<f64>,
+    /// Minimum number of points to fit the line (>= 3 in the paper).
+    pub min_points: usize,
+    /// Camera frame rate (Hz).
+    pub camera_rate_hz: f64,
+    /// Oldest usable correction (s); older and the supervisor reacts.
+    pub max_age_s: f64,
+}
+
+/// Cartesian tracking law: V* = V_ff + K (X* - X) (Fig. 3).
+#[derive(Debug, Clone)]
+pub struct TrackingSpec {
+    /// Position gain (1/s).
+    pub k_position: f64,
+    /// Orientation gain (1/s).
+    pub k_orientation: f64,
+}
+
+/// The pulling robot, eqs. 7-8.
+#[derive(Debug, Clone)]
+pub struct PullSpec {
+    /// Pulling wrench f_p (force N, torque N m) expressed in the object frame O.
+    pub wrench_O: Vector6<f64>,
+    /// Diagonal Cartesian stiffness k_p (N/m x3, N m/rad x3).
+    pub stiffness: Vector6<f64>,
+    /// Damping ratio of the Cartesian impedance (dimensionless).
+    pub damping_ratio: f64,
+    /// Pose of the hooks (puller tool frame) in O at the grasp.
+    pub X_OG: Isometry3<f64>,
+}
+
+/// Safety limits.
+#[derive(Debug, Clone)]
+pub struct LimitsSpec {
+    /// Largest allowed magnitude of the measured force at the tool (N).
+    pub max_force_n: f64,
+    /// Margin kept from each joint's position limit (rad).
+    pub joint_margin_rad: f64,
+    /// Fraction (0, 1] of the data-sheet joint speed the QP may use.
+    pub velocity_scale: f64,
+    /// Axis-aligned box in O that the tool point must stay inside (min, max corners).
+    pub workspace_min_O: Vector3<f64>,
+    pub workspace_max_O: Vector3<f64>,
+    /// Oldest usable joint / wrench measurement (s).
+    pub max_sensor_age_s: f64,
+}
+
+/// All calibrations a plan references.
+#[derive(Debug, Clone)]
+pub struct Calibration {
+    pub cell: CellCalibration,
+    pub cutter: RobotModel,
+    pub puller: RobotModel,
+    pub camera: CameraCalibration,
+    pub force_sensor: ForceSensorCalibration,
+}
+
+/// One joint's Khalil-Kleinfinger MDH parameters:
+/// T_{j-1,j} = RotX(alpha) TransX(d) RotZ(theta + q) TransZ(r) (revolute joints only).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MdhJoint {
+    pub alpha: f64,
+    pub d: f64,
+    pub theta_offset: f64,
+    pub r: f64,
+}
+
+/// A serial robot: MDH table and limits (calibrations/<robot>.yaml).
+#[derive(Debug, Clone)]
+pub struct RobotModel {
+    pub name: String,
+    /// Fixed transform from the mounting base to frame 0 (LWR 4+: TransZ(0.3105)).
+    pub X_B0: Isometry3<f64>,
+    pub joints: Vec<MdhJoint>,
+    /// Fixed transform from the last joint frame to the flange (LWR 4+: TransZ(0.078)).
+    pub X_NF: Isometry3<f64>,
+    pub q_min: Vec<f64>,
+    pub q_max: Vec<f64>,
+    /// Data-sheet joint speed limits (rad/s).
+    pub qd_max: Vec<f64>,
+    /// Joint acceleration limits (rad/s^2).
+    pub qdd_max: Vec<f64>,
+    /// Preferred posture used by the redundancy task and as the IK seed.
+    pub q_preferred: Vec<f64>,
+}
+
+/// The cell: where the arms are and how to reach them.
+#[derive(Debug, Clone)]
+pub struct CellCalibration {
+    /// Pose of the cutter's base B1 in the world.
+    pub X_WB_cutter: Isometry3<f64>,
+    /// Pose of the puller's base B2 in the world.
+    pub X_WB_puller: Isometry3<f64>,
+    /// Blade cutting point T in the cutter's flange F.
+    pub X_FT_cutter: Isometry3<f64>,
+    /// Hooks G in the puller's flange F.
+    pub X_FG_puller: Isometry3<f64>,
+    /// Control period (s); 1 ms for FRI at 1 kHz.
+    pub control_period_s: f64,
+    /// First-order lag of the KRC's joint controller (s), used by the simulator.
+    pub joint_lag_s: f64,
+    /// Network addresses of the real cell ("host:port").
+    pub cutter_fri: String,
+    pub puller_fri: String,
+    pub netft: String,
+}
+
+/// The eye-in-hand camera.
+#[derive(Debug, Clone)]
+pub struct CameraCalibration {
+    pub width: u32,
+    pub height: u32,
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    /// OpenCV order: k1, k2, p1, p2, k3.
+    pub distortion: [f64; 5],
+    /// Pose of the camera frame C (OpenCV: z forward, x right, y down) in the cutter's flange F.
+    pub X_FC: Isometry3<f64>,
+}
+
+/// The force/torque sensor on the cutter.
+#[derive(Debug, Clone)]
+pub struct ForceSensorCalibration {
+    /// Pose of the sensor frame S in the cutter's flange F.
+    pub X_FS: Isometry3<f64>,
+    /// Raw counts per newton and per newton-metre (Net F/T "counts per force/torque").
+    pub counts_per_force: f64,
+    pub counts_per_torque: f64,
+    /// Bias to remove, in SI (N, N m), sensor frame.
+    pub bias: Vector6<f64>,
+    /// Standard deviation of the measurement noise (N), dry-run only.
+    pub noise_n: f64,
+    /// Output rate (Hz).
+    pub rate_hz: f64,
+}
