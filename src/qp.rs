@@ -13,8 +13,8 @@
 //!   threshold `w0`, `lambda_min^2` above), `mu` the weight of the redundancy task.
 //! - The box intersects, per joint: the scaled velocity limit `|qdot| <= velocity_scale qd_max`;
 //!   the position limit over the step `q + qdot dt in [q_min + margin, q_max - margin]`, tightened
-//!   by the braking bound `|qdot| <= sqrt(2 qdd_max d)` towards a limit at distance `d` (so the
-//!   acceleration bound can always stop the joint in time); and the acceleration limit
+//!   by the discrete braking bound `|qdot| <= sqrt(2 qdd_max d) - qdd_max dt / 2` towards a limit
+//!   at distance `d` (so the acceleration bound can always stop the joint in time); and the acceleration limit
 //!   `|qdot - qdot_prev| <= qdd_max dt`. A joint already outside the margin band may only move
 //!   back inside (its outward bound becomes 0). When the box is still empty: [`QpError::EmptyBox`].
 //! - Singularity handling (MoveIt Servo style): the condition number of the unit-normalised
@@ -367,6 +367,15 @@ fn box_constraint_matrix() -> CscMatrix<f64> {
     CscMatrix::new(2 * DOF, DOF, colptr, rowval, nzval)
 }
 
+/// Largest speed towards a limit at distance `d` from which braking at `a` per period `dt`
+/// (v, v - a dt, ...) stops within `d`: `(v + a dt / 2)^2 <= 2 a d`, i.e.
+/// `v <= sqrt(2 a d) - a dt / 2` (clamped at 0). The bound is invariant under one braking step
+/// (`v - a dt <= braking_speed(a, d - v dt, dt)`), so a box built from a previous command of this
+/// QP on exactly integrated positions is never empty.
+fn braking_speed(a: f64, d: f64, dt: f64) -> f64 {
+    ((2.0 * a * d).sqrt() - 0.5 * a * dt).max(0.0)
+}
+
 fn all_finite<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> bool {
     m.iter().all(|v| v.is_finite())
 }
@@ -425,6 +434,14 @@ impl VelocityQp {
     /// The settings this QP uses.
     pub fn settings(&self) -> &QpSettings {
         &self.settings
+    }
+
+    /// Replaces the tuning (validated; the Clarabel solver is unaffected except for its
+    /// iteration cap, which stays the one given to [`VelocityQp::new`]).
+    pub fn set_settings(&mut self, settings: QpSettings) -> Result<(), QpError> {
+        settings.validate()?;
+        self.settings = settings;
+        Ok(())
     }
 
     /// Condition number of `diag(1/L,1/L,1/L,1,1,1) J` from the eigenvalues of `J_n J_n^T`.
@@ -497,13 +514,13 @@ impl VelocityQp {
             let pos_lo = if d_lo <= 0.0 {
                 0.0
             } else {
-                (-d_lo / dt).max(-(2.0 * amax * d_lo).sqrt())
+                -(d_lo / dt).min(braking_speed(amax, d_lo, dt))
             };
             let d_hi = band_hi - q[i];
             let pos_hi = if d_hi <= 0.0 {
                 0.0
             } else {
-                (d_hi / dt).min((2.0 * amax * d_hi).sqrt())
+                (d_hi / dt).min(braking_speed(amax, d_hi, dt))
             };
             if pos_lo > lo {
                 lo = pos_lo;
@@ -527,6 +544,18 @@ impl VelocityQp {
                 return Err(QpError::NonFinite {
                     what: "joint velocity bounds",
                 });
+            }
+            if lo > hi && lo - hi <= 1e-9 * (1.0 + lo.abs().max(hi.abs())) {
+                // Round-off on a bound met with equality (the braking bound is exactly invariant):
+                // collapse onto the bound that is not the acceleration one (position and speed
+                // limits take precedence).
+                let v = if matches!(lo_kind, Bound::AccelerationLower) {
+                    hi
+                } else {
+                    lo
+                };
+                lo = v;
+                hi = v;
             }
             if lo > hi {
                 return Err(QpError::EmptyBox {
@@ -964,6 +993,36 @@ mod tests {
         assert!(sol.manipulability < 1e-9);
         // V* scaled to zero and q_preferred = q: no motion at all.
         assert!(sol.qdot.norm() < 1e-12);
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(16))]
+        /// Closed loop on exactly integrated positions, with demands far beyond the limits: the
+        /// box never becomes empty and every joint stays inside the margin band.
+        #[test]
+        fn closed_loop_never_empties_the_box(seed in any::<u64>()) {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let l = limits();
+            let mut qp = VelocityQp::new(l.clone(), QpSettings::default()).unwrap();
+            let chain = Chain::<7>::new(&lwr4(), Isometry3::identity(), Isometry3::identity()).unwrap();
+            let mut q = Joints::from_fn(|i, _| rng.random_range((l.q_min[i] + 0.2)..(l.q_max[i] - 0.2)));
+            let mut qdot = Joints::zeros();
+            let V = Vector6::from_fn(|_, _| rng.random_range(-3.0..3.0));
+            let q_pref = Joints::from_fn(|i, _| if rng.random_bool(0.5) { l.q_max[i] + 1.0 } else { l.q_min[i] - 1.0 });
+            let dt = 0.01;
+            for _ in 0..400 {
+                let (_, J) = chain.fk_jacobian(&q);
+                let sol = qp.solve(&QpInput { J, V_star: V, weights: Vector6::repeat(1.0), q, qdot_prev: qdot, q_preferred: q_pref, dt });
+                prop_assert!(sol.is_ok(), "{:?}", sol);
+                if let Ok(sol) = sol {
+                    qdot = sol.qdot;
+                    q += qdot * dt;
+                }
+                for i in 0..DOF {
+                    prop_assert!(q[i] >= l.q_min[i] + l.margin - 1e-12 && q[i] <= l.q_max[i] - l.margin + 1e-12);
+                }
+            }
+        }
     }
 
     proptest! {
