@@ -1,9 +1,26 @@
-//! `softcut schema`.
+//! `softcut schema [--kind K]`: the draft-07 JSON Schema of plan or calibration files.
+use crate::plan::{self, SchemaKind};
 
 #[derive(Debug, clap::Args)]
-pub struct SchemaArgs {}
+pub struct SchemaArgs {
+    /// Which file kind: plan (default), robot, cell, camera, force-sensor.
+    #[arg(long, default_value = "plan", value_parser = ["plan", "robot", "cell", "camera", "force-sensor"])]
+    pub kind: String,
+}
 
-pub fn run(_args: &SchemaArgs) -> u8 {
-    eprintln!("softcut schema: not built yet");
-    super::exit::USAGE
+pub fn run(args: &SchemaArgs) -> u8 {
+    let Some(kind) = SchemaKind::from_name(&args.kind) else {
+        eprintln!("softcut schema: unknown kind `{}`", args.kind);
+        return super::exit::USAGE;
+    };
+    match serde_json::to_string_pretty(&plan::schema_json(kind)) {
+        Ok(text) => {
+            println!("{text}");
+            super::exit::OK
+        }
+        Err(e) => {
+            eprintln!("softcut schema: {e}");
+            super::exit::USAGE
+        }
+    }
 }

@@ -1,0 +1,11 @@
+# yaml-language-server: $schema=../schema/force-sensor.schema.json
+# ATI Net F/T on the cutter's flange (sensor frame S aligned with the flange, 30 mm along z).
+version: 1
+mounting: { translation: [0, 0, "30 mm"] }
+counts_per_force: 1000000
+counts_per_torque: 1000000
+bias:
+  force: ["0.12 N", "-0.08 N", "0.35 N"]
+  torque: ["0.002 N*m", "0.001 N*m", "-0.003 N*m"]
+noise: "0.05 N"
+rate: "1000 Hz"

@@ -1,0 +1,441 @@
+//! Guarded YAML reading into a located tree: every node keeps the line and column where it starts.
+//!
+//! Hostile input is refused before or while parsing: files over [`MAX_BYTES`], NUL bytes or other
+//! binary control characters, nesting deeper than [`MAX_DEPTH`], more than [`MAX_NODES`] nodes, and
+//! any alias (plans never need them; refusing them removes alias-expansion bombs entirely).
+
+use yaml_rust2::parser::{Event, MarkedEventReceiver, Parser};
+use yaml_rust2::scanner::{Marker, TScalarStyle};
+
+/// Largest plan or calibration file read (1 MiB).
+pub const MAX_BYTES: usize = 1 << 20;
+/// Deepest nesting of mappings and sequences.
+pub const MAX_DEPTH: usize = 32;
+/// Most nodes in one document.
+pub const MAX_NODES: usize = 100_000;
+
+/// A YAML value with its position (1-based line and column).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Node {
+    pub line: usize,
+    pub column: usize,
+    pub value: Value,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum Value {
+    /// A scalar with its text and whether it was quoted (quoted scalars are always strings).
+    Scalar {
+        text: String,
+        quoted: bool,
+    },
+    Seq(Vec<Node>),
+    /// Keys in file order, with the key's own position.
+    Map(Vec<(Key, Node)>),
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Key {
+    pub name: String,
+    pub line: usize,
+    pub column: usize,
+}
+
+/// A problem found while reading YAML, with its position.
+#[derive(Debug, Clone, PartialEq)]
+pub struct YamlError {
+    pub line: usize,
+    pub column: usize,
+    pub message: String,
+    pub help: Option<String>,
+}
+
+impl YamlError {
+    fn at(line: usize, column: usize, message: impl Into<String>, help: Option<&str>) -> Self {
+        YamlError {
+            line,
+            column,
+            message: message.into(),
+            help: help.map(str::to_string),
+        }
+    }
+}
+
+enum Frame {
+    Seq(Node),
+    Map(Node, Option<Key>),
+}
+
+struct Builder {
+    stack: Vec<Frame>,
+    root: Option<Node>,
+    documents: usize,
+    nodes: usize,
+    error: Option<YamlError>,
+}
+
+fn set_error(slot: &mut Option<YamlError>, e: YamlError) {
+    if slot.is_none() {
+        *slot = Some(e);
+    }
+}
+
+fn pos(m: &Marker) -> (usize, usize) {
+    (m.line().max(1), m.col() + 1)
+}
+
+impl Builder {
+    fn fail(&mut self, e: YamlError) {
+        if self.error.is_none() {
+            self.error = Some(e);
+        }
+    }
+
+    fn push_value(&mut self, node: Node) {
+        match self.stack.last_mut() {
+            None => {
+                if self.root.is_none() {
+                    self.root = Some(node);
+                }
+            }
+            Some(Frame::Seq(seq)) => {
+                if let Value::Seq(items) = &mut seq.value {
+                    items.push(node);
+                }
+            }
+            Some(Frame::Map(map, pending)) => match pending.take() {
+                None => {
+                    let name = match &node.value {
+                        Value::Scalar { text, .. } => text.clone(),
+                        _ => {
+                            let (l, c) = (node.line, node.column);
+                            set_error(
+                                &mut self.error,
+                                YamlError::at(
+                                    l,
+                                    c,
+                                    "a mapping key must be a plain name",
+                                    Some("write keys as `name: value`"),
+                                ),
+                            );
+                            return;
+                        }
+                    };
+                    let duplicate = matches!(&map.value, Value::Map(e) if e.iter().any(|(k, _)| k.name == name));
+                    if duplicate {
+                        let (l, c) = (node.line, node.column);
+                        set_error(
+                            &mut self.error,
+                            YamlError::at(
+                                l,
+                                c,
+                                format!("duplicate key `{name}`"),
+                                Some("each field may appear once; remove one of them"),
+                            ),
+                        );
+                    }
+                    *pending = Some(Key {
+                        name,
+                        line: node.line,
+                        column: node.column,
+                    });
+                }
+                Some(key) => {
+                    if let Value::Map(entries) = &mut map.value {
+                        entries.push((key, node));
+                    }
+                }
+            },
+        }
+    }
+}
+
+impl MarkedEventReceiver for Builder {
+    fn on_event(&mut self, ev: Event, mark: Marker) {
+        if self.error.is_some() {
+            return;
+        }
+        let (line, column) = pos(&mark);
+        match ev {
+            Event::DocumentStart => {
+                self.documents += 1;
+                if self.documents > 1 {
+                    self.fail(YamlError::at(
+                        line,
+                        column,
+                        "more than one YAML document in the file",
+                        Some("a plan or calibration file holds exactly one document; remove the extra `---`"),
+                    ));
+                }
+            }
+            Event::Alias(_) => self.fail(YamlError::at(
+                line,
+                column,
+                "YAML aliases (`*name`) are not allowed",
+                Some("write the value out in full"),
+            )),
+            Event::Scalar(text, style, anchor, _tag) => {
+                if anchor > 0 {
+                    self.fail(YamlError::at(
+                        line,
+                        column,
+                        "YAML anchors (`&name`) are not allowed",
+                        Some("remove the anchor"),
+                    ));
+                    return;
+                }
+                self.nodes += 1;
+                let quoted = !matches!(style, TScalarStyle::Plain);
+                self.push_value(Node {
+                    line,
+                    column,
+                    value: Value::Scalar { text, quoted },
+                });
+            }
+            Event::SequenceStart(anchor, _) | Event::MappingStart(anchor, _) => {
+                if anchor > 0 {
+                    self.fail(YamlError::at(
+                        line,
+                        column,
+                        "YAML anchors (`&name`) are not allowed",
+                        Some("remove the anchor"),
+                    ));
+                    return;
+                }
+                self.nodes += 1;
+                if self.stack.len() >= MAX_DEPTH {
+                    self.fail(YamlError::at(
+                        line,
+                        column,
+                        format!("nesting deeper than {MAX_DEPTH} levels"),
+                        None,
+                    ));
+                    return;
+                }
+                let is_seq = matches!(ev, Event::SequenceStart(..));
+                let node = Node {
+                    line,
+                    column,
+                    value: if is_seq {
+                        Value::Seq(Vec::new())
+                    } else {
+                        Value::Map(Vec::new())
+                    },
+                };
+                self.stack.push(if is_seq {
+                    Frame::Seq(node)
+                } else {
+                    Frame::Map(node, None)
+                });
+            }
+            Event::SequenceEnd | Event::MappingEnd => {
+                if let Some(frame) = self.stack.pop() {
+                    let mut node = match frame {
+                        Frame::Seq(n) | Frame::Map(n, _) => n,
+                    };
+                    // A block mapping's start event sits after its first key: use the key.
+                    if let Value::Map(entries) = &node.value {
+                        if let Some((k, _)) = entries.first() {
+                            (node.line, node.column) = (k.line, k.column);
+                        }
+                    }
+                    self.push_value(node);
+                }
+            }
+            _ => {}
+        }
+        if self.nodes > MAX_NODES {
+            self.fail(YamlError::at(
+                line,
+                column,
+                format!("more than {MAX_NODES} values in one file"),
+                None,
+            ));
+        }
+    }
+}
+
+/// Read `bytes` as one YAML document into a located tree, refusing hostile input.
+pub fn parse(bytes: &[u8]) -> Result<Node, YamlError> {
+    if bytes.len() > MAX_BYTES {
+        return Err(YamlError::at(
+            1,
+            1,
+            format!(
+                "file is {} bytes, larger than the {} byte limit",
+                bytes.len(),
+                MAX_BYTES
+            ),
+            Some("plan and calibration files are small text files"),
+        ));
+    }
+    let text = match std::str::from_utf8(bytes) {
+        Ok(t) => t,
+        Err(e) => {
+            let (l, c) = line_col(bytes, e.valid_up_to());
+            return Err(YamlError::at(
+                l,
+                c,
+                "file is not UTF-8 text",
+                Some("is this a binary file?"),
+            ));
+        }
+    };
+    if let Some(i) = text
+        .bytes()
+        .position(|b| b == 0 || (b < 0x20 && b != b'\n' && b != b'\r' && b != b'\t'))
+    {
+        let (l, c) = line_col(bytes, i);
+        return Err(YamlError::at(
+            l,
+            c,
+            "file contains binary control characters",
+            Some("plan and calibration files are plain text"),
+        ));
+    }
+    // The scanner keeps flow-level state per nesting level: refuse absurd bracket runs early.
+    let mut flow_depth = 0usize;
+    for (i, b) in text.bytes().enumerate() {
+        match b {
+            b'[' | b'{' => {
+                flow_depth += 1;
+                if flow_depth > MAX_DEPTH {
+                    let (l, c) = line_col(bytes, i);
+                    return Err(YamlError::at(
+                        l,
+                        c,
+                        format!("nesting deeper than {MAX_DEPTH} levels"),
+                        None,
+                    ));
+                }
+            }
+            b']' | b'}' => flow_depth = flow_depth.saturating_sub(1),
+            b'\n' => {}
+            _ => {}
+        }
+    }
+    let mut b = Builder {
+        stack: Vec::new(),
+        root: None,
+        documents: 0,
+        nodes: 0,
+        error: None,
+    };
+    let mut parser = Parser::new_from_str(text);
+    if let Err(e) = parser.load(&mut b, true) {
+        if let Some(err) = b.error {
+            return Err(err);
+        }
+        let (l, c) = pos(e.marker());
+        return Err(YamlError::at(
+            l,
+            c,
+            format!("YAML syntax: {}", e.info()),
+            None,
+        ));
+    }
+    if let Some(err) = b.error {
+        return Err(err);
+    }
+    b.root.ok_or_else(|| {
+        YamlError::at(
+            1,
+            1,
+            "the file is empty",
+            Some("start from tasks/foam-block.yaml"),
+        )
+    })
+}
+
+fn line_col(bytes: &[u8], index: usize) -> (usize, usize) {
+    let before = bytes.get(..index).unwrap_or(bytes);
+    let line = before.iter().filter(|&&b| b == b'\n').count() + 1;
+    let col = before.iter().rev().take_while(|&&b| b != b'\n').count() + 1;
+    (line, col)
+}
+
+impl Node {
+    /// The node at a field path like `passages.depths[2]`, if present.
+    pub fn at_path(&self, path: &str) -> Option<&Node> {
+        let mut node = self;
+        for part in split_path(path) {
+            node = match (part, &node.value) {
+                (PathPart::Key(k), Value::Map(entries)) => {
+                    &entries.iter().find(|(key, _)| key.name == k)?.1
+                }
+                (PathPart::Index(i), Value::Seq(items)) => items.get(i)?,
+                _ => return None,
+            };
+        }
+        Some(node)
+    }
+
+    /// Line and column of the deepest existing node along `path` (the parent if the field is
+    /// missing), so every diagnostic has a position.
+    pub fn locate(&self, path: &str) -> (usize, usize) {
+        let mut node = self;
+        for part in split_path(path) {
+            let next = match (part, &node.value) {
+                (PathPart::Key(k), Value::Map(entries)) => {
+                    entries.iter().find(|(key, _)| key.name == k).map(|e| &e.1)
+                }
+                (PathPart::Index(i), Value::Seq(items)) => items.get(i),
+                _ => None,
+            };
+            match next {
+                Some(n) => node = n,
+                None => break,
+            }
+        }
+        (node.line, node.column)
+    }
+}
+
+enum PathPart<'a> {
+    Key(&'a str),
+    Index(usize),
+}
+
+fn split_path(path: &str) -> Vec<PathPart<'_>> {
+    let mut out = Vec::new();
+    for seg in path.split('.').filter(|s| !s.is_empty()) {
+        let (name, rest) = match seg.find('[') {
+            Some(i) => seg.split_at(i),
+            None => (seg, ""),
+        };
+        if !name.is_empty() {
+            out.push(PathPart::Key(name));
+        }
+        for idx in rest.split('[').filter(|s| !s.is_empty()) {
+            if let Ok(i) = idx.trim_end_matches(']').parse() {
+                out.push(PathPart::Index(i));
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keeps_positions() {
+        let n = parse(b"a: 1\nb:\n  c: [1, 2]\n  d: x\n").unwrap_or_else(|e| panic!("{e:?}"));
+        assert_eq!(n.locate("a"), (1, 4));
+        assert_eq!(n.locate("b.c[1]"), (3, 10));
+        assert_eq!(n.locate("b.d"), (4, 6));
+        assert_eq!(n.locate("b.missing"), (3, 3));
+    }
+
+    #[test]
+    fn refuses_hostile_input() {
+        assert!(parse(b"a: &x [1]\nb: *x\n").is_err());
+        assert!(parse(b"a: \x00\x01").is_err());
+        let deep = "[".repeat(10_000);
+        assert!(parse(deep.as_bytes()).is_err());
+        assert!(parse(&vec![b' '; MAX_BYTES + 1]).is_err());
+        let e = parse(b"a: 1\na: 2\n").err();
+        assert_eq!(e.map(|e| (e.line, e.column)), Some((2, 1)));
+    }
+}
