@@ -6,3 +6,4 @@
 
 pub mod force;
 pub mod pulling;
+pub mod vision;

@@ -1,0 +1,375 @@
+//! Vision controller, geometry only (paper Section IV-B-3, eqs. 17-19).
+//!
+//! From the dot centres detected in the distorted image: undistort and normalize with the
+//! intrinsics (eq. 17, A = K^-1 after removing distortion), reconstruct each dot on the top surface
+//! z = h of O from the camera pose X_OC (step 3), keep the dots ahead of the tool, fit a straight
+//! line through them (step 4), shift it by the marker offset onto the cut line, build the vision
+//! frame (step 5) and compare it with the desired frame of C at the same x: dp_y = p_y^d - p_y^v
+//! (eq. 18), dR = R^d (R^v)^T (eq. 19).
+#![allow(non_snake_case)]
+
+use nalgebra::{Isometry3, Point3, Rotation3, Vector2, Vector3};
+
+use crate::plan::model::{CameraCalibration, Plan};
+use crate::trajectory::{desired_frame, Curve};
+
+/// Half-width of the band around the planned curve (after the marker offset) inside which a dot
+/// is considered part of the cut's marker row (m). Larger than any deformation the pull causes.
+pub const LATERAL_GATE_M: f64 = 0.02;
+
+/// Why no fresh correction could be computed from an image.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum VisionError {
+    #[error("{got} usable dots ahead of the tool, {need} needed")]
+    TooFewPoints { got: usize, need: usize },
+    #[error("the fitted line is degenerate (dots coincide or run across the feed)")]
+    DegenerateLine,
+    #[error("the camera pose or the image points are not finite")]
+    NonFinite,
+}
+
+/// One fresh vision correction (eqs. 18-19), everything in O.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VisionCorrection {
+    /// Exposure time of the image (s).
+    pub t_s: f64,
+    /// x of point i where the frames are compared.
+    pub x_i: f64,
+    /// dp_y = p_y^d - p_y^v at x_i (eq. 18).
+    pub dp_y: f64,
+    /// Rotation vector of dR = R^d (R^v)^T (eq. 19).
+    pub dR: Vector3<f64>,
+    /// The vision-extracted cut-line points on the top surface (dots shifted by -offset).
+    pub cut_points_O: Vec<[f64; 3]>,
+}
+
+/// Remove the lens distortion (OpenCV model k1, k2, p1, p2, k3) from a pixel and normalize it:
+/// returns (x, y) with (x, y, 1) = A (u, v, 1) on the undistorted image (eq. 17, A = K^-1).
+/// Fixed-point iteration as in OpenCV's undistortPoints, run to convergence (<= 50 iterations).
+pub fn normalize_pixel(cam: &CameraCalibration, u: f64, v: f64) -> Option<Vector2<f64>> {
+    if !(cam.fx.is_finite() && cam.fy.is_finite() && cam.fx != 0.0 && cam.fy != 0.0) {
+        return None;
+    }
+    let [k1, k2, p1, p2, k3] = cam.distortion;
+    let xd = (u - cam.cx) / cam.fx;
+    let yd = (v - cam.cy) / cam.fy;
+    let (mut x, mut y) = (xd, yd);
+    for _ in 0..50 {
+        let r2 = x * x + y * y;
+        let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+        if radial.abs() < 1e-12 {
+            return None;
+        }
+        let dx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
+        let dy = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
+        let nx = (xd - dx) / radial;
+        let ny = (yd - dy) / radial;
+        let step = (nx - x).abs() + (ny - y).abs();
+        x = nx;
+        y = ny;
+        if step < 1e-15 {
+            break;
+        }
+    }
+    (x.is_finite() && y.is_finite()).then(|| Vector2::new(x, y))
+}
+
+/// The OpenCV forward model: a point in the camera frame to a distorted pixel (None behind the
+/// camera). Inverse of [`normalize_pixel`] composed with the ray; used by tests and by callers that
+/// predict where a dot should appear.
+pub fn project(cam: &CameraCalibration, p_C: &Vector3<f64>) -> Option<[f64; 2]> {
+    if p_C.z <= 0.0 {
+        return None;
+    }
+    let [k1, k2, p1, p2, k3] = cam.distortion;
+    let (x, y) = (p_C.x / p_C.z, p_C.y / p_C.z);
+    let r2 = x * x + y * y;
+    let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+    let xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
+    let yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
+    Some([cam.fx * xd + cam.cx, cam.fy * yd + cam.cy])
+}
+
+/// Step 3: the point of the top surface z = h (in O) seen along the normalized ray (x, y, 1) of the
+/// camera at X_OC. None when the ray does not hit the plane in front of the camera.
+pub fn reconstruct_on_plane(
+    X_OC: &Isometry3<f64>,
+    ray: &Vector2<f64>,
+    h: f64,
+) -> Option<Point3<f64>> {
+    let d = X_OC.rotation * Vector3::new(ray.x, ray.y, 1.0);
+    let o = X_OC.translation.vector;
+    if d.z.abs() < 1e-12 {
+        return None;
+    }
+    let lambda = (h - o.z) / d.z;
+    if !(lambda.is_finite() && lambda > 0.0) {
+        return None;
+    }
+    Some(Point3::from(o + d * lambda))
+}
+
+/// Step 4: total-least-squares line through points of the x-y plane: (centroid, unit direction).
+pub fn fit_line(points: &[Vector2<f64>]) -> Option<(Vector2<f64>, Vector2<f64>)> {
+    if points.len() < 2 {
+        return None;
+    }
+    let n = points.len() as f64;
+    let c = points.iter().fold(Vector2::zeros(), |a, p| a + p) / n;
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for p in points {
+        let d = p - c;
+        sxx += d.x * d.x;
+        sxy += d.x * d.y;
+        syy += d.y * d.y;
+    }
+    // principal axis angle of the 2x2 scatter matrix
+    let angle = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+    let spread = sxx + syy;
+    if !(spread.is_finite() && spread > 1e-18) {
+        return None;
+    }
+    Some((c, Vector2::new(angle.cos(), angle.sin())))
+}
+
+/// The geometry of the vision controller for one plan.
+#[derive(Debug, Clone)]
+pub struct VisionGeometry {
+    cam: CameraCalibration,
+    h: f64,
+    offset: f64,
+    spacing: f64,
+    look_min: f64,
+    look_max: f64,
+    min_points: usize,
+    theta: f64,
+}
+
+impl VisionGeometry {
+    pub fn new(plan: &Plan) -> Self {
+        let look = &plan.vision.lookahead_m;
+        let look_min = look.iter().copied().fold(f64::INFINITY, f64::min);
+        let look_max = look.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let (look_min, look_max) = if look_min.is_finite() && look_max.is_finite() {
+            (look_min, look_max)
+        } else {
+            (0.0, 0.05)
+        };
+        Self {
+            cam: plan.calibration.camera.clone(),
+            h: plan.object.size.z,
+            offset: plan.object.markers.offset_m,
+            spacing: plan.object.markers.spacing_m.abs(),
+            look_min,
+            look_max,
+            min_points: plan.vision.min_points.max(2),
+            theta: plan.cutting_angle_rad,
+        }
+    }
+
+    /// Eqs. 17-19 for one image: `points_px` (all detected dots, distorted pixels), the camera pose
+    /// X_OC at the exposure, and the arc length `s_tool` of the tool point along C.
+    pub fn correction(
+        &self,
+        curve: &Curve,
+        t_s: f64,
+        points_px: &[[f64; 2]],
+        X_OC: &Isometry3<f64>,
+        s_tool: f64,
+    ) -> Result<VisionCorrection, VisionError> {
+        let finite_pose = X_OC.translation.vector.iter().all(|v| v.is_finite())
+            && X_OC.rotation.coords.iter().all(|v| v.is_finite());
+        if !finite_pose || !s_tool.is_finite() {
+            return Err(VisionError::NonFinite);
+        }
+        let lo = self.look_min - 0.5 * self.spacing;
+        let hi = self.look_max + 0.5 * self.spacing;
+        let mut dots: Vec<(f64, Vector2<f64>)> = Vec::new();
+        for &[u, v] in points_px {
+            if !(u.is_finite() && v.is_finite()) {
+                continue;
+            }
+            let Some(ray) = normalize_pixel(&self.cam, u, v) else {
+                continue;
+            };
+            let Some(P) = reconstruct_on_plane(X_OC, &ray, self.h) else {
+                continue;
+            };
+            // Cut-line estimate with the planned normal, to locate the dot along C.
+            let c = P.coords - curve.left_normal(P.x) * self.offset;
+            if c.x < curve.x_start() || c.x > curve.x_end() {
+                continue;
+            }
+            if (c.y - curve.y(c.x)).abs() > LATERAL_GATE_M {
+                continue;
+            }
+            let ahead = curve.arc_length(c.x) - s_tool;
+            if ahead >= lo && ahead <= hi {
+                dots.push((ahead, Vector2::new(P.x, P.y)));
+            }
+        }
+        if dots.len() < self.min_points {
+            return Err(VisionError::TooFewPoints {
+                got: dots.len(),
+                need: self.min_points,
+            });
+        }
+        dots.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let pts: Vec<Vector2<f64>> = dots.iter().map(|d| d.1).collect();
+        let (centroid, mut dir) = fit_line(&pts).ok_or(VisionError::DegenerateLine)?;
+        let t0 = curve.tangent(centroid.x);
+        if dir.x * t0.x + dir.y * t0.y < 0.0 {
+            dir = -dir;
+        }
+        if dir.x < 1e-6 {
+            return Err(VisionError::DegenerateLine);
+        }
+        // Left normal of the fitted line; the cut line is the dot line shifted by -offset on it.
+        let left = Vector2::new(-dir.y, dir.x);
+        let shift = -left * self.offset;
+        let cut_points_O: Vec<[f64; 3]> = pts
+            .iter()
+            .map(|p| {
+                let q = p - left * (left.dot(&(p - centroid))) + shift;
+                [q.x, q.y, self.h]
+            })
+            .collect();
+        let first = pts.first().ok_or(VisionError::DegenerateLine)? + shift;
+        let x_i = first.x;
+        let base = centroid + shift;
+        let y_v = base.y + (x_i - base.x) * dir.y / dir.x;
+        let slope_v = dir.y / dir.x;
+        let X_d = desired_frame(curve, x_i, self.h, self.theta);
+        let R_v = crate::trajectory::curve_rotation(slope_v)
+            * Rotation3::from_axis_angle(&Vector3::y_axis(), self.theta);
+        let dp_y = X_d.translation.y - y_v;
+        let dR = (X_d.rotation.to_rotation_matrix() * R_v.inverse()).scaled_axis();
+        if !(dp_y.is_finite() && dR.iter().all(|v| v.is_finite())) {
+            return Err(VisionError::NonFinite);
+        }
+        Ok(VisionCorrection {
+            t_s,
+            x_i,
+            dp_y,
+            dR,
+            cut_points_O,
+        })
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::plan::model::CurveSpec;
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    pub(crate) fn camera() -> CameraCalibration {
+        CameraCalibration {
+            width: 1280,
+            height: 960,
+            fx: 1100.0,
+            fy: 1090.0,
+            cx: 640.0,
+            cy: 480.0,
+            distortion: [-0.25, 0.08, 0.001, -0.0005, -0.01],
+            X_FC: Isometry3::identity(),
+        }
+    }
+
+    #[test]
+    fn undistort_inverts_the_opencv_model() {
+        let cam = camera();
+        for &(x, y) in &[(0.0, 0.0), (0.2, -0.1), (-0.3, 0.25), (0.4, 0.3)] {
+            let px = project(&cam, &Vector3::new(x, y, 1.0)).expect("in front");
+            let n = normalize_pixel(&cam, px[0], px[1]).expect("converges");
+            assert!(
+                (n.x - x).abs() < 1e-10 && (n.y - y).abs() < 1e-10,
+                "{x} {y} -> {n}"
+            );
+        }
+    }
+
+    #[test]
+    fn line_fit_recovers_a_known_line() {
+        let a = 0.3f64;
+        let pts: Vec<Vector2<f64>> = (0..5)
+            .map(|i| Vector2::new(0.1 + 0.01 * i as f64, 0.02 + a.tan() * 0.01 * i as f64))
+            .collect();
+        let (c, d) = fit_line(&pts).expect("line");
+        assert!(
+            (d.y.atan2(d.x).abs() - a).abs() < 1e-12
+                || (d.y.atan2(d.x) + std::f64::consts::PI - a).abs() < 1e-12
+        );
+        assert!((c - Vector2::new(0.12, 0.02 + a.tan() * 0.02)).norm() < 1e-14);
+        assert!(fit_line(&[Vector2::new(1.0, 1.0), Vector2::new(1.0, 1.0)]).is_none());
+    }
+
+    fn geometry(offset: f64) -> VisionGeometry {
+        VisionGeometry {
+            cam: camera(),
+            h: 0.1,
+            offset,
+            spacing: 0.01,
+            look_min: 0.01,
+            look_max: 0.04,
+            min_points: 3,
+            theta: 0.3,
+        }
+    }
+
+    /// Camera 0.25 m above the top, looking down (z_C = -z_O), slightly tilted.
+    fn camera_pose(x: f64, y: f64) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            Translation3::new(x, y, 0.35),
+            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+                * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 0.1),
+        )
+    }
+
+    #[test]
+    fn shifted_and_rotated_line_gives_eq18_and_eq19() {
+        // planned straight curve y = 0.1; the real cut line is y = 0.1 + d + tan(delta) (x - 0.1).
+        let curve = Curve::new(&CurveSpec {
+            coefficients: vec![0.1],
+            x_start_m: 0.0,
+            x_end_m: 0.2,
+        })
+        .expect("curve");
+        let (d, delta, offset) = (0.004f64, 0.05f64, 0.01);
+        let X_OC = camera_pose(0.12, 0.1);
+        let geo = geometry(offset);
+        let left = Vector3::new(-delta.sin(), delta.cos(), 0.0);
+        let mut px = Vec::new();
+        for i in 0..12 {
+            let x = 0.06 + 0.01 * i as f64;
+            let cut = Vector3::new(x, 0.1 + d + delta.tan() * (x - 0.1), 0.1);
+            let dot = cut + left * offset;
+            let p_C = X_OC.inverse_transform_point(&Point3::from(dot)).coords;
+            px.push(project(&camera(), &p_C).expect("visible"));
+        }
+        // tool at x = 0.08: s_tool = 0.08; dots 0.09 .. 0.125 ahead are used.
+        let c = geo
+            .correction(&curve, 1.0, &px, &X_OC, 0.08)
+            .expect("correction");
+        assert_eq!(c.cut_points_O.len(), 4);
+        // dots at x_dot = x - offset sin(delta): the first used cut point is near x = 0.09.
+        let truth_y = 0.1 + d + delta.tan() * (c.x_i - 0.1);
+        assert!((c.dp_y - (0.1 - truth_y)).abs() < 1e-9, "dp_y = {}", c.dp_y);
+        // dR = R_d R_v^T = RotZ(-delta) (the cutting angle cancels).
+        assert!(
+            (c.dR - Vector3::new(0.0, 0.0, -delta)).norm() < 1e-9,
+            "dR = {}",
+            c.dR
+        );
+        for p in &c.cut_points_O {
+            let y = 0.1 + d + delta.tan() * (p[0] - 0.1);
+            assert!((p[1] - y).abs() < 1e-9);
+            assert!((p[2] - 0.1).abs() < 1e-15);
+        }
+        // Too few dots ahead: typed error.
+        let e = geo.correction(&curve, 1.0, &px[..3], &X_OC, 0.08);
+        assert!(matches!(e, Err(VisionError::TooFewPoints { .. })));
+        let e = geo.correction(&curve, 1.0, &px, &X_OC, f64::NAN);
+        assert_eq!(e, Err(VisionError::NonFinite));
+    }
+}
