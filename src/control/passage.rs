@@ -1,0 +1,722 @@
+//! Passages (paper Section V): approach above the curve start, descend to the passage depth, cut
+//! along the curve (slicing while the material resists), and when the tool point rises above the
+//! top of the object or the curve's end is reached, retract and return to the start for the next
+//! passage. Done when a passage reaches the end of the curve at the final depth, or after the
+//! maximum number of passages. Every transition is an [`Event`] with a reason.
+//!
+//! The machine produces the desired tool pose X_OT* (before the vision correction) and its
+//! feed-forward twist V_ff in O. Slicing (eq. 16) is integrated into a lift along z_T of the tool:
+//! `lift += zdot_T dt` with zdot_T <= 0, and z_T points down, so the blade rises; the lift is kept
+//! for the rest of the passage (the blade never re-enters deeper within a passage).
+#![allow(non_snake_case)]
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3, Vector6};
+use serde::Serialize;
+
+use crate::plan::model::{PassageSpec, Plan};
+use crate::trajectory::{desired_frame, Curve, Interpolation, TrajectoryError};
+
+/// Distance of the tool point from a travel target under which the target counts as reached (m).
+pub const ARRIVE_TOL_M: f64 = 2e-3;
+/// Orientation error under which a travel target counts as reached (rad).
+pub const ARRIVE_TOL_RAD: f64 = 0.02;
+/// Largest slicing lift at the curve's end for the passage to count as at the final depth (m).
+pub const FINAL_DEPTH_TOL_M: f64 = 1e-3;
+
+/// Phase of the passage machine.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    Approach,
+    Descend,
+    Cut,
+    Slice,
+    Retract,
+    Return,
+    Done,
+}
+
+impl Phase {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Phase::Approach => "approach",
+            Phase::Descend => "descend",
+            Phase::Cut => "cut",
+            Phase::Slice => "slice",
+            Phase::Retract => "retract",
+            Phase::Return => "return",
+            Phase::Done => "done",
+        }
+    }
+
+    /// The blade may be in the material.
+    pub fn in_material(self) -> bool {
+        matches!(self, Phase::Descend | Phase::Cut | Phase::Slice)
+    }
+
+    /// Moving along the curve (vision required).
+    pub fn cutting(self) -> bool {
+        matches!(self, Phase::Cut | Phase::Slice)
+    }
+}
+
+/// What happened.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum EventKind {
+    /// The passage machine changed phase.
+    Phase {
+        passage: usize,
+        from: Phase,
+        to: Phase,
+    },
+    /// Vision stopped giving fresh corrections (the last one is held).
+    VisionLost,
+    /// Vision gives fresh corrections again.
+    VisionRecovered,
+    /// The supervisor reacted to a violation.
+    Safety,
+    /// The run is over.
+    Finished { separated: bool },
+}
+
+/// One event.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Event {
+    pub t_s: f64,
+    pub kind: EventKind,
+    pub reason: String,
+}
+
+/// How the run ended.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Finish {
+    pub separated: bool,
+    pub reason: String,
+}
+
+/// A straight travel move at constant speed, orientation slerped with the same fraction.
+#[derive(Debug, Clone, Copy)]
+struct Segment {
+    from: Vector3<f64>,
+    to: Vector3<f64>,
+    R_from: UnitQuaternion<f64>,
+    R_to: UnitQuaternion<f64>,
+    elapsed: f64,
+}
+
+impl Segment {
+    fn fraction(&self, speed: f64) -> f64 {
+        let len = (self.to - self.from).norm();
+        if len <= 0.0 || speed <= 0.0 {
+            1.0
+        } else {
+            (speed * self.elapsed / len).clamp(0.0, 1.0)
+        }
+    }
+
+    fn pose(&self, speed: f64) -> Isometry3<f64> {
+        let f = self.fraction(speed);
+        let p = self.from + (self.to - self.from) * f;
+        let R = self
+            .R_from
+            .try_slerp(&self.R_to, f, 1e-9)
+            .unwrap_or(self.R_to);
+        Isometry3::from_parts(Translation3::from(p), R)
+    }
+
+    fn velocity(&self, speed: f64) -> Vector6<f64> {
+        let d = self.to - self.from;
+        let len = d.norm();
+        if self.fraction(speed) >= 1.0 || len <= 0.0 {
+            return Vector6::zeros();
+        }
+        let v = d / len * speed;
+        Vector6::new(v.x, v.y, v.z, 0.0, 0.0, 0.0)
+    }
+}
+
+/// Output of one step of the machine.
+#[derive(Debug, Clone)]
+pub struct Setpoint {
+    /// Desired tool pose in O (before vision).
+    pub X_OT: Isometry3<f64>,
+    /// Feed-forward twist in O (linear, angular).
+    pub V_ff: Vector6<f64>,
+    /// Arc length of the desired point along C (m).
+    pub s_m: f64,
+}
+
+/// The passage state machine.
+#[derive(Debug, Clone)]
+pub struct PassageMachine {
+    curve: Curve,
+    interp: Interpolation,
+    theta: f64,
+    h: f64,
+    approach_z: f64,
+    travel_speed: f64,
+    last_depth_index: usize,
+    max_passages: usize,
+    spec: PassageSpec,
+    last: Isometry3<f64>,
+    phase: Phase,
+    passage: usize,
+    seg: Segment,
+    cut_clock: f64,
+    lift: f64,
+    s_m: f64,
+    finish: Option<Finish>,
+}
+
+impl PassageMachine {
+    pub fn new(plan: &Plan, curve: Curve) -> Result<Self, TrajectoryError> {
+        let interp = Interpolation::new(
+            plan.passages.interpolation,
+            curve.length(),
+            plan.passages.feed_m_s,
+        )?;
+        let h = plan.object.size.z;
+        let id = Isometry3::identity();
+        Ok(Self {
+            theta: plan.cutting_angle_rad,
+            h,
+            approach_z: h + plan.passages.approach_height_m,
+            travel_speed: plan.passages.travel_speed_m_s,
+            last_depth_index: plan.passages.depths_m.len().saturating_sub(1),
+            max_passages: plan.passages.max_passages.max(1),
+            spec: plan.passages.clone(),
+            last: id,
+            curve,
+            interp,
+            phase: Phase::Approach,
+            passage: 0,
+            seg: Segment {
+                from: id.translation.vector,
+                to: id.translation.vector,
+                R_from: id.rotation,
+                R_to: id.rotation,
+                elapsed: 0.0,
+            },
+            cut_clock: 0.0,
+            lift: 0.0,
+            s_m: 0.0,
+            finish: None,
+        })
+    }
+
+    pub fn curve(&self) -> &Curve {
+        &self.curve
+    }
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+    pub fn passage(&self) -> usize {
+        self.passage
+    }
+    pub fn lift(&self) -> f64 {
+        self.lift
+    }
+    pub fn finish(&self) -> Option<&Finish> {
+        self.finish.as_ref()
+    }
+
+    fn start_pose(&self, z: f64) -> Isometry3<f64> {
+        desired_frame(&self.curve, self.curve.x_start(), z, self.theta)
+    }
+
+    /// z of the current passage's cut.
+    fn cut_z(&self, plan_depth: f64) -> f64 {
+        self.h - plan_depth
+    }
+
+    /// Begin with the approach from the current tool pose X_OT0.
+    pub fn start(&mut self, t_s: f64, X_OT0: &Isometry3<f64>) -> Vec<Event> {
+        let target = self.start_pose(self.approach_z);
+        self.seg = Segment {
+            from: X_OT0.translation.vector,
+            to: target.translation.vector,
+            R_from: X_OT0.rotation,
+            R_to: target.rotation,
+            elapsed: 0.0,
+        };
+        self.phase = Phase::Approach;
+        self.passage = 0;
+        self.finish = None;
+        vec![Event {
+            t_s,
+            kind: EventKind::Phase {
+                passage: 0,
+                from: Phase::Approach,
+                to: Phase::Approach,
+            },
+            reason: format!(
+                "approach to {:.1} mm above the curve start",
+                (self.approach_z - self.h) * 1e3
+            ),
+        }]
+    }
+
+    fn go(&mut self, t_s: f64, to: Phase, reason: String, events: &mut Vec<Event>) {
+        events.push(Event {
+            t_s,
+            kind: EventKind::Phase {
+                passage: self.passage,
+                from: self.phase,
+                to,
+            },
+            reason,
+        });
+        self.phase = to;
+    }
+
+    fn travel(&mut self, from: &Isometry3<f64>, to: &Isometry3<f64>) {
+        self.seg = Segment {
+            from: from.translation.vector,
+            to: to.translation.vector,
+            R_from: from.rotation,
+            R_to: to.rotation,
+            elapsed: 0.0,
+        };
+    }
+
+    fn arrived(&self, X_OT: &Isometry3<f64>) -> bool {
+        let dp = (X_OT.translation.vector - self.seg.to).norm();
+        let dR = (self.seg.R_to * X_OT.rotation.inverse()).angle();
+        self.seg.fraction(self.travel_speed) >= 1.0 && dp < ARRIVE_TOL_M && dR < ARRIVE_TOL_RAD
+    }
+
+    /// Abandon the passage now (the supervisor's Retract reaction): go straight up to the approach
+    /// height from the current desired pose. Returns true when a retract was started (the blade was
+    /// in, or going into, the material).
+    pub fn abort(
+        &mut self,
+        t_s: f64,
+        current: &Isometry3<f64>,
+        reason: &str,
+        events: &mut Vec<Event>,
+    ) -> bool {
+        if !self.phase.in_material() {
+            return false;
+        }
+        self.begin_retract(t_s, current, format!("safety: {reason}"), events);
+        true
+    }
+
+    fn begin_retract(
+        &mut self,
+        t_s: f64,
+        from: &Isometry3<f64>,
+        reason: String,
+        events: &mut Vec<Event>,
+    ) {
+        let mut top = *from;
+        top.translation.vector.z = self.approach_z.max(from.translation.vector.z);
+        self.travel(from, &top);
+        self.go(t_s, Phase::Retract, reason, events);
+    }
+
+    fn cut_pose(&self, depth: f64) -> (Isometry3<f64>, Vector6<f64>, f64) {
+        let s = self.interp.distance(self.cut_clock);
+        let x = self.curve.x_at(s);
+        let mut X = desired_frame(&self.curve, x, self.cut_z(depth), self.theta);
+        let z_T = X.rotation * Vector3::z();
+        X.translation.vector += z_T * self.lift;
+        let speed = self.interp.speed(self.cut_clock);
+        let t = self.curve.tangent(x);
+        let d1 = self.curve.slope(x);
+        let n = (1.0 + d1 * d1).sqrt();
+        let w_z = speed * self.curve.second_derivative(x) / (n * n * n);
+        let v = t * speed;
+        (X, Vector6::new(v.x, v.y, v.z, 0.0, 0.0, w_z), s)
+    }
+
+    /// Advance by `dt` (0 while the supervisor holds) with the measured tool pose `X_OT`, the
+    /// slicing velocity `zdot_T` of eq. 16 and the depth schedule of `plan`.
+    pub fn step(
+        &mut self,
+        t_s: f64,
+        dt: f64,
+        X_OT: &Isometry3<f64>,
+        zdot_T: f64,
+        events: &mut Vec<Event>,
+    ) -> Setpoint {
+        let sp = self.step_inner(t_s, dt, X_OT, zdot_T, events);
+        self.last = sp.X_OT;
+        sp
+    }
+
+    /// Depth below the top of passage k (the schedule's last entry repeating).
+    pub fn depth(&self, k: usize) -> f64 {
+        self.spec.depth(k)
+    }
+
+    fn step_inner(
+        &mut self,
+        t_s: f64,
+        dt: f64,
+        X_OT: &Isometry3<f64>,
+        zdot_T: f64,
+        events: &mut Vec<Event>,
+    ) -> Setpoint {
+        let dt = if dt.is_finite() && dt > 0.0 { dt } else { 0.0 };
+        let depth = self.depth(self.passage);
+        match self.phase {
+            Phase::Approach | Phase::Return => {
+                self.seg.elapsed += dt;
+                if self.arrived(X_OT) {
+                    let target = self.start_pose(self.cut_z(depth));
+                    let from = self.seg.pose(self.travel_speed);
+                    self.travel(&from, &target);
+                    self.go(
+                        t_s,
+                        Phase::Descend,
+                        format!(
+                            "above the curve start: descend to depth {:.1} mm",
+                            depth * 1e3
+                        ),
+                        events,
+                    );
+                }
+            }
+            Phase::Descend => {
+                self.seg.elapsed += dt;
+                if self.arrived(X_OT) {
+                    self.cut_clock = 0.0;
+                    self.lift = 0.0;
+                    self.go(
+                        t_s,
+                        Phase::Cut,
+                        format!("at depth {:.1} mm: cut along the curve", depth * 1e3),
+                        events,
+                    );
+                }
+            }
+            Phase::Cut | Phase::Slice => {
+                let zdot = if zdot_T.is_finite() {
+                    zdot_T.min(0.0)
+                } else {
+                    0.0
+                };
+                if dt > 0.0 {
+                    self.cut_clock += dt;
+                    self.lift += zdot * dt;
+                }
+                if self.phase == Phase::Cut && zdot < 0.0 {
+                    self.go(
+                        t_s,
+                        Phase::Slice,
+                        format!("material resists: slicing at {:.2} mm/s", -zdot * 1e3),
+                        events,
+                    );
+                } else if self.phase == Phase::Slice && zdot >= 0.0 {
+                    self.go(
+                        t_s,
+                        Phase::Cut,
+                        "resistance gone: pressing only".into(),
+                        events,
+                    );
+                }
+                let (X_d, _, _) = self.cut_pose(depth);
+                if X_OT.translation.z > self.h {
+                    self.begin_retract(
+                        t_s,
+                        &X_d,
+                        format!(
+                            "tool point rose above the top (z = {:.1} mm > h = {:.1} mm)",
+                            X_OT.translation.z * 1e3,
+                            self.h * 1e3
+                        ),
+                        events,
+                    );
+                } else if self.cut_clock >= self.interp.duration() {
+                    let final_depth = self.passage >= self.last_depth_index;
+                    if final_depth && self.lift > -FINAL_DEPTH_TOL_M {
+                        self.go(
+                            t_s,
+                            Phase::Done,
+                            "curve end reached at the final depth".into(),
+                            events,
+                        );
+                        self.finish = Some(Finish {
+                            separated: true,
+                            reason: format!(
+                                "passage {} reached the curve end at the final depth {:.1} mm",
+                                self.passage + 1,
+                                depth * 1e3
+                            ),
+                        });
+                        events.push(Event {
+                            t_s,
+                            kind: EventKind::Finished { separated: true },
+                            reason: "separated".into(),
+                        });
+                    } else {
+                        self.begin_retract(
+                            t_s,
+                            &X_d,
+                            format!(
+                                "curve end reached at depth {:.1} mm (lifted {:.1} mm): next passage",
+                                (depth + self.lift) * 1e3,
+                                -self.lift * 1e3
+                            ),
+                            events,
+                        );
+                    }
+                }
+            }
+            Phase::Retract => {
+                self.seg.elapsed += dt;
+                if self.arrived(X_OT) {
+                    if self.passage + 1 >= self.max_passages {
+                        let reason = format!("maximum of {} passages reached", self.max_passages);
+                        self.go(t_s, Phase::Done, reason.clone(), events);
+                        self.finish = Some(Finish {
+                            separated: false,
+                            reason: reason.clone(),
+                        });
+                        events.push(Event {
+                            t_s,
+                            kind: EventKind::Finished { separated: false },
+                            reason,
+                        });
+                    } else {
+                        let from = self.seg.pose(self.travel_speed);
+                        let to = self.start_pose(self.approach_z);
+                        self.travel(&from, &to);
+                        self.passage += 1;
+                        self.go(
+                            t_s,
+                            Phase::Return,
+                            format!("return to the start for passage {}", self.passage + 1),
+                            events,
+                        );
+                    }
+                }
+            }
+            Phase::Done => {}
+        }
+        match self.phase {
+            Phase::Cut | Phase::Slice => {
+                let (X, mut V, s) = self.cut_pose(self.depth(self.passage));
+                let z_T = X.rotation * Vector3::z();
+                let zdot = if zdot_T.is_finite() {
+                    zdot_T.min(0.0)
+                } else {
+                    0.0
+                };
+                V.fixed_rows_mut::<3>(0).add_assign(&(z_T * zdot));
+                if dt <= 0.0 {
+                    V = Vector6::zeros();
+                }
+                self.s_m = s;
+                Setpoint {
+                    X_OT: X,
+                    V_ff: V,
+                    s_m: s,
+                }
+            }
+            Phase::Done => Setpoint {
+                X_OT: self.last,
+                V_ff: Vector6::zeros(),
+                s_m: self.s_m,
+            },
+            _ => {
+                let V = if dt > 0.0 {
+                    self.seg.velocity(self.travel_speed)
+                } else {
+                    Vector6::zeros()
+                };
+                if matches!(self.phase, Phase::Approach | Phase::Return | Phase::Descend) {
+                    self.s_m = 0.0;
+                }
+                Setpoint {
+                    X_OT: self.seg.pose(self.travel_speed),
+                    V_ff: V,
+                    s_m: self.s_m,
+                }
+            }
+        }
+    }
+}
+
+use std::ops::AddAssign;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::fixture;
+
+    struct Run {
+        events: Vec<Event>,
+        setpoints: Vec<(f64, Phase, Setpoint)>,
+        m: PassageMachine,
+    }
+
+    /// Perfect tracking: the tool is where the previous setpoint was. `zdot` as a function of
+    /// (phase, s).
+    fn run(plan: &Plan, zdot: &dyn Fn(Phase, f64) -> f64, max_t: f64) -> Run {
+        let curve = Curve::new(&plan.curve).expect("curve");
+        let mut m = PassageMachine::new(plan, curve).expect("machine");
+        let X0 = Isometry3::from_parts(
+            Translation3::new(0.05, 0.05, 0.2),
+            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 3.0),
+        );
+        let mut events = m.start(0.0, &X0);
+        let mut X = X0;
+        let dt = 0.01;
+        let mut setpoints = Vec::new();
+        let mut t = 0.0;
+        while t < max_t && m.finish().is_none() {
+            t += dt;
+            let z = zdot(m.phase(), m.s_m);
+            let sp = m.step(t, dt, &X, z, &mut events);
+            X = sp.X_OT;
+            setpoints.push((t, m.phase(), sp));
+        }
+        Run {
+            events,
+            setpoints,
+            m,
+        }
+    }
+
+    fn phases(events: &[Event]) -> Vec<Phase> {
+        events
+            .iter()
+            .filter_map(|e| match e.kind {
+                EventKind::Phase { to, .. } => Some(to),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn two_depth_schedule_separates_on_the_second_passage() {
+        let plan = fixture::plan();
+        let r = run(&plan, &|_, _| 0.0, 200.0);
+        use Phase::*;
+        assert_eq!(
+            phases(&r.events),
+            vec![Approach, Descend, Cut, Retract, Return, Descend, Cut, Done]
+        );
+        let f = r.m.finish().expect("finished");
+        assert!(f.separated, "{f:?}");
+        assert_eq!(r.m.passage(), 1);
+        // During the cuts the desired point is on C at the passage depth (plus the lift 0).
+        let curve = Curve::new(&plan.curve).expect("curve");
+        let h = plan.object.size.z;
+        let mut n_cut = 0;
+        for (_, ph, sp) in &r.setpoints {
+            if ph.cutting() {
+                n_cut += 1;
+                let p = sp.X_OT.translation.vector;
+                assert!((p.y - curve.y(p.x)).abs() < 1e-12);
+                let z1 = h - 0.01;
+                let z2 = h - 0.02;
+                assert!(
+                    (p.z - z1).abs() < 1e-12 || (p.z - z2).abs() < 1e-12,
+                    "z = {}",
+                    p.z
+                );
+                assert!((curve.arc_length(p.x) - sp.s_m).abs() < 1e-9);
+            }
+        }
+        // two passages of (D / v + ramp) each at dt = 0.01
+        let interp =
+            Interpolation::new(plan.passages.interpolation, curve.length(), 0.01).expect("i");
+        let expect = 2.0 * interp.duration() / 0.01;
+        assert!((n_cut as f64 - expect).abs() <= 4.0, "{n_cut} vs {expect}");
+    }
+
+    #[test]
+    fn cut_feed_forward_is_the_derivative_of_the_setpoint() {
+        let plan = fixture::plan();
+        let r = run(
+            &plan,
+            &|ph, s| {
+                if ph.cutting() && s > 0.05 && s < 0.06 {
+                    -0.002
+                } else {
+                    0.0
+                }
+            },
+            30.0,
+        );
+        let sps: Vec<_> = r
+            .setpoints
+            .iter()
+            .filter(|(_, ph, _)| ph.cutting())
+            .collect();
+        assert!(sps.len() > 100);
+        let mut checked = 0;
+        for w in sps.windows(3) {
+            let (a, b, c) = (&w[0].2, &w[1].2, &w[2].2);
+            if (w[2].0 - w[0].0 - 0.02).abs() > 1e-9 {
+                continue;
+            }
+            // skip the corners of the speed profile (ramp ends), where no derivative exists
+            let kink = a.V_ff + c.V_ff - b.V_ff * 2.0;
+            if kink.norm() > 1e-5 {
+                continue;
+            }
+            let fd = (c.X_OT.translation.vector - a.X_OT.translation.vector) / 0.02;
+            let v = Vector3::new(b.V_ff[0], b.V_ff[1], b.V_ff[2]);
+            // lift integrates the slicing speed one step behind: allow one step of zdot
+            assert!((fd - v).norm() < 2.5e-3 * 0.5 + 1e-5, "fd {fd} v {v}");
+            let wz = (c.X_OT.rotation * a.X_OT.rotation.inverse())
+                .scaled_axis()
+                .z
+                / 0.02;
+            assert!(
+                (wz - b.V_ff[5]).abs() < 1e-4,
+                "{wz} vs {} at s {} t {}",
+                b.V_ff[5],
+                b.s_m,
+                w[1].0
+            );
+            checked += 1;
+        }
+        assert!(checked > 100);
+        // slicing went along -z_T: the desired point rose by 0.002 m/s over 0.01 m of arc
+        assert!(
+            r.m.lift() < -0.0015 && r.m.lift() > -0.0025,
+            "lift {}",
+            r.m.lift()
+        );
+    }
+
+    #[test]
+    fn rising_above_the_top_retracts_and_max_passages_ends_unseparated() {
+        let plan = fixture::plan();
+        // strong slicing: the blade rises above h before the curve end on every passage
+        let r = run(
+            &plan,
+            &|ph, _| if ph.cutting() { -0.02 } else { 0.0 },
+            300.0,
+        );
+        let f = r.m.finish().expect("finished");
+        assert!(!f.separated);
+        assert!(f.reason.contains("maximum of 4"));
+        let rose = r
+            .events
+            .iter()
+            .filter(|e| e.reason.contains("rose above the top"))
+            .count();
+        assert_eq!(rose, 4);
+        assert!(r.events.iter().any(|e| matches!(
+            e.kind,
+            EventKind::Phase {
+                to: Phase::Slice,
+                ..
+            }
+        )));
+        // every retract goes straight up to the approach height
+        for w in r.setpoints.windows(2) {
+            if w[1].1 == Phase::Retract && w[0].1 == Phase::Retract {
+                let d = w[1].2.X_OT.translation.vector - w[0].2.X_OT.translation.vector;
+                assert!(d.x.abs() < 1e-12 && d.y.abs() < 1e-12 && d.z >= 0.0);
+            }
+        }
+    }
+}
