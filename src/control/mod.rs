@@ -6,21 +6,21 @@
 //! control period.
 #![allow(non_snake_case)]
 
-//KIN pub mod cutter;
+pub mod cutter;
 pub mod force;
 pub mod law;
 pub mod passage;
 pub mod pulling;
-//KIN pub mod supervisor;
+pub mod supervisor;
 pub mod vision;
 
 use serde::Serialize;
 
 use crate::cell::{CutterCommand, JointState, PullerCommand, WrenchSample};
 
-//KIN pub use cutter::CutterController;
+pub use cutter::CutterController;
 pub use passage::{Event, EventKind, Finish, Phase};
-//KIN pub use supervisor::{Reaction, Supervisor, Violation, ViolationCode};
+pub use supervisor::{Reaction, Supervisor, Violation, ViolationCode};
 
 /// Why the controller could not be built or started.
 #[derive(Debug, thiserror::Error)]
@@ -63,8 +63,8 @@ pub struct TickInput {
 /// The supervisor's verdict on this tick's command.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SafetyEvent {
-    pub code: String,     //KINTMP ViolationCode,
-    pub reaction: String, //KINTMP Reaction,
+    pub code: ViolationCode,
+    pub reaction: Reaction,
     pub reason: String,
 }
 

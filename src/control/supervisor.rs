@@ -9,7 +9,8 @@
 //! - `Stop`: NaN anywhere, missing or stale joint measurements, a joint position limit. The
 //!   runner stops both arms through `Cell::stop`; the controller finishes.
 //! - `Hold`: joint velocity / acceleration limit, the tool leaving the workspace box: the cutter
-//!   decelerates to rest at the acceleration limit and the passage clock stops.
+//!   decelerates to rest at the acceleration limit and the passage clock stops. A QP failure
+//!   (reported by the controller) is handled the same way.
 //! - `Retract`: force magnitude limit, missing or stale wrench, stale vision during a cut: the blade
 //!   leaves the material along -a (up) at the travel speed, and the passage is abandoned.
 #![allow(non_snake_case)]
@@ -41,6 +42,8 @@ pub enum ViolationCode {
     MissingWrench,
     StaleWrench,
     StaleVision,
+    /// The QP returned no solution (reported by the controller, not by `check`).
+    QpFailure,
 }
 
 /// What the controller does about it, from the mildest to the most severe.
@@ -53,12 +56,19 @@ pub enum Reaction {
 }
 
 impl ViolationCode {
+    /// A limit on the command itself (as opposed to the state of the sensors): a replacement
+    /// command (hold, retract) must satisfy all of these.
+    pub fn is_command_limit(self) -> bool {
+        use ViolationCode::*;
+        matches!(self, NonFinite | JointPosition | JointVelocity | JointAcceleration | Workspace)
+    }
+
     /// The defined reaction of each violation.
     pub fn reaction(self) -> Reaction {
         use ViolationCode::*;
         match self {
             NonFinite | MissingJoints | StaleJoints | JointPosition => Reaction::Stop,
-            JointVelocity | JointAcceleration | Workspace => Reaction::Hold,
+            JointVelocity | JointAcceleration | Workspace | QpFailure => Reaction::Hold,
             ForceLimit | MissingWrench | StaleWrench | StaleVision => Reaction::Retract,
         }
     }
@@ -343,4 +353,203 @@ impl Supervisor {
 
 fn tol(limit: f64) -> f64 {
     REL_TOL * limit.abs() + ABS_TOL
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::fixture;
+    use nalgebra::{Translation3, UnitQuaternion, Vector6};
+    use proptest::prelude::*;
+
+    /// Independent forward kinematics (MDH product written out) for the truth.
+    fn fk_truth(plan: &Plan, q: &Joints) -> Vector3<f64> {
+        let r = &plan.calibration.cutter;
+        let mut X = plan.calibration.cell.X_WB_cutter * r.X_B0;
+        for (j, qj) in r.joints.iter().zip(q.iter()) {
+            X = X
+                * Isometry3::from_parts(
+                    Translation3::identity(),
+                    UnitQuaternion::from_axis_angle(&Vector3::x_axis(), j.alpha),
+                )
+                * Isometry3::translation(j.d, 0.0, 0.0)
+                * Isometry3::from_parts(
+                    Translation3::identity(),
+                    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), j.theta_offset + qj),
+                )
+                * Isometry3::translation(0.0, 0.0, j.r);
+        }
+        let X = X * r.X_NF * plan.calibration.cell.X_FT_cutter;
+        (plan.object.X_WO.inverse() * X).translation.vector
+    }
+
+    fn q_pref(plan: &Plan) -> Joints {
+        Joints::from_iterator(plan.calibration.cutter.q_preferred.iter().copied())
+    }
+
+    /// The fixture with a workspace box of +-6 cm around the tool at the preferred posture.
+    fn plan_with_box() -> Plan {
+        let mut plan = fixture::plan();
+        let p = fk_truth(&plan, &q_pref(&plan));
+        plan.limits.workspace_min_O = p - Vector3::repeat(0.06);
+        plan.limits.workspace_max_O = p + Vector3::repeat(0.06);
+        plan
+    }
+
+    fn js(t: f64, q: Joints) -> JointState {
+        JointState {
+            t_s: t,
+            q,
+            qdot: Joints::zeros(),
+        }
+    }
+
+    #[test]
+    fn each_limit_has_its_code_and_reaction() {
+        let plan = plan_with_box();
+        let s = Supervisor::new(&plan).expect("supervisor");
+        let q = q_pref(&plan);
+        let dt = plan.calibration.cell.control_period_s;
+        let cut = js(1.0, q);
+        let bias = plan.calibration.force_sensor.bias;
+        let w = WrenchSample {
+            t_s: 1.0,
+            wrench_S: bias,
+        };
+        let still = CutterCommand {
+            q_cmd: q,
+            qdot_cmd: Joints::zeros(),
+        };
+        let zero = Joints::zeros();
+        let base = CheckInput {
+            t_s: 1.0,
+            cutter: &cut,
+            puller: &cut,
+            command: &still,
+            qdot_prev: &zero,
+            wrench: Some(&w),
+            vision_age_s: Some(0.1),
+        };
+        assert_eq!(s.check(&base), Ok(()));
+        let code = |i: &CheckInput| s.check(i).err().map(|v| (v.code, v.reaction));
+        // velocity: joint 3 at 1.01 x the scaled limit, reached from the same previous speed
+        let vmax = s.qd_max()[2];
+        let mut fast = still;
+        fast.qdot_cmd[2] = 1.01 * vmax;
+        fast.q_cmd[2] += 1.01 * vmax * dt;
+        let prev = fast.qdot_cmd;
+        assert_eq!(
+            code(&CheckInput { command: &fast, qdot_prev: &prev, ..base }),
+            Some((ViolationCode::JointVelocity, Reaction::Hold))
+        );
+        // acceleration: a jump of 1.01 qdd_max dt
+        let mut jump = still;
+        jump.qdot_cmd[0] = 1.01 * s.qdd_max()[0] * dt;
+        jump.q_cmd[0] += jump.qdot_cmd[0] * dt;
+        assert_eq!(code(&CheckInput { command: &jump, ..base }), Some((ViolationCode::JointAcceleration, Reaction::Hold)));
+        // position beyond the data-sheet range
+        let mut far = still;
+        far.q_cmd[1] = plan.calibration.cutter.q_max[1] + 1e-6;
+        assert_eq!(code(&CheckInput { command: &far, ..base }).map(|c| c.1), Some(Reaction::Stop));
+        // force: bias + 41 N along z (limit 40 N)
+        let big = WrenchSample {
+            t_s: 1.0,
+            wrench_S: bias + Vector6::new(0.0, 0.0, 41.0, 0.0, 0.0, 0.0),
+        };
+        assert_eq!(code(&CheckInput { wrench: Some(&big), ..base }), Some((ViolationCode::ForceLimit, Reaction::Retract)));
+        let ok = WrenchSample {
+            t_s: 1.0,
+            wrench_S: bias + Vector6::new(0.0, 0.0, 39.0, 5.0, 5.0, 5.0),
+        };
+        assert_eq!(s.check(&CheckInput { wrench: Some(&ok), ..base }), Ok(()));
+        // staleness
+        let old = WrenchSample { t_s: 0.98, ..w };
+        assert_eq!(code(&CheckInput { wrench: Some(&old), ..base }), Some((ViolationCode::StaleWrench, Reaction::Retract)));
+        assert_eq!(code(&CheckInput { wrench: None, ..base }), Some((ViolationCode::MissingWrench, Reaction::Retract)));
+        let old_j = js(0.9, q);
+        assert_eq!(code(&CheckInput { puller: &old_j, ..base }), Some((ViolationCode::StaleJoints, Reaction::Stop)));
+        assert_eq!(code(&CheckInput { vision_age_s: Some(0.6), ..base }), Some((ViolationCode::StaleVision, Reaction::Retract)));
+        // NaN anywhere
+        let mut nan = still;
+        nan.qdot_cmd[6] = f64::NAN;
+        assert_eq!(code(&CheckInput { command: &nan, ..base }), Some((ViolationCode::NonFinite, Reaction::Stop)));
+        // workspace: a posture whose tool point is outside the +-6 cm box
+        let mut q_out = q;
+        q_out[0] += 0.4;
+        let out_cmd = CutterCommand { q_cmd: q_out, qdot_cmd: Joints::zeros() };
+        let cut_out = js(1.0, q_out);
+        assert!((fk_truth(&plan, &q_out) - fk_truth(&plan, &q)).norm() > 0.1);
+        assert_eq!(
+            code(&CheckInput { command: &out_cmd, cutter: &cut_out, ..base }),
+            Some((ViolationCode::Workspace, Reaction::Hold))
+        );
+        // several at once: the most severe reaction wins
+        assert_eq!(code(&CheckInput { command: &far, wrench: Some(&big), ..base }).map(|c| c.1), Some(Reaction::Stop));
+    }
+
+    #[test]
+    fn hold_command_decelerates_within_the_limits() {
+        let plan = plan_with_box();
+        let s = Supervisor::new(&plan).expect("supervisor");
+        let q = q_pref(&plan);
+        let dt = plan.calibration.cell.control_period_s;
+        let prev = Joints::from_iterator((0..7).map(|j| if j % 2 == 0 { 0.3 } else { -0.0001 }));
+        let c = s.hold_command(&q, &prev);
+        for j in 0..7 {
+            let a = s.qdd_max()[j] * dt;
+            let expect = if prev[j] > 0.0 { (prev[j] - a).max(0.0) } else { (prev[j] + a).min(0.0) };
+            assert!((c.qdot_cmd[j] - expect).abs() < 1e-15);
+            assert!((c.q_cmd[j] - (q[j] + expect * dt)).abs() < 1e-15);
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(400))]
+        /// The supervisor never passes a command that violates a limit computed independently, and
+        /// never rejects one that respects them all.
+        #[test]
+        fn never_lets_a_violating_command_through(
+            dq in proptest::collection::vec(-0.2f64..0.2, 7),
+            step in proptest::collection::vec(-1.5f64..1.5, 7),
+            prev in proptest::collection::vec(-1.2f64..1.2, 7),
+            inconsistent in proptest::bool::weighted(0.2),
+            f in proptest::collection::vec(-30.0f64..30.0, 3),
+            wrench_age in 0.0f64..0.015,
+            joint_age in 0.0f64..0.015,
+            vision_age in proptest::option::of(0.0f64..0.7),
+        ) {
+            let plan = plan_with_box();
+            let s = Supervisor::new(&plan).expect("supervisor");
+            let dt = plan.calibration.cell.control_period_s;
+            let r = &plan.calibration.cutter;
+            let q = q_pref(&plan) + Joints::from_iterator(dq.iter().copied());
+            let vmax = Joints::from_iterator(r.qd_max.iter().map(|v| v * plan.limits.velocity_scale));
+            let amax = Joints::from_iterator(r.qdd_max.iter().copied());
+            // commanded speed: a fraction of the limit (|step| up to 1.5 x)
+            let qdot = vmax.component_mul(&Joints::from_iterator(step.iter().copied()));
+            let qdot_prev = qdot + amax.component_mul(&Joints::from_iterator(prev.iter().copied())) * dt;
+            let mut q_cmd = q + qdot * dt;
+            if inconsistent { q_cmd[3] += 0.01; }
+            let cmd = CutterCommand { q_cmd, qdot_cmd: qdot };
+            let t = 2.0;
+            let cut = js(t - joint_age, q);
+            let bias = plan.calibration.force_sensor.bias;
+            let w = WrenchSample { t_s: t - wrench_age, wrench_S: bias + Vector6::new(f[0], f[1], f[2], 0.0, 0.0, 0.0) };
+            let i = CheckInput { t_s: t, cutter: &cut, puller: &cut, command: &cmd, qdot_prev: &qdot_prev, wrench: Some(&w), vision_age_s: vision_age };
+            let p = fk_truth(&plan, &q_cmd);
+            let lim = &plan.limits;
+            let within = (0..7).all(|j| {
+                let implied = (q_cmd[j] - q[j]) / dt;
+                q_cmd[j] >= r.q_min[j] && q_cmd[j] <= r.q_max[j]
+                    && qdot[j].abs() <= vmax[j] * (1.0 + 1e-9)
+                    && implied.abs() <= vmax[j] * (1.0 + 1e-9)
+                    && (qdot[j] - qdot_prev[j]).abs() <= amax[j] * dt * (1.0 + 1e-9)
+            }) && (0..3).all(|k| p[k] >= lim.workspace_min_O[k] && p[k] <= lim.workspace_max_O[k])
+                && Vector3::new(f[0], f[1], f[2]).norm() <= lim.max_force_n
+                && wrench_age <= lim.max_sensor_age_s && joint_age <= lim.max_sensor_age_s
+                && vision_age.is_none_or(|a| a <= plan.vision.max_age_s);
+            let verdict = s.check(&i);
+            prop_assert_eq!(verdict.is_ok(), within, "verdict {:?}", verdict);
+        }
+    }
 }
