@@ -84,7 +84,9 @@ impl CutterController {
         let robot = &plan.calibration.cutter;
         let dt = cell.control_period_s;
         if !(dt.is_finite() && dt > 0.0) {
-            return Err(ControlError::Plan(format!("control period {dt} s must be > 0")));
+            return Err(ControlError::Plan(format!(
+                "control period {dt} s must be > 0"
+            )));
         }
         let chain = Chain::<DOF>::new(robot, cell.X_WB_cutter, cell.X_FT_cutter)
             .map_err(|e| ControlError::Kinematics(e.to_string()))?;
@@ -106,7 +108,9 @@ impl CutterController {
             ("vision.k_r", plan.vision.k_r),
         ] {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(ControlError::Plan(format!("{what} = {v} must be finite and >= 0")));
+                return Err(ControlError::Plan(format!(
+                    "{what} = {v} must be finite and >= 0"
+                )));
             }
         }
         Ok(Self {
@@ -117,7 +121,11 @@ impl CutterController {
             X_OW: plan.object.X_WO.inverse(),
             X_WO: plan.object.X_WO,
             X_FC: plan.calibration.camera.X_FC,
-            force: ForceController::new(&plan.force, &plan.calibration.force_sensor, &cell.X_FT_cutter),
+            force: ForceController::new(
+                &plan.force,
+                &plan.calibration.force_sensor,
+                &cell.X_FT_cutter,
+            ),
             vision: VisionGeometry::new(plan),
             vision_state: VisionState::default(),
             k_p_vision: plan.vision.k_p,
@@ -194,7 +202,11 @@ impl CutterController {
             ..ControlTerms::default()
         };
         // Already over: hold still, report the finish again.
-        if let Some(f) = self.stopped.clone().or_else(|| self.machine.finish().cloned()) {
+        if let Some(f) = self
+            .stopped
+            .clone()
+            .or_else(|| self.machine.finish().cloned())
+        {
             let cmd = self.rest_command(&q);
             terms.phase = Phase::Done.as_str().into();
             return TickOutput {
@@ -238,10 +250,13 @@ impl CutterController {
         if let (true, Some(obs)) = (cutting, &input.vision) {
             let X_OC = self.X_OW * self.chain.flange(&q) * self.X_FC;
             let s_tool = self.machine.curve().arc_length(X_OT.translation.x);
-            match self
-                .vision
-                .correction(self.machine.curve(), obs.t_s, &obs.points_px, &X_OC, s_tool)
-            {
+            match self.vision.correction(
+                self.machine.curve(),
+                obs.t_s,
+                &obs.points_px,
+                &X_OC,
+                s_tool,
+            ) {
                 Ok(c) => {
                     if self.vision_state.lost {
                         events.push(Event {
@@ -269,7 +284,8 @@ impl CutterController {
         }
         if cutting {
             if let Some(c) = &self.vision_state.last {
-                self.offset.update(c.dp_y, &c.dR, self.k_p_vision, self.k_r_vision, self.dt);
+                self.offset
+                    .update(c.dp_y, &c.dR, self.k_p_vision, self.k_r_vision, self.dt);
             }
         }
 
@@ -309,7 +325,9 @@ impl CutterController {
         terms.s_m = sp.s_m;
         terms.p_OT_desired = arr3(&X_star.translation.vector);
         terms.lift_m = self.machine.lift();
-        terms.V_star_O = [V_star[0], V_star[1], V_star[2], V_star[3], V_star[4], V_star[5]];
+        terms.V_star_O = [
+            V_star[0], V_star[1], V_star[2], V_star[3], V_star[4], V_star[5],
+        ];
         terms.vision = self.vision_terms(t, fresh, phase);
 
         // 6. QP
@@ -327,7 +345,11 @@ impl CutterController {
                 terms.qp = QpTerms {
                     status: format!("{:?}", s.status),
                     iterations: s.iterations as u32,
-                    active: s.active.iter().map(|a| a.map(|b| format!("{b:?}"))).collect(),
+                    active: s
+                        .active
+                        .iter()
+                        .map(|a| a.map(|b| format!("{b:?}")))
+                        .collect(),
                     manipulability: s.manipulability,
                     condition_number: s.condition_number,
                     speed_scale: s.speed_scale,

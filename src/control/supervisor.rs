@@ -60,7 +60,10 @@ impl ViolationCode {
     /// command (hold, retract) must satisfy all of these.
     pub fn is_command_limit(self) -> bool {
         use ViolationCode::*;
-        matches!(self, NonFinite | JointPosition | JointVelocity | JointAcceleration | Workspace)
+        matches!(
+            self,
+            NonFinite | JointPosition | JointVelocity | JointAcceleration | Workspace
+        )
     }
 
     /// The defined reaction of each violation.
@@ -267,8 +270,8 @@ impl Supervisor {
                 ));
             }
         }
-        let p_OT = self.X_OW * self.chain.fk(&cmd.q_cmd).translation.vector;
-        let p = Vector3::new(p_OT.x, p_OT.y, p_OT.z);
+        // Tool point of the commanded joints, in O (a pose product: the translation counts).
+        let p = (self.X_OW * self.chain.fk(&cmd.q_cmd)).translation.vector;
         for k in 0..3 {
             if p[k] < self.box_min[k] || p[k] > self.box_max[k] || p[k].is_nan() {
                 out.push(Violation::new(
@@ -367,17 +370,16 @@ mod tests {
         let r = &plan.calibration.cutter;
         let mut X = plan.calibration.cell.X_WB_cutter * r.X_B0;
         for (j, qj) in r.joints.iter().zip(q.iter()) {
-            X = X
-                * Isometry3::from_parts(
+            X =
+                X * Isometry3::from_parts(
                     Translation3::identity(),
                     UnitQuaternion::from_axis_angle(&Vector3::x_axis(), j.alpha),
-                )
-                * Isometry3::translation(j.d, 0.0, 0.0)
-                * Isometry3::from_parts(
-                    Translation3::identity(),
-                    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), j.theta_offset + qj),
-                )
-                * Isometry3::translation(0.0, 0.0, j.r);
+                ) * Isometry3::translation(j.d, 0.0, 0.0)
+                    * Isometry3::from_parts(
+                        Translation3::identity(),
+                        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), j.theta_offset + qj),
+                    )
+                    * Isometry3::translation(0.0, 0.0, j.r);
         }
         let X = X * r.X_NF * plan.calibration.cell.X_FT_cutter;
         (plan.object.X_WO.inverse() * X).translation.vector
@@ -439,52 +441,126 @@ mod tests {
         fast.q_cmd[2] += 1.01 * vmax * dt;
         let prev = fast.qdot_cmd;
         assert_eq!(
-            code(&CheckInput { command: &fast, qdot_prev: &prev, ..base }),
+            code(&CheckInput {
+                command: &fast,
+                qdot_prev: &prev,
+                ..base
+            }),
             Some((ViolationCode::JointVelocity, Reaction::Hold))
         );
         // acceleration: a jump of 1.01 qdd_max dt
         let mut jump = still;
         jump.qdot_cmd[0] = 1.01 * s.qdd_max()[0] * dt;
         jump.q_cmd[0] += jump.qdot_cmd[0] * dt;
-        assert_eq!(code(&CheckInput { command: &jump, ..base }), Some((ViolationCode::JointAcceleration, Reaction::Hold)));
+        assert_eq!(
+            code(&CheckInput {
+                command: &jump,
+                ..base
+            }),
+            Some((ViolationCode::JointAcceleration, Reaction::Hold))
+        );
         // position beyond the data-sheet range
         let mut far = still;
         far.q_cmd[1] = plan.calibration.cutter.q_max[1] + 1e-6;
-        assert_eq!(code(&CheckInput { command: &far, ..base }).map(|c| c.1), Some(Reaction::Stop));
+        assert_eq!(
+            code(&CheckInput {
+                command: &far,
+                ..base
+            })
+            .map(|c| c.1),
+            Some(Reaction::Stop)
+        );
         // force: bias + 41 N along z (limit 40 N)
         let big = WrenchSample {
             t_s: 1.0,
             wrench_S: bias + Vector6::new(0.0, 0.0, 41.0, 0.0, 0.0, 0.0),
         };
-        assert_eq!(code(&CheckInput { wrench: Some(&big), ..base }), Some((ViolationCode::ForceLimit, Reaction::Retract)));
+        assert_eq!(
+            code(&CheckInput {
+                wrench: Some(&big),
+                ..base
+            }),
+            Some((ViolationCode::ForceLimit, Reaction::Retract))
+        );
         let ok = WrenchSample {
             t_s: 1.0,
             wrench_S: bias + Vector6::new(0.0, 0.0, 39.0, 5.0, 5.0, 5.0),
         };
-        assert_eq!(s.check(&CheckInput { wrench: Some(&ok), ..base }), Ok(()));
+        assert_eq!(
+            s.check(&CheckInput {
+                wrench: Some(&ok),
+                ..base
+            }),
+            Ok(())
+        );
         // staleness
         let old = WrenchSample { t_s: 0.98, ..w };
-        assert_eq!(code(&CheckInput { wrench: Some(&old), ..base }), Some((ViolationCode::StaleWrench, Reaction::Retract)));
-        assert_eq!(code(&CheckInput { wrench: None, ..base }), Some((ViolationCode::MissingWrench, Reaction::Retract)));
+        assert_eq!(
+            code(&CheckInput {
+                wrench: Some(&old),
+                ..base
+            }),
+            Some((ViolationCode::StaleWrench, Reaction::Retract))
+        );
+        assert_eq!(
+            code(&CheckInput {
+                wrench: None,
+                ..base
+            }),
+            Some((ViolationCode::MissingWrench, Reaction::Retract))
+        );
         let old_j = js(0.9, q);
-        assert_eq!(code(&CheckInput { puller: &old_j, ..base }), Some((ViolationCode::StaleJoints, Reaction::Stop)));
-        assert_eq!(code(&CheckInput { vision_age_s: Some(0.6), ..base }), Some((ViolationCode::StaleVision, Reaction::Retract)));
+        assert_eq!(
+            code(&CheckInput {
+                puller: &old_j,
+                ..base
+            }),
+            Some((ViolationCode::StaleJoints, Reaction::Stop))
+        );
+        assert_eq!(
+            code(&CheckInput {
+                vision_age_s: Some(0.6),
+                ..base
+            }),
+            Some((ViolationCode::StaleVision, Reaction::Retract))
+        );
         // NaN anywhere
         let mut nan = still;
         nan.qdot_cmd[6] = f64::NAN;
-        assert_eq!(code(&CheckInput { command: &nan, ..base }), Some((ViolationCode::NonFinite, Reaction::Stop)));
+        assert_eq!(
+            code(&CheckInput {
+                command: &nan,
+                ..base
+            }),
+            Some((ViolationCode::NonFinite, Reaction::Stop))
+        );
         // workspace: a posture whose tool point is outside the +-6 cm box
         let mut q_out = q;
         q_out[0] += 0.4;
-        let out_cmd = CutterCommand { q_cmd: q_out, qdot_cmd: Joints::zeros() };
+        let out_cmd = CutterCommand {
+            q_cmd: q_out,
+            qdot_cmd: Joints::zeros(),
+        };
         let cut_out = js(1.0, q_out);
         assert!((fk_truth(&plan, &q_out) - fk_truth(&plan, &q)).norm() > 0.1);
         assert_eq!(
-            code(&CheckInput { command: &out_cmd, cutter: &cut_out, ..base }),
+            code(&CheckInput {
+                command: &out_cmd,
+                cutter: &cut_out,
+                ..base
+            }),
             Some((ViolationCode::Workspace, Reaction::Hold))
         );
         // several at once: the most severe reaction wins
-        assert_eq!(code(&CheckInput { command: &far, wrench: Some(&big), ..base }).map(|c| c.1), Some(Reaction::Stop));
+        assert_eq!(
+            code(&CheckInput {
+                command: &far,
+                wrench: Some(&big),
+                ..base
+            })
+            .map(|c| c.1),
+            Some(Reaction::Stop)
+        );
     }
 
     #[test]
@@ -497,47 +573,71 @@ mod tests {
         let c = s.hold_command(&q, &prev);
         for j in 0..7 {
             let a = s.qdd_max()[j] * dt;
-            let expect = if prev[j] > 0.0 { (prev[j] - a).max(0.0) } else { (prev[j] + a).min(0.0) };
+            let expect = if prev[j] > 0.0 {
+                (prev[j] - a).max(0.0)
+            } else {
+                (prev[j] + a).min(0.0)
+            };
             assert!((c.qdot_cmd[j] - expect).abs() < 1e-15);
             assert!((c.q_cmd[j] - (q[j] + expect * dt)).abs() < 1e-15);
         }
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig::with_cases(400))]
+        #![proptest_config(ProptestConfig::with_cases(600))]
         /// The supervisor never passes a command that violates a limit computed independently, and
-        /// never rejects one that respects them all.
+        /// never rejects one that respects them all. Half the cases respect every limit; the others
+        /// break one chosen limit by a random amount (and random values may break others).
         #[test]
         fn never_lets_a_violating_command_through(
-            dq in proptest::collection::vec(-0.2f64..0.2, 7),
-            step in proptest::collection::vec(-1.5f64..1.5, 7),
-            prev in proptest::collection::vec(-1.2f64..1.2, 7),
-            inconsistent in proptest::bool::weighted(0.2),
-            f in proptest::collection::vec(-30.0f64..30.0, 3),
-            wrench_age in 0.0f64..0.015,
-            joint_age in 0.0f64..0.015,
-            vision_age in proptest::option::of(0.0f64..0.7),
+            dq in proptest::collection::vec(-0.02f64..0.02, 7),
+            step in proptest::collection::vec(-0.99f64..0.99, 7),
+            prev in proptest::collection::vec(-0.99f64..0.99, 7),
+            f in proptest::collection::vec(-20.0f64..20.0, 3),
+            ages in proptest::collection::vec(0.0f64..0.0099, 3),
+            breach in 0usize..16,
+            joint in 0usize..7,
+            amount in 1.0001f64..3.0,
         ) {
             let plan = plan_with_box();
             let s = Supervisor::new(&plan).expect("supervisor");
             let dt = plan.calibration.cell.control_period_s;
             let r = &plan.calibration.cutter;
-            let q = q_pref(&plan) + Joints::from_iterator(dq.iter().copied());
-            let vmax = Joints::from_iterator(r.qd_max.iter().map(|v| v * plan.limits.velocity_scale));
+            let lim = &plan.limits;
+            let mut q = q_pref(&plan) + Joints::from_iterator(dq.iter().copied());
+            let vmax = Joints::from_iterator(r.qd_max.iter().map(|v| v * lim.velocity_scale));
             let amax = Joints::from_iterator(r.qdd_max.iter().copied());
-            // commanded speed: a fraction of the limit (|step| up to 1.5 x)
-            let qdot = vmax.component_mul(&Joints::from_iterator(step.iter().copied()));
-            let qdot_prev = qdot + amax.component_mul(&Joints::from_iterator(prev.iter().copied())) * dt;
+            let mut step = Joints::from_iterator(step.iter().copied());
+            let mut prev = Joints::from_iterator(prev.iter().copied());
+            let mut f = Vector3::new(f[0], f[1], f[2]);
+            let (mut wrench_age, mut joint_age, mut vision_age) = (ages[0], ages[1], ages[2] * 50.0);
+            let mut implied_breach = false;
+            match breach {
+                8 => step[joint] = amount.min(1.5) * if step[joint] < 0.0 { -1.0 } else { 1.0 },
+                9 => prev[joint] = amount * if prev[joint] < 0.0 { -1.0 } else { 1.0 },
+                10 => implied_breach = true,
+                11 => f *= lim.max_force_n * amount / f.norm().max(1e-9),
+                12 => wrench_age = lim.max_sensor_age_s * amount,
+                13 => joint_age = lim.max_sensor_age_s * amount,
+                14 => vision_age = plan.vision.max_age_s * amount,
+                15 => q[joint] += 0.1 * amount,
+                _ => {}
+            }
+            let qdot = vmax.component_mul(&step);
+            let qdot_prev = qdot - amax.component_mul(&prev) * dt;
             let mut q_cmd = q + qdot * dt;
-            if inconsistent { q_cmd[3] += 0.01; }
+            if implied_breach {
+                // the position step implies a speed beyond the limit, whatever qdot_cmd says
+                let sign = if step[joint] < 0.0 { -1.0 } else { 1.0 };
+                q_cmd[joint] = q[joint] + sign * vmax[joint] * amount * dt;
+            }
             let cmd = CutterCommand { q_cmd, qdot_cmd: qdot };
             let t = 2.0;
             let cut = js(t - joint_age, q);
             let bias = plan.calibration.force_sensor.bias;
-            let w = WrenchSample { t_s: t - wrench_age, wrench_S: bias + Vector6::new(f[0], f[1], f[2], 0.0, 0.0, 0.0) };
-            let i = CheckInput { t_s: t, cutter: &cut, puller: &cut, command: &cmd, qdot_prev: &qdot_prev, wrench: Some(&w), vision_age_s: vision_age };
+            let w = WrenchSample { t_s: t - wrench_age, wrench_S: bias + Vector6::new(f.x, f.y, f.z, 0.3, -0.2, 0.1) };
+            let i = CheckInput { t_s: t, cutter: &cut, puller: &cut, command: &cmd, qdot_prev: &qdot_prev, wrench: Some(&w), vision_age_s: Some(vision_age) };
             let p = fk_truth(&plan, &q_cmd);
-            let lim = &plan.limits;
             let within = (0..7).all(|j| {
                 let implied = (q_cmd[j] - q[j]) / dt;
                 q_cmd[j] >= r.q_min[j] && q_cmd[j] <= r.q_max[j]
@@ -545,11 +645,16 @@ mod tests {
                     && implied.abs() <= vmax[j] * (1.0 + 1e-9)
                     && (qdot[j] - qdot_prev[j]).abs() <= amax[j] * dt * (1.0 + 1e-9)
             }) && (0..3).all(|k| p[k] >= lim.workspace_min_O[k] && p[k] <= lim.workspace_max_O[k])
-                && Vector3::new(f[0], f[1], f[2]).norm() <= lim.max_force_n
+                && f.norm() <= lim.max_force_n
                 && wrench_age <= lim.max_sensor_age_s && joint_age <= lim.max_sensor_age_s
-                && vision_age.is_none_or(|a| a <= plan.vision.max_age_s);
+                && vision_age <= plan.vision.max_age_s;
+            if breach < 8 {
+                prop_assert!(within, "the generator must give a valid case here");
+            } else if breach != 15 {
+                prop_assert!(!within, "breach {} did not break a limit", breach);
+            }
             let verdict = s.check(&i);
-            prop_assert_eq!(verdict.is_ok(), within, "verdict {:?}", verdict);
+            prop_assert_eq!(verdict.is_ok(), within, "breach {} verdict {:?}", breach, verdict);
         }
     }
 }
