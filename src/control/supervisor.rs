@@ -1,0 +1,660 @@
+//! Safety supervisor: independent limit checks on the cutter's command, every tick, after the QP.
+//!
+//! It shares no state with the QP or the control laws: it recomputes the tool point of the
+//! commanded joints with its own kinematic chain, the force magnitude from the raw sensor sample,
+//! and the ages from the time stamps. The runner may call [`Supervisor::check`] again on the final
+//! command just before it leaves for the arm.
+//!
+//! Reactions (decided here, carried out by the controller):
+//! - `Stop`: NaN anywhere, missing or stale joint measurements, a joint position limit. The
+//!   runner stops both arms through `Cell::stop`; the controller finishes.
+//! - `Hold`: joint velocity / acceleration limit, the tool leaving the workspace box: the cutter
+//!   decelerates to rest at the acceleration limit and the passage clock stops. A QP failure
+//!   (reported by the controller) is handled the same way.
+//! - `Retract`: force magnitude limit, missing or stale wrench, stale vision during a cut: the blade
+//!   leaves the material along -a (up) at the travel speed, and the passage is abandoned.
+#![allow(non_snake_case)]
+
+use nalgebra::{Isometry3, Vector3};
+use serde::Serialize;
+
+use crate::cell::{CutterCommand, JointState, Joints, WrenchSample};
+use crate::kinematics::Chain;
+use crate::plan::model::{Plan, DOF};
+
+/// Relative tolerance on a limit (round-off of the QP's own clamping).
+const REL_TOL: f64 = 1e-9;
+/// Absolute tolerance on a limit.
+const ABS_TOL: f64 = 1e-12;
+
+/// What went wrong.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ViolationCode {
+    NonFinite,
+    MissingJoints,
+    StaleJoints,
+    JointPosition,
+    JointVelocity,
+    JointAcceleration,
+    Workspace,
+    ForceLimit,
+    MissingWrench,
+    StaleWrench,
+    StaleVision,
+    /// The QP returned no solution (reported by the controller, not by `check`).
+    QpFailure,
+}
+
+/// What the controller does about it, from the mildest to the most severe.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Reaction {
+    Hold,
+    Retract,
+    Stop,
+}
+
+impl ViolationCode {
+    /// A limit on the command itself (as opposed to the state of the sensors): a replacement
+    /// command (hold, retract) must satisfy all of these.
+    pub fn is_command_limit(self) -> bool {
+        use ViolationCode::*;
+        matches!(
+            self,
+            NonFinite | JointPosition | JointVelocity | JointAcceleration | Workspace
+        )
+    }
+
+    /// The defined reaction of each violation.
+    pub fn reaction(self) -> Reaction {
+        use ViolationCode::*;
+        match self {
+            NonFinite | MissingJoints | StaleJoints | JointPosition => Reaction::Stop,
+            JointVelocity | JointAcceleration | Workspace | QpFailure => Reaction::Hold,
+            ForceLimit | MissingWrench | StaleWrench | StaleVision => Reaction::Retract,
+        }
+    }
+}
+
+/// One violated limit.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Violation {
+    pub code: ViolationCode,
+    pub reaction: Reaction,
+    /// Human-readable: which joint/axis, value and limit.
+    pub reason: String,
+}
+
+impl Violation {
+    fn new(code: ViolationCode, reason: String) -> Self {
+        Self {
+            code,
+            reaction: code.reaction(),
+            reason,
+        }
+    }
+}
+
+/// Everything one check looks at.
+#[derive(Debug, Clone, Copy)]
+pub struct CheckInput<'a> {
+    /// Tick time (s).
+    pub t_s: f64,
+    pub cutter: &'a JointState,
+    pub puller: &'a JointState,
+    /// The command about to leave.
+    pub command: &'a CutterCommand,
+    /// The previous command's joint velocity (acceleration check).
+    pub qdot_prev: &'a Joints,
+    /// Latest raw sensor sample (bias not removed), `None` if none yet.
+    pub wrench: Option<&'a WrenchSample>,
+    /// Age of the vision correction (s) when vision is required now (cutting), else `None`.
+    pub vision_age_s: Option<f64>,
+}
+
+/// The independent limit checker.
+#[derive(Debug, Clone)]
+pub struct Supervisor {
+    chain: Chain<DOF>,
+    X_OW: Isometry3<f64>,
+    q_min: Joints,
+    q_max: Joints,
+    qd_max: Joints,
+    qdd_max: Joints,
+    dt: f64,
+    max_force: f64,
+    bias_force: Vector3<f64>,
+    box_min: Vector3<f64>,
+    box_max: Vector3<f64>,
+    max_sensor_age: f64,
+    max_vision_age: f64,
+}
+
+fn joints_from(v: &[f64], what: &str) -> Result<Joints, String> {
+    if v.len() != DOF || v.iter().any(|x| !x.is_finite()) {
+        return Err(format!("{what} must have {DOF} finite entries"));
+    }
+    Ok(Joints::from_iterator(v.iter().copied()))
+}
+
+impl Supervisor {
+    /// Limits from the plan: the data-sheet position range (hard), velocity scaled by
+    /// `limits.velocity_scale`, acceleration, force, workspace box in O, sensor and vision ages.
+    pub fn new(plan: &Plan) -> Result<Self, String> {
+        let robot = &plan.calibration.cutter;
+        let cell = &plan.calibration.cell;
+        let chain = Chain::<DOF>::new(robot, cell.X_WB_cutter, cell.X_FT_cutter)
+            .map_err(|e| e.to_string())?;
+        let scale = plan.limits.velocity_scale;
+        if !(scale.is_finite() && scale > 0.0 && scale <= 1.0) {
+            return Err(format!("velocity_scale {scale} is not in (0, 1]"));
+        }
+        let dt = cell.control_period_s;
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(format!("control period {dt} s is not > 0"));
+        }
+        let b = plan.calibration.force_sensor.bias;
+        Ok(Self {
+            chain,
+            X_OW: plan.object.X_WO.inverse(),
+            q_min: joints_from(&robot.q_min, "q_min")?,
+            q_max: joints_from(&robot.q_max, "q_max")?,
+            qd_max: joints_from(&robot.qd_max, "qd_max")? * scale,
+            qdd_max: joints_from(&robot.qdd_max, "qdd_max")?,
+            dt,
+            max_force: plan.limits.max_force_n,
+            bias_force: Vector3::new(b[0], b[1], b[2]),
+            box_min: plan.limits.workspace_min_O,
+            box_max: plan.limits.workspace_max_O,
+            max_sensor_age: plan.limits.max_sensor_age_s,
+            max_vision_age: plan.vision.max_age_s,
+        })
+    }
+
+    /// Scaled joint speed limits (rad/s).
+    pub fn qd_max(&self) -> &Joints {
+        &self.qd_max
+    }
+
+    /// Joint acceleration limits (rad/s^2).
+    pub fn qdd_max(&self) -> &Joints {
+        &self.qdd_max
+    }
+
+    /// Every violated limit, most severe reaction first.
+    pub fn violations(&self, i: &CheckInput) -> Vec<Violation> {
+        use ViolationCode::*;
+        let mut out = Vec::new();
+        let finite = |j: &Joints| j.iter().all(|v| v.is_finite());
+        let mut nan = Vec::new();
+        if !i.t_s.is_finite() {
+            nan.push("tick time");
+        }
+        if !(finite(&i.cutter.q) && finite(&i.cutter.qdot) && i.cutter.t_s.is_finite()) {
+            nan.push("cutter joints");
+        }
+        if !(finite(&i.puller.q) && finite(&i.puller.qdot) && i.puller.t_s.is_finite()) {
+            nan.push("puller joints");
+        }
+        if !(finite(&i.command.q_cmd) && finite(&i.command.qdot_cmd)) {
+            nan.push("cutter command");
+        }
+        if !finite(i.qdot_prev) {
+            nan.push("previous command");
+        }
+        if let Some(w) = i.wrench {
+            if !(w.t_s.is_finite() && w.wrench_S.iter().all(|v| v.is_finite())) {
+                nan.push("wrench");
+            }
+        }
+        if i.vision_age_s.is_some_and(|a| a.is_nan()) {
+            nan.push("vision age");
+        }
+        if !nan.is_empty() {
+            out.push(Violation::new(
+                NonFinite,
+                format!("not finite: {}", nan.join(", ")),
+            ));
+            return out;
+        }
+        for (name, js) in [("cutter", i.cutter), ("puller", i.puller)] {
+            let age = i.t_s - js.t_s;
+            if age > self.max_sensor_age {
+                out.push(Violation::new(
+                    StaleJoints,
+                    format!(
+                        "{name} joints are {age:.4} s old (max {:.4} s)",
+                        self.max_sensor_age
+                    ),
+                ));
+            }
+        }
+        let q = &i.cutter.q;
+        let cmd = &i.command;
+        for j in 0..DOF {
+            let (lo, hi) = (self.q_min[j], self.q_max[j]);
+            for (what, v) in [("commanded", cmd.q_cmd[j]), ("measured", q[j])] {
+                if v < lo - tol(lo) || v > hi + tol(hi) {
+                    out.push(Violation::new(
+                        JointPosition,
+                        format!(
+                            "joint {} {what} position {v:.6} rad outside [{lo:.6}, {hi:.6}]",
+                            j + 1
+                        ),
+                    ));
+                }
+            }
+            let vmax = self.qd_max[j];
+            let implied = (cmd.q_cmd[j] - q[j]) / self.dt;
+            for (what, v) in [("commanded", cmd.qdot_cmd[j]), ("step", implied)] {
+                if v.abs() > vmax + tol(vmax) {
+                    out.push(Violation::new(
+                        JointVelocity,
+                        format!(
+                            "joint {} {what} velocity {v:.6} rad/s beyond {vmax:.6}",
+                            j + 1
+                        ),
+                    ));
+                }
+            }
+            let amax = self.qdd_max[j] * self.dt;
+            let dv = cmd.qdot_cmd[j] - i.qdot_prev[j];
+            if dv.abs() > amax + tol(amax) {
+                out.push(Violation::new(
+                    JointAcceleration,
+                    format!(
+                        "joint {} velocity change {dv:.6} rad/s in one period beyond {amax:.6}",
+                        j + 1
+                    ),
+                ));
+            }
+        }
+        // Tool point of the commanded joints, in O (a pose product: the translation counts).
+        let p = (self.X_OW * self.chain.fk(&cmd.q_cmd)).translation.vector;
+        for k in 0..3 {
+            if p[k] < self.box_min[k] || p[k] > self.box_max[k] || p[k].is_nan() {
+                out.push(Violation::new(
+                    Workspace,
+                    format!(
+                        "tool point {} = {:.4} m outside [{:.4}, {:.4}] in O",
+                        ["x", "y", "z"][k],
+                        p[k],
+                        self.box_min[k],
+                        self.box_max[k]
+                    ),
+                ));
+            }
+        }
+        match i.wrench {
+            None => out.push(Violation::new(MissingWrench, "no wrench sample yet".into())),
+            Some(w) => {
+                let age = i.t_s - w.t_s;
+                if age > self.max_sensor_age {
+                    out.push(Violation::new(
+                        StaleWrench,
+                        format!(
+                            "wrench is {age:.4} s old (max {:.4} s)",
+                            self.max_sensor_age
+                        ),
+                    ));
+                }
+                let f = Vector3::new(w.wrench_S[0], w.wrench_S[1], w.wrench_S[2]) - self.bias_force;
+                if f.norm() > self.max_force {
+                    out.push(Violation::new(
+                        ForceLimit,
+                        format!("force {:.3} N beyond {:.3} N", f.norm(), self.max_force),
+                    ));
+                }
+            }
+        }
+        if let Some(age) = i.vision_age_s {
+            if age > self.max_vision_age {
+                out.push(Violation::new(
+                    StaleVision,
+                    format!(
+                        "vision correction is {age:.3} s old (max {:.3} s)",
+                        self.max_vision_age
+                    ),
+                ));
+            }
+        }
+        out.sort_by(|a, b| b.reaction.cmp(&a.reaction));
+        out
+    }
+
+    /// The check the controller and the runner call: `Ok` only when no limit is violated; else the
+    /// violation with the most severe reaction.
+    pub fn check(&self, input: &CheckInput) -> Result<(), Violation> {
+        match self.violations(input).into_iter().next() {
+            None => Ok(()),
+            Some(v) => Err(v),
+        }
+    }
+
+    /// A command that brings the cutter to rest at the acceleration limit from `qdot_prev`
+    /// (the `Hold` reaction): qdot moves toward 0 by at most qdd_max dt, q_cmd = q + qdot dt.
+    pub fn hold_command(&self, q: &Joints, qdot_prev: &Joints) -> CutterCommand {
+        let mut qdot = Joints::zeros();
+        for j in 0..DOF {
+            let a = self.qdd_max[j] * self.dt;
+            let v = qdot_prev[j];
+            let v = if v.is_finite() { v } else { 0.0 };
+            let next = if v > 0.0 {
+                (v - a).max(0.0)
+            } else {
+                (v + a).min(0.0)
+            };
+            qdot[j] = next.clamp(-self.qd_max[j], self.qd_max[j]);
+        }
+        CutterCommand {
+            q_cmd: q + qdot * self.dt,
+            qdot_cmd: qdot,
+        }
+    }
+}
+
+fn tol(limit: f64) -> f64 {
+    REL_TOL * limit.abs() + ABS_TOL
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::fixture;
+    use nalgebra::{Translation3, UnitQuaternion, Vector6};
+    use proptest::prelude::*;
+
+    /// Independent forward kinematics (MDH product written out) for the truth.
+    fn fk_truth(plan: &Plan, q: &Joints) -> Vector3<f64> {
+        let r = &plan.calibration.cutter;
+        let mut X = plan.calibration.cell.X_WB_cutter * r.X_B0;
+        for (j, qj) in r.joints.iter().zip(q.iter()) {
+            X =
+                X * Isometry3::from_parts(
+                    Translation3::identity(),
+                    UnitQuaternion::from_axis_angle(&Vector3::x_axis(), j.alpha),
+                ) * Isometry3::translation(j.d, 0.0, 0.0)
+                    * Isometry3::from_parts(
+                        Translation3::identity(),
+                        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), j.theta_offset + qj),
+                    )
+                    * Isometry3::translation(0.0, 0.0, j.r);
+        }
+        let X = X * r.X_NF * plan.calibration.cell.X_FT_cutter;
+        (plan.object.X_WO.inverse() * X).translation.vector
+    }
+
+    fn q_pref(plan: &Plan) -> Joints {
+        Joints::from_iterator(plan.calibration.cutter.q_preferred.iter().copied())
+    }
+
+    /// The fixture with a workspace box of +-6 cm around the tool at the preferred posture.
+    fn plan_with_box() -> Plan {
+        let mut plan = fixture::plan();
+        let p = fk_truth(&plan, &q_pref(&plan));
+        plan.limits.workspace_min_O = p - Vector3::repeat(0.06);
+        plan.limits.workspace_max_O = p + Vector3::repeat(0.06);
+        plan
+    }
+
+    fn js(t: f64, q: Joints) -> JointState {
+        JointState {
+            t_s: t,
+            q,
+            qdot: Joints::zeros(),
+        }
+    }
+
+    #[test]
+    fn each_limit_has_its_code_and_reaction() {
+        let plan = plan_with_box();
+        let s = Supervisor::new(&plan).expect("supervisor");
+        let q = q_pref(&plan);
+        let dt = plan.calibration.cell.control_period_s;
+        let cut = js(1.0, q);
+        let bias = plan.calibration.force_sensor.bias;
+        let w = WrenchSample {
+            t_s: 1.0,
+            wrench_S: bias,
+        };
+        let still = CutterCommand {
+            q_cmd: q,
+            qdot_cmd: Joints::zeros(),
+        };
+        let zero = Joints::zeros();
+        let base = CheckInput {
+            t_s: 1.0,
+            cutter: &cut,
+            puller: &cut,
+            command: &still,
+            qdot_prev: &zero,
+            wrench: Some(&w),
+            vision_age_s: Some(0.1),
+        };
+        assert_eq!(s.check(&base), Ok(()));
+        let code = |i: &CheckInput| s.check(i).err().map(|v| (v.code, v.reaction));
+        // velocity: joint 3 at 1.01 x the scaled limit, reached from the same previous speed
+        let vmax = s.qd_max()[2];
+        let mut fast = still;
+        fast.qdot_cmd[2] = 1.01 * vmax;
+        fast.q_cmd[2] += 1.01 * vmax * dt;
+        let prev = fast.qdot_cmd;
+        assert_eq!(
+            code(&CheckInput {
+                command: &fast,
+                qdot_prev: &prev,
+                ..base
+            }),
+            Some((ViolationCode::JointVelocity, Reaction::Hold))
+        );
+        // acceleration: a jump of 1.01 qdd_max dt
+        let mut jump = still;
+        jump.qdot_cmd[0] = 1.01 * s.qdd_max()[0] * dt;
+        jump.q_cmd[0] += jump.qdot_cmd[0] * dt;
+        assert_eq!(
+            code(&CheckInput {
+                command: &jump,
+                ..base
+            }),
+            Some((ViolationCode::JointAcceleration, Reaction::Hold))
+        );
+        // position beyond the data-sheet range
+        let mut far = still;
+        far.q_cmd[1] = plan.calibration.cutter.q_max[1] + 1e-6;
+        assert_eq!(
+            code(&CheckInput {
+                command: &far,
+                ..base
+            })
+            .map(|c| c.1),
+            Some(Reaction::Stop)
+        );
+        // force: bias + 41 N along z (limit 40 N)
+        let big = WrenchSample {
+            t_s: 1.0,
+            wrench_S: bias + Vector6::new(0.0, 0.0, 41.0, 0.0, 0.0, 0.0),
+        };
+        assert_eq!(
+            code(&CheckInput {
+                wrench: Some(&big),
+                ..base
+            }),
+            Some((ViolationCode::ForceLimit, Reaction::Retract))
+        );
+        let ok = WrenchSample {
+            t_s: 1.0,
+            wrench_S: bias + Vector6::new(0.0, 0.0, 39.0, 5.0, 5.0, 5.0),
+        };
+        assert_eq!(
+            s.check(&CheckInput {
+                wrench: Some(&ok),
+                ..base
+            }),
+            Ok(())
+        );
+        // staleness
+        let old = WrenchSample { t_s: 0.98, ..w };
+        assert_eq!(
+            code(&CheckInput {
+                wrench: Some(&old),
+                ..base
+            }),
+            Some((ViolationCode::StaleWrench, Reaction::Retract))
+        );
+        assert_eq!(
+            code(&CheckInput {
+                wrench: None,
+                ..base
+            }),
+            Some((ViolationCode::MissingWrench, Reaction::Retract))
+        );
+        let old_j = js(0.9, q);
+        assert_eq!(
+            code(&CheckInput {
+                puller: &old_j,
+                ..base
+            }),
+            Some((ViolationCode::StaleJoints, Reaction::Stop))
+        );
+        assert_eq!(
+            code(&CheckInput {
+                vision_age_s: Some(0.6),
+                ..base
+            }),
+            Some((ViolationCode::StaleVision, Reaction::Retract))
+        );
+        // NaN anywhere
+        let mut nan = still;
+        nan.qdot_cmd[6] = f64::NAN;
+        assert_eq!(
+            code(&CheckInput {
+                command: &nan,
+                ..base
+            }),
+            Some((ViolationCode::NonFinite, Reaction::Stop))
+        );
+        // workspace: a posture whose tool point is outside the +-6 cm box
+        let mut q_out = q;
+        q_out[0] += 0.4;
+        let out_cmd = CutterCommand {
+            q_cmd: q_out,
+            qdot_cmd: Joints::zeros(),
+        };
+        let cut_out = js(1.0, q_out);
+        assert!((fk_truth(&plan, &q_out) - fk_truth(&plan, &q)).norm() > 0.1);
+        assert_eq!(
+            code(&CheckInput {
+                command: &out_cmd,
+                cutter: &cut_out,
+                ..base
+            }),
+            Some((ViolationCode::Workspace, Reaction::Hold))
+        );
+        // several at once: the most severe reaction wins
+        assert_eq!(
+            code(&CheckInput {
+                command: &far,
+                wrench: Some(&big),
+                ..base
+            })
+            .map(|c| c.1),
+            Some(Reaction::Stop)
+        );
+    }
+
+    #[test]
+    fn hold_command_decelerates_within_the_limits() {
+        let plan = plan_with_box();
+        let s = Supervisor::new(&plan).expect("supervisor");
+        let q = q_pref(&plan);
+        let dt = plan.calibration.cell.control_period_s;
+        let prev = Joints::from_iterator((0..7).map(|j| if j % 2 == 0 { 0.3 } else { -0.0001 }));
+        let c = s.hold_command(&q, &prev);
+        for j in 0..7 {
+            let a = s.qdd_max()[j] * dt;
+            let expect = if prev[j] > 0.0 {
+                (prev[j] - a).max(0.0)
+            } else {
+                (prev[j] + a).min(0.0)
+            };
+            assert!((c.qdot_cmd[j] - expect).abs() < 1e-15);
+            assert!((c.q_cmd[j] - (q[j] + expect * dt)).abs() < 1e-15);
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(600))]
+        /// The supervisor never passes a command that violates a limit computed independently, and
+        /// never rejects one that respects them all. Half the cases respect every limit; the others
+        /// break one chosen limit by a random amount (and random values may break others).
+        #[test]
+        fn never_lets_a_violating_command_through(
+            dq in proptest::collection::vec(-0.02f64..0.02, 7),
+            step in proptest::collection::vec(-0.99f64..0.99, 7),
+            prev in proptest::collection::vec(-0.99f64..0.99, 7),
+            f in proptest::collection::vec(-20.0f64..20.0, 3),
+            ages in proptest::collection::vec(0.0f64..0.0099, 3),
+            breach in 0usize..16,
+            joint in 0usize..7,
+            amount in 1.0001f64..3.0,
+        ) {
+            let plan = plan_with_box();
+            let s = Supervisor::new(&plan).expect("supervisor");
+            let dt = plan.calibration.cell.control_period_s;
+            let r = &plan.calibration.cutter;
+            let lim = &plan.limits;
+            let mut q = q_pref(&plan) + Joints::from_iterator(dq.iter().copied());
+            let vmax = Joints::from_iterator(r.qd_max.iter().map(|v| v * lim.velocity_scale));
+            let amax = Joints::from_iterator(r.qdd_max.iter().copied());
+            let mut step = Joints::from_iterator(step.iter().copied());
+            let mut prev = Joints::from_iterator(prev.iter().copied());
+            let mut f = Vector3::new(f[0], f[1], f[2]);
+            let (mut wrench_age, mut joint_age, mut vision_age) = (ages[0], ages[1], ages[2] * 50.0);
+            let mut implied_breach = false;
+            match breach {
+                8 => step[joint] = amount.min(1.5) * if step[joint] < 0.0 { -1.0 } else { 1.0 },
+                9 => prev[joint] = amount * if prev[joint] < 0.0 { -1.0 } else { 1.0 },
+                10 => implied_breach = true,
+                11 => f *= lim.max_force_n * amount / f.norm().max(1e-9),
+                12 => wrench_age = lim.max_sensor_age_s * amount,
+                13 => joint_age = lim.max_sensor_age_s * amount,
+                14 => vision_age = plan.vision.max_age_s * amount,
+                15 => q[joint] += 0.1 * amount,
+                _ => {}
+            }
+            let qdot = vmax.component_mul(&step);
+            let qdot_prev = qdot - amax.component_mul(&prev) * dt;
+            let mut q_cmd = q + qdot * dt;
+            if implied_breach {
+                // the position step implies a speed beyond the limit, whatever qdot_cmd says
+                let sign = if step[joint] < 0.0 { -1.0 } else { 1.0 };
+                q_cmd[joint] = q[joint] + sign * vmax[joint] * amount * dt;
+            }
+            let cmd = CutterCommand { q_cmd, qdot_cmd: qdot };
+            let t = 2.0;
+            let cut = js(t - joint_age, q);
+            let bias = plan.calibration.force_sensor.bias;
+            let w = WrenchSample { t_s: t - wrench_age, wrench_S: bias + Vector6::new(f.x, f.y, f.z, 0.3, -0.2, 0.1) };
+            let i = CheckInput { t_s: t, cutter: &cut, puller: &cut, command: &cmd, qdot_prev: &qdot_prev, wrench: Some(&w), vision_age_s: Some(vision_age) };
+            let p = fk_truth(&plan, &q_cmd);
+            let within = (0..7).all(|j| {
+                let implied = (q_cmd[j] - q[j]) / dt;
+                q_cmd[j] >= r.q_min[j] && q_cmd[j] <= r.q_max[j]
+                    && qdot[j].abs() <= vmax[j] * (1.0 + 1e-9)
+                    && implied.abs() <= vmax[j] * (1.0 + 1e-9)
+                    && (qdot[j] - qdot_prev[j]).abs() <= amax[j] * dt * (1.0 + 1e-9)
+            }) && (0..3).all(|k| p[k] >= lim.workspace_min_O[k] && p[k] <= lim.workspace_max_O[k])
+                && f.norm() <= lim.max_force_n
+                && wrench_age <= lim.max_sensor_age_s && joint_age <= lim.max_sensor_age_s
+                && vision_age <= plan.vision.max_age_s;
+            if breach < 8 {
+                prop_assert!(within, "the generator must give a valid case here");
+            } else if breach != 15 {
+                prop_assert!(!within, "breach {} did not break a limit", breach);
+            }
+            let verdict = s.check(&i);
+            prop_assert_eq!(verdict.is_ok(), within, "breach {} verdict {:?}", breach, verdict);
+        }
+    }
+}
