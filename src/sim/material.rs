@@ -1,0 +1,798 @@
+//! The cutting material: crack fronts on the cut surface, press/slice rupture, face friction.
+//!
+//! # Model (all in the material frame M, the real undeformed object; SI units)
+//! - The crack surface lies under the PLANNED curve C (eqs. 9-10) in M. It is discretised in arc
+//!   length s in [0, D] (cells of `ds`, used for toughness and deviation bookkeeping) and height
+//!   z in [0, h] (rows of `dz`). Row j (centre z_j) has a crack front `s_front[j]`: material with
+//!   s < s_front is cut.
+//! - The blade is a straight edge from the tip T along -z_T of length `blade_length`. Each row it
+//!   crosses inside the block footprint gives an edge point q_j, projected onto C: s_edge(z_j) and
+//!   the lateral offset n(z_j) along the left normal (-y', 1)/N.
+//! - Engaged rows (s_edge > s_front, front < D) carry the indentation delta = min(s_edge, D) - s_front
+//!   and the elastic (Mahvash-Hayward 2001) force k delta dz; w = sum of dz over engaged rows.
+//! - Rupture (paper eqs. 3-5, Atkins 2004): a row ruptures when k delta reaches R/(1+xi^2), with
+//!   xi = |v_z|/v_x of the blade relative to M in T while v_x > 0 (xi = 0 otherwise, capped at
+//!   [`XI_MAX`]). The first rupture of a row in an engagement ("initiation", blunt crack) makes its
+//!   front jump to the edge and the force drop; while the row stays engaged the crack then
+//!   propagates continuously, keeping the critical indentation, so that steady cutting gives
+//!   F_x = R w/(1+xi^2) and F_z = xi F_x (the frictionless closed form). A row whose edge falls back
+//!   more than [`RESET_GAP_M`] behind its front becomes blunt again.
+//! - Toughness R(s) is `material.toughness_n_per_m` except in `material.regions` (x in O mapped to
+//!   s through the planned curve; later regions override earlier ones); a row uses R at its front.
+//! - Friction (eq. 6): 2 L_eff tau_f w_c opposing the blade's motion in its plane (x_T, z_T), with
+//!   w_c the edge length in contact with material (engaged rows plus rows where the edge lies in the
+//!   cut already made), L_eff = L (1 - r min(1, |f_p|/|f_p,nominal|)). Below [`V_FRICTION`] the
+//!   friction is scaled down linearly (regularised Coulomb).
+//! - Global deformation (eq. 2's U, Reyssat 2012): an event is counted once per contact episode,
+//!   the first time the largest indentation exceeds `material.deformation_tolerance_m`; the episode
+//!   ends when the edge leaves uncut material (w = 0).
+//! - Cut deviation: each cell a row's front passes is recorded with the current lateral offset of
+//!   the edge from the planned curve; RMS and max over all cut cells.
+//! - Contact wrench on the tool in T: f_x = -F_press + friction_x, f_z = -sign(v_z) xi F_press +
+//!   friction_z, m_y = moment of the row forces about T (rows at distance u along -z_T).
+#![allow(non_snake_case)]
+
+use nalgebra::{Isometry3, Vector2, Vector3, Vector6};
+
+use super::{invalid, non_negative, positive, SimError};
+use crate::plan::model::{CurveSpec, Plan};
+
+/// Largest press/slice ratio used (beyond it the closed form is flat anyway).
+pub const XI_MAX: f64 = 20.0;
+/// Feed speed below which the blade is considered not advancing (xi = 0) (m/s).
+pub const V_FEED_MIN: f64 = 1.0e-5;
+/// Relative speed at which face friction reaches its Coulomb value (m/s).
+pub const V_FRICTION: f64 = 1.0e-3;
+/// Distance the edge must fall back behind a row's front before that row is blunt again (m).
+pub const RESET_GAP_M: f64 = 1.0e-3;
+/// Largest grid the simulator accepts (cells), so that no plan can exhaust memory.
+pub const MAX_GRID_CELLS: usize = 20_000_000;
+
+const TABLE_SEGMENTS: usize = 1024;
+
+/// The planned polynomial curve y(x) in M, with its arc length (eq. 10) tabulated for inversion.
+#[derive(Debug, Clone)]
+pub struct PlannedCurve {
+    coefficients: Vec<f64>,
+    x_start: f64,
+    x_end: f64,
+    table_s: Vec<f64>,
+    length: f64,
+}
+
+impl PlannedCurve {
+    /// Builds the curve of eq. 9 and tabulates its arc length (eq. 10) by Simpson's rule.
+    pub fn new(spec: &CurveSpec) -> Result<Self, SimError> {
+        if spec.coefficients.is_empty() || spec.coefficients.iter().any(|c| !c.is_finite()) {
+            return Err(invalid(
+                "curve.coefficients",
+                "need at least one finite coefficient",
+            ));
+        }
+        let (b, a) = (spec.x_start_m, spec.x_end_m);
+        if !(b.is_finite() && a.is_finite() && a > b) {
+            return Err(invalid(
+                "curve.x_start_m/x_end_m",
+                format!("need finite x_start < x_end, got {b} and {a}"),
+            ));
+        }
+        let mut c = Self {
+            coefficients: spec.coefficients.clone(),
+            x_start: b,
+            x_end: a,
+            table_s: Vec::with_capacity(TABLE_SEGMENTS + 1),
+            length: 0.0,
+        };
+        let h = (a - b) / TABLE_SEGMENTS as f64;
+        let mut s = 0.0;
+        c.table_s.push(0.0);
+        for i in 0..TABLE_SEGMENTS {
+            let x0 = b + h * i as f64;
+            s += c.simpson(x0, x0 + h);
+            c.table_s.push(s);
+        }
+        if !(s.is_finite() && s > 0.0) {
+            return Err(invalid("curve", "arc length is not finite"));
+        }
+        c.length = s;
+        Ok(c)
+    }
+
+    /// y(x), eq. 9.
+    pub fn y(&self, x: f64) -> f64 {
+        self.coefficients
+            .iter()
+            .rev()
+            .fold(0.0, |acc, c| acc * x + c)
+    }
+
+    /// dy/dx.
+    pub fn dy(&self, x: f64) -> f64 {
+        self.coefficients
+            .iter()
+            .enumerate()
+            .skip(1)
+            .rev()
+            .fold(0.0, |acc, (k, c)| acc * x + k as f64 * c)
+    }
+
+    /// d^2y/dx^2.
+    pub fn d2y(&self, x: f64) -> f64 {
+        self.coefficients
+            .iter()
+            .enumerate()
+            .skip(2)
+            .rev()
+            .fold(0.0, |acc, (k, c)| acc * x + (k * (k - 1)) as f64 * c)
+    }
+
+    fn speed(&self, x: f64) -> f64 {
+        let d = self.dy(x);
+        (1.0 + d * d).sqrt()
+    }
+
+    fn simpson(&self, x0: f64, x1: f64) -> f64 {
+        (x1 - x0) / 6.0 * (self.speed(x0) + 4.0 * self.speed(0.5 * (x0 + x1)) + self.speed(x1))
+    }
+
+    /// Length D of the curve between its extremities (eq. 10).
+    pub fn length(&self) -> f64 {
+        self.length
+    }
+
+    /// Start extremity b (x in M).
+    pub fn x_start(&self) -> f64 {
+        self.x_start
+    }
+
+    /// Arc length from the start to x (eq. 10); linear extrapolation along the end tangents
+    /// outside [b, a].
+    pub fn arc_length(&self, x: f64) -> f64 {
+        if !x.is_finite() {
+            return f64::NAN;
+        }
+        if x <= self.x_start {
+            return (x - self.x_start) * self.speed(self.x_start);
+        }
+        if x >= self.x_end {
+            return self.length + (x - self.x_end) * self.speed(self.x_end);
+        }
+        let h = (self.x_end - self.x_start) / TABLE_SEGMENTS as f64;
+        let i = (((x - self.x_start) / h) as usize).min(TABLE_SEGMENTS - 1);
+        let x0 = self.x_start + h * i as f64;
+        self.table_s.get(i).copied().unwrap_or(0.0) + self.simpson(x0, x)
+    }
+
+    /// The x whose arc length is s (inverse of eq. 10), by Newton steps from the table.
+    pub fn x_at(&self, s: f64) -> f64 {
+        if !s.is_finite() {
+            return f64::NAN;
+        }
+        if s <= 0.0 {
+            return self.x_start + s / self.speed(self.x_start);
+        }
+        if s >= self.length {
+            return self.x_end + (s - self.length) / self.speed(self.x_end);
+        }
+        let i = self.table_s.partition_point(|&t| t <= s).saturating_sub(1);
+        let h = (self.x_end - self.x_start) / TABLE_SEGMENTS as f64;
+        let mut x = self.x_start + h * i as f64;
+        for _ in 0..8 {
+            let dx = (self.arc_length(x) - s) / self.speed(x);
+            x -= dx;
+            if dx.abs() < 1e-13 {
+                break;
+            }
+        }
+        x
+    }
+
+    /// Point (x, y(x)) of the curve at arc length s.
+    pub fn point_at(&self, s: f64) -> Vector2<f64> {
+        let x = self.x_at(s);
+        Vector2::new(x, self.y(x))
+    }
+
+    /// Left unit normal (-y', 1)/N at x (the marker side convention of `MarkerSpec`).
+    pub fn left_normal(&self, x: f64) -> Vector2<f64> {
+        let d = self.dy(x);
+        Vector2::new(-d, 1.0) / (1.0 + d * d).sqrt()
+    }
+
+    /// Closest point of the curve to q (Newton on the distance from `x_guess`):
+    /// returns (x, s, lateral offset of q along the left normal).
+    pub fn project(&self, q: &Vector2<f64>, x_guess: f64) -> (f64, f64, f64) {
+        let mut x = if x_guess.is_finite() { x_guess } else { q.x };
+        for _ in 0..12 {
+            let y = self.y(x);
+            let d = self.dy(x);
+            let g = (x - q.x) + (y - q.y) * d;
+            let gp = 1.0 + d * d + (y - q.y) * self.d2y(x);
+            let step = if gp > 1e-9 { g / gp } else { g / (1.0 + d * d) };
+            x -= step;
+            if step.abs() < 1e-12 {
+                break;
+            }
+        }
+        let c = Vector2::new(x, self.y(x));
+        let lateral = (q - c).dot(&self.left_normal(x));
+        (x, self.arc_length(x), lateral)
+    }
+}
+
+/// The contact between the blade and the material at one tick (true values, no noise).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ContactState {
+    /// Engaged edge length w in uncut material (m).
+    pub w_m: f64,
+    /// Edge length touching material (engaged or inside the cut), the w of eq. 6 (m).
+    pub contact_m: f64,
+    /// Largest indentation over the engaged rows (m).
+    pub delta_max_m: f64,
+    /// Press/slice ratio xi used (eq. 5).
+    pub xi: f64,
+    /// Elastic/fracture resistance along -x_T (N).
+    pub f_press_n: f64,
+    /// Slice resistance magnitude along z_T (N).
+    pub f_slice_n: f64,
+    /// Magnitude of the face friction (N), eq. 6.
+    pub f_friction_n: f64,
+    /// Wrench exerted by the material on the tool, at T, in T (f_x, f_y, f_z, m_x, m_y, m_z).
+    pub wrench_T: Vector6<f64>,
+}
+
+/// Material constants the contact model uses (from `MaterialSpec`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct MaterialParams {
+    /// k: pre-rupture stiffness per engaged length (N/m^2).
+    pub stiffness: f64,
+    /// tau_f (Pa), eq. 6.
+    pub friction_shear: f64,
+    /// L of eq. 6 (m).
+    pub contact_length: f64,
+    /// Fraction of L the nominal pull removes.
+    pub pull_contact_reduction: f64,
+    /// Indentation beyond which the block deforms globally (m).
+    pub deformation_tolerance: f64,
+    /// Blade edge length (m).
+    pub blade_length: f64,
+}
+
+/// The cut surface and the contact law.
+#[derive(Debug, Clone)]
+pub struct Material {
+    curve: PlannedCurve,
+    params: MaterialParams,
+    size: Vector3<f64>,
+    ds: f64,
+    dz: f64,
+    /// Crack front per height row (s, m).
+    front: Vec<f64>,
+    /// Whether each row is propagating a sharp crack (after its initiation).
+    sharp: Vec<bool>,
+    /// Toughness per arc-length cell (N/m).
+    toughness: Vec<f64>,
+    dev_sum_sq: f64,
+    dev_count: usize,
+    dev_max: f64,
+    deforming: bool,
+    deformation_events: usize,
+    peak_resistive: f64,
+    peak_friction: f64,
+    contact: ContactState,
+}
+
+impl Material {
+    /// Builds the cut surface for the plan's object, curve and material block.
+    pub fn new(plan: &Plan, blade_length: f64, ds: f64, dz: f64) -> Result<Self, SimError> {
+        let m = &plan.object.material;
+        let params = MaterialParams {
+            stiffness: positive("material.stiffness_n_per_m2", m.stiffness_n_per_m2)?,
+            friction_shear: non_negative("material.friction_shear_pa", m.friction_shear_pa)?,
+            contact_length: non_negative("material.contact_length_m", m.contact_length_m)?,
+            pull_contact_reduction: non_negative(
+                "material.pull_contact_reduction",
+                m.pull_contact_reduction,
+            )?
+            .min(1.0),
+            deformation_tolerance: positive(
+                "material.deformation_tolerance_m",
+                m.deformation_tolerance_m,
+            )?,
+            blade_length: positive("blade_length_m", blade_length)?,
+        };
+        let size = plan.object.size;
+        for (i, v) in size.iter().enumerate() {
+            positive(
+                ["object.size.x", "object.size.y", "object.size.z"][i % 3],
+                *v,
+            )?;
+        }
+        let ds = positive("grid_ds_m", ds)?;
+        let dz = positive("grid_dz_m", dz)?;
+        let curve = PlannedCurve::new(&plan.curve)?;
+        let n_rows_f = (size.z / dz).ceil();
+        let n_cells_f = (curve.length() / ds).ceil();
+        let cells = n_rows_f * n_cells_f;
+        if !cells.is_finite() || cells > MAX_GRID_CELLS as f64 {
+            return Err(invalid(
+                "grid",
+                format!("{n_rows_f} rows x {n_cells_f} cells exceeds {MAX_GRID_CELLS}"),
+            ));
+        }
+        let (n_rows, n_cells) = (n_rows_f.max(1.0) as usize, n_cells_f.max(1.0) as usize);
+        let r0 = positive("material.toughness_n_per_m", m.toughness_n_per_m)?;
+        for r in &m.regions {
+            positive("material.regions.toughness_n_per_m", r.toughness_n_per_m)?;
+            if !(r.x_from_m.is_finite() && r.x_to_m.is_finite()) {
+                return Err(invalid("material.regions", "bounds must be finite"));
+            }
+        }
+        let toughness = (0..n_cells)
+            .map(|i| {
+                let x = curve.x_at((i as f64 + 0.5) * ds);
+                m.regions
+                    .iter()
+                    .rev()
+                    .find(|r| x >= r.x_from_m.min(r.x_to_m) && x < r.x_from_m.max(r.x_to_m))
+                    .map_or(r0, |r| r.toughness_n_per_m)
+            })
+            .collect();
+        Ok(Self {
+            curve,
+            params,
+            size,
+            ds,
+            dz,
+            front: vec![0.0; n_rows],
+            sharp: vec![false; n_rows],
+            toughness,
+            dev_sum_sq: 0.0,
+            dev_count: 0,
+            dev_max: 0.0,
+            deforming: false,
+            deformation_events: 0,
+            peak_resistive: 0.0,
+            peak_friction: 0.0,
+            contact: ContactState::default(),
+        })
+    }
+
+    /// The planned curve in M.
+    pub fn curve(&self) -> &PlannedCurve {
+        &self.curve
+    }
+
+    /// Toughness at arc length s (N/m).
+    pub fn toughness_at(&self, s: f64) -> f64 {
+        let i = if s.is_finite() && s > 0.0 {
+            ((s / self.ds) as usize).min(self.toughness.len().saturating_sub(1))
+        } else {
+            0
+        };
+        self.toughness.get(i).copied().unwrap_or(0.0)
+    }
+
+    /// Crack fronts per row (row j centred at (j + 0.5) dz).
+    pub fn fronts(&self) -> &[f64] {
+        &self.front
+    }
+
+    /// Height row size (m).
+    pub fn dz(&self) -> f64 {
+        self.dz
+    }
+
+    /// Advances the contact by one tick.
+    ///
+    /// `X_MT`: tool pose in M after the tick; `v_T`: linear velocity of T relative to M, in T;
+    /// `pull_ratio`: |f_p applied| / |f_p nominal| (>= 0). Implements the rupture criterion of
+    /// eqs. 3-5 with xi from eq. 5 and the friction of eq. 6 (see the module docs).
+    pub fn step(
+        &mut self,
+        X_MT: &Isometry3<f64>,
+        v_T: &Vector3<f64>,
+        pull_ratio: f64,
+    ) -> ContactState {
+        let p = self.params.clone();
+        let xi = if v_T.x > V_FEED_MIN && v_T.z.is_finite() {
+            (v_T.z.abs() / v_T.x).min(XI_MAX)
+        } else {
+            0.0
+        };
+        let slice_factor = 1.0 / (1.0 + xi * xi);
+        let R_MT = X_MT.rotation.to_rotation_matrix();
+        let e_M: Vector3<f64> = -R_MT.matrix().column(2).into_owned();
+        let tip = X_MT.translation.vector;
+        let D = self.curve.length();
+        let h = self.size.z;
+        let mut w = 0.0;
+        let mut contact = 0.0;
+        let mut delta_max: f64 = 0.0;
+        let mut f_press = 0.0;
+        let mut m_y = 0.0;
+        let mut x_guess = f64::NAN;
+        let finite_pose = tip.iter().all(|v| v.is_finite()) && e_M.iter().all(|v| v.is_finite());
+        let crosses = finite_pose && e_M.z > 1e-6;
+        for (j, (front, sharp)) in self.front.iter_mut().zip(self.sharp.iter_mut()).enumerate() {
+            let z = (j as f64 + 0.5) * self.dz;
+            let u = if crosses { (z - tip.z) / e_M.z } else { -1.0 };
+            if !(z < h && u >= 0.0 && u <= p.blade_length) {
+                *sharp = false;
+                continue;
+            }
+            let q = tip + e_M * u;
+            if q.x < 0.0 || q.x > self.size.x || q.y < 0.0 || q.y > self.size.y {
+                *sharp = false;
+                continue;
+            }
+            let (xp, s_edge, lateral) = self.curve.project(&Vector2::new(q.x, q.y), x_guess);
+            x_guess = xp;
+            if !(s_edge.is_finite() && s_edge > 0.0) {
+                *sharp = false;
+                continue;
+            }
+            if *front < D && s_edge > *front {
+                let edge = s_edge.min(D);
+                let mut delta = edge - *front;
+                let i = ((*front / self.ds) as usize).min(self.toughness.len().saturating_sub(1));
+                let threshold = self.toughness.get(i).copied().unwrap_or(0.0) * slice_factor;
+                if p.stiffness * delta >= threshold {
+                    let new_front = if *sharp {
+                        (edge - threshold / p.stiffness).max(*front)
+                    } else {
+                        edge
+                    };
+                    *sharp = true;
+                    // Deviation of every cell centre the front passes.
+                    let c0 = (*front / self.ds + 0.5).floor();
+                    let c1 = (new_front / self.ds + 0.5).floor();
+                    if c1 > c0 {
+                        let n = c1 - c0;
+                        self.dev_sum_sq += n * lateral * lateral;
+                        self.dev_count += n as usize;
+                        self.dev_max = self.dev_max.max(lateral.abs());
+                    }
+                    *front = new_front;
+                    delta = edge - new_front;
+                }
+                let f_row = p.stiffness * delta * self.dz;
+                f_press += f_row;
+                m_y += u * f_row; // r = -u z_T, f = -f_row x_T: m = r x f = u f_row y_T
+                w += self.dz;
+                contact += self.dz;
+                delta_max = delta_max.max(delta);
+            } else {
+                if s_edge < *front - RESET_GAP_M {
+                    *sharp = false;
+                }
+                if s_edge <= *front && s_edge <= D {
+                    contact += self.dz;
+                }
+            }
+        }
+        let f_slice = xi * f_press;
+        let L_eff =
+            p.contact_length * (1.0 - p.pull_contact_reduction * pull_ratio.clamp(0.0, 1.0));
+        let f_fric_coulomb = 2.0 * L_eff * p.friction_shear * contact;
+        let v_plane = Vector2::new(v_T.x, v_T.z);
+        let speed = if v_plane.iter().all(|v| v.is_finite()) {
+            v_plane.norm()
+        } else {
+            0.0
+        };
+        let (fric_x, fric_z, f_fric) = if speed > 0.0 {
+            let mag = f_fric_coulomb * (speed / V_FRICTION).min(1.0);
+            (-mag * v_plane.x / speed, -mag * v_plane.y / speed, mag)
+        } else {
+            (0.0, 0.0, 0.0)
+        };
+        let fz_slice = if v_T.z > 0.0 { -f_slice } else { f_slice };
+        let wrench_T = Vector6::new(-f_press + fric_x, 0.0, fz_slice + fric_z, 0.0, m_y, 0.0);
+        let state = ContactState {
+            w_m: w,
+            contact_m: contact,
+            delta_max_m: delta_max,
+            xi,
+            f_press_n: f_press,
+            f_slice_n: f_slice,
+            f_friction_n: f_fric,
+            wrench_T,
+        };
+        // Global deformation episodes (counted on the rising edge).
+        if delta_max > p.deformation_tolerance && !self.deforming {
+            self.deformation_events += 1;
+            self.deforming = true;
+        }
+        if w <= 0.0 {
+            self.deforming = false;
+        }
+        self.peak_resistive = self.peak_resistive.max(-wrench_T.x);
+        self.peak_friction = self.peak_friction.max(f_fric);
+        self.contact = state;
+        state
+    }
+
+    /// Latest contact state.
+    pub fn contact(&self) -> ContactState {
+        self.contact
+    }
+
+    /// Global-deformation events so far.
+    pub fn deformation_events(&self) -> usize {
+        self.deformation_events
+    }
+
+    /// Largest resistive force -f_x seen (N).
+    pub fn peak_resistive_force(&self) -> f64 {
+        self.peak_resistive
+    }
+
+    /// Largest face friction seen (N).
+    pub fn peak_friction_force(&self) -> f64 {
+        self.peak_friction
+    }
+
+    /// (RMS, max) lateral deviation of the cut from the planned curve over all cut cells (m).
+    pub fn deviation(&self) -> (f64, f64) {
+        if self.dev_count == 0 {
+            (0.0, 0.0)
+        } else {
+            (
+                (self.dev_sum_sq / self.dev_count as f64).sqrt(),
+                self.dev_max,
+            )
+        }
+    }
+
+    fn required_rows(&self, bottom_tolerance: f64) -> impl Iterator<Item = &f64> {
+        let dz = self.dz;
+        self.front
+            .iter()
+            .enumerate()
+            .filter(move |(j, _)| (*j as f64 + 0.5) * dz >= bottom_tolerance)
+            .map(|(_, f)| f)
+    }
+
+    /// Deepest full-height front: the s up to which every required row is cut (m).
+    pub fn reached_s(&self, bottom_tolerance: f64) -> f64 {
+        self.required_rows(bottom_tolerance)
+            .fold(f64::INFINITY, |a, &f| a.min(f))
+            .min(self.curve.length())
+            .max(0.0)
+    }
+
+    /// Whether every row above the bottom tolerance is cut through (front within one cell of D).
+    pub fn separated(&self, bottom_tolerance: f64) -> bool {
+        self.reached_s(bottom_tolerance) >= self.curve.length() - self.ds
+    }
+
+    /// Fraction of the cut surface already cut (0..1).
+    pub fn separated_fraction(&self) -> f64 {
+        let D = self.curve.length();
+        let n = self.front.len().max(1) as f64;
+        self.front.iter().map(|f| f.clamp(0.0, D)).sum::<f64>() / (D * n)
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    /// Pose of T in M for a blade on the straight curve y = y0 at arc length s, tip depth z_tip,
+    /// frame of eqs. 11-15 at theta = 0: x_T = +x, z_T = -z, y_T = z_T x x_T = -y.
+    pub(crate) fn blade_pose(x: f64, y: f64, z_tip: f64) -> Isometry3<f64> {
+        let R = nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::new(
+            1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0,
+        ));
+        Isometry3::from_parts(
+            Translation3::new(x, y, z_tip),
+            UnitQuaternion::from_rotation_matrix(&R),
+        )
+    }
+
+    pub(crate) fn test_material(plan: &Plan) -> Material {
+        match Material::new(plan, 0.06, 0.5e-3, 1e-3) {
+            Ok(m) => m,
+            Err(e) => panic!("material: {e}"),
+        }
+    }
+
+    /// Drives the blade along x at depth `depth` with feed v and slice speed vz (v_z in T), from
+    /// x0 to x1, returns the contact states.
+    #[allow(clippy::too_many_arguments)]
+    fn drive(
+        m: &mut Material,
+        y: f64,
+        depth: f64,
+        x0: f64,
+        x1: f64,
+        v: f64,
+        vz: f64,
+        pull: f64,
+    ) -> Vec<(f64, ContactState)> {
+        let dt = 1e-3;
+        let n = ((x1 - x0) / (v * dt)).round() as usize;
+        let h = m.size.z;
+        (0..=n)
+            .map(|i| {
+                let x = x0 + v * dt * i as f64;
+                let c = m.step(
+                    &blade_pose(x, y, h - depth),
+                    &Vector3::new(v, 0.0, vz),
+                    pull,
+                );
+                (x, c)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn curve_arc_length_matches_closed_form_of_a_line_and_parabola() {
+        let line = PlannedCurve::new(&CurveSpec {
+            coefficients: vec![0.1, 0.5],
+            x_start_m: 0.0,
+            x_end_m: 0.2,
+        })
+        .unwrap();
+        assert!((line.length() - 0.2 * 1.25f64.sqrt()).abs() < 1e-12);
+        // Parabola y = x^2: s(x) = x/2 sqrt(1+4x^2) + asinh(2x)/4.
+        let par = PlannedCurve::new(&CurveSpec {
+            coefficients: vec![0.0, 0.0, 1.0],
+            x_start_m: 0.0,
+            x_end_m: 0.5,
+        })
+        .unwrap();
+        let s = |x: f64| x / 2.0 * (1.0 + 4.0 * x * x).sqrt() + (2.0 * x).asinh() / 4.0;
+        assert!((par.arc_length(0.3) - s(0.3)).abs() < 1e-10);
+        assert!((par.x_at(s(0.37)) - 0.37).abs() < 1e-9);
+        // Projection of a point 2 mm along the left normal at x = 0.25.
+        let n = par.left_normal(0.25);
+        let q = Vector2::new(0.25, 0.0625) + 0.002 * n;
+        let (x, sp, lat) = par.project(&q, 0.2);
+        assert!((x - 0.25).abs() < 1e-9 && (lat - 0.002).abs() < 1e-9);
+        assert!((sp - s(0.25)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn steady_cutting_matches_press_slice_closed_form() {
+        let plan = crate::sim::tests::test_plan();
+        let R = plan.object.material.toughness_n_per_m;
+        for xi in [0.0, 0.5, 1.0, 2.0] {
+            let mut m = test_material(&plan);
+            m.params.friction_shear = 0.0;
+            let v = 0.01;
+            let depth = 0.010;
+            let states = drive(&mut m, 0.1, depth, -0.005, 0.08, v, -xi * v, 0.0);
+            let (_, last) = states.last().unwrap();
+            let expected = R * depth / (1.0 + xi * xi);
+            assert!(
+                (last.f_press_n - expected).abs() < 0.03 * expected,
+                "xi {xi}: F = {} vs {expected}",
+                last.f_press_n
+            );
+            assert!((last.wrench_T.x + expected).abs() < 0.03 * expected);
+            // Energy balance (eq. 4): f_x dx + f_z dz = R w dx, f_z opposing the slice.
+            assert!((last.wrench_T.z - xi * last.f_press_n).abs() < 1e-9);
+            let work = last.f_press_n * v + last.wrench_T.z * (xi * v);
+            assert!((work - R * last.w_m * v).abs() < 0.03 * R * last.w_m * v);
+            assert!((last.xi - xi).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn pre_rupture_force_is_linear_in_indentation_then_drops() {
+        let plan = crate::sim::tests::test_plan();
+        let mut m = test_material(&plan);
+        m.params.friction_shear = 0.0;
+        let k = m.params.stiffness;
+        let depth = 0.010;
+        let states = drive(&mut m, 0.1, depth, 0.0, 0.03, 0.01, 0.0, 0.0);
+        // Before the first drop F = k w delta with delta = x (front at s = 0).
+        let mut dropped_at = None;
+        for win in states.windows(2) {
+            let ((_, a), (x, b)) = (win[0], win[1]);
+            if b.f_press_n < a.f_press_n - 1e-9 {
+                dropped_at = Some((x, a.f_press_n));
+                break;
+            }
+            let rows = (depth / 1e-3).round();
+            assert!((b.f_press_n - k * rows * 1e-3 * x).abs() < 1e-6 * (1.0 + b.f_press_n));
+        }
+        let (x_drop, f_peak) = dropped_at.expect("force never dropped");
+        let R = plan.object.material.toughness_n_per_m;
+        // Rupture at k delta = R: delta = R/k.
+        assert!(
+            (x_drop - R / k).abs() < 2e-5,
+            "drop at {x_drop}, R/k = {}",
+            R / k
+        );
+        assert!((f_peak - R * depth).abs() < 0.01 * R * depth);
+    }
+
+    #[test]
+    fn friction_is_reduced_by_the_pull() {
+        let plan = crate::sim::tests::test_plan();
+        let mat = &plan.object.material;
+        let run = |pull: f64| {
+            let mut m = test_material(&plan);
+            // First cut a 20 mm slot to x = 0.1, then retract and drive through the cut.
+            drive(&mut m, 0.1, 0.020, 0.0, 0.1, 0.01, 0.0, pull);
+            let states = drive(&mut m, 0.1, 0.020, 0.0, 0.05, 0.01, 0.0, pull);
+            states[states.len() / 2].1
+        };
+        let (no_pull, full_pull) = (run(0.0), run(1.0));
+        assert!((no_pull.contact_m - 0.020).abs() < 1.5e-3);
+        let expected = 2.0 * mat.contact_length_m * mat.friction_shear_pa * no_pull.contact_m;
+        assert!((no_pull.f_friction_n - expected).abs() < 1e-9);
+        assert!(
+            (no_pull.wrench_T.x + expected).abs() < 1e-9,
+            "in the cut only friction"
+        );
+        let expected_pull = expected * (1.0 - mat.pull_contact_reduction);
+        assert!((full_pull.f_friction_n - expected_pull).abs() < 1e-9);
+        assert!(full_pull.f_friction_n < no_pull.f_friction_n);
+    }
+
+    #[test]
+    fn deviation_is_zero_on_the_curve_and_the_offset_beside_it() {
+        let plan = crate::sim::tests::test_plan();
+        for offset in [0.0, 0.002, -0.002] {
+            let mut m = test_material(&plan);
+            // Curve y = 0.1: the blade at y = 0.1 + offset is `offset` along the left normal +y.
+            drive(&mut m, 0.1 + offset, 0.015, 0.0, 0.15, 0.01, -0.005, 0.0);
+            let (rms, max) = m.deviation();
+            assert!((rms - offset.abs()).abs() < 1e-9, "rms {rms} for {offset}");
+            assert!((max - offset.abs()).abs() < 1e-9);
+            assert!(m.dev_count > 0);
+        }
+    }
+
+    #[test]
+    fn a_toughness_region_raises_the_force_there() {
+        let mut plan = crate::sim::tests::test_plan();
+        plan.object.material.regions = vec![crate::plan::model::ToughnessRegion {
+            x_from_m: 0.05,
+            x_to_m: 0.08,
+            toughness_n_per_m: 600.0,
+        }];
+        let mut m = test_material(&plan);
+        m.params.friction_shear = 0.0;
+        let depth = 0.010;
+        let states = drive(&mut m, 0.1, depth, 0.0, 0.15, 0.01, 0.0, 0.0);
+        let f_at = |x: f64| {
+            states
+                .iter()
+                .find(|(xx, _)| (*xx - x).abs() < 5e-6)
+                .map(|(_, c)| c.f_press_n)
+                .unwrap()
+        };
+        let R = plan.object.material.toughness_n_per_m;
+        // k = 30 kN/m^2: the front lags the edge by R/k = 10 mm outside, 20 mm inside the region,
+        // so the front is inside [0.05, 0.08) for edges in [0.07, 0.10).
+        assert!((m.params.stiffness - 30_000.0).abs() < 1e-9);
+        assert!((f_at(0.04) - R * depth).abs() < 0.02 * R * depth);
+        assert!((f_at(0.09) - 600.0 * depth).abs() < 0.02 * 600.0 * depth);
+        assert!((f_at(0.13) - R * depth).abs() < 0.02 * R * depth);
+    }
+
+    #[test]
+    fn pressing_beyond_the_tolerance_counts_one_deformation_event() {
+        let plan = crate::sim::tests::test_plan();
+        let mut m = test_material(&plan);
+        let tol = m.params.deformation_tolerance;
+        let R = plan.object.material.toughness_n_per_m;
+        assert!(
+            R / m.params.stiffness > tol,
+            "test plan must deform when pressing"
+        );
+        drive(&mut m, 0.1, 0.01, 0.0, 0.1, 0.01, 0.0, 0.0);
+        assert_eq!(m.deformation_events(), 1);
+        // Slicing at xi = 2 keeps the indentation at R/(5k) below the tolerance: no event.
+        let mut m2 = test_material(&plan);
+        drive(&mut m2, 0.1, 0.01, 0.0, 0.1, 0.01, -0.02, 0.0);
+        assert!(R / (5.0 * m2.params.stiffness) < tol);
+        assert_eq!(m2.deformation_events(), 0);
+    }
+}
