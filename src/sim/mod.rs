@@ -1,1 +1,3 @@
 //! (module under construction: see ARCHITECTURE.md)
+
+pub mod camera;
