@@ -1,0 +1,258 @@
+//! Small, dependency-free SVG line plots: axes with ticks and units, one polyline per series, and a
+//! legend. Text is left to the viewer's fonts (no font files needed).
+
+use std::fmt::Write as _;
+
+/// How a series is drawn.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Style {
+    Solid,
+    Dashed,
+    Dotted,
+}
+
+/// One data series (already in the plot's display units).
+#[derive(Debug, Clone)]
+pub struct Series {
+    pub name: String,
+    pub points: Vec<[f64; 2]>,
+    pub color: &'static str,
+    pub style: Style,
+    pub width: f64,
+}
+
+/// One panel: axis labels (with units) and its series.
+#[derive(Debug, Clone)]
+pub struct Panel {
+    pub x_label: String,
+    pub y_label: String,
+    pub series: Vec<Series>,
+}
+
+/// Colours for per-passage series (colour-blind friendly order).
+pub const PALETTE: [&str; 8] = [
+    "#0072B2", "#E69F00", "#009E73", "#CC79A7", "#56B4E9", "#D55E00", "#F0E442", "#000000",
+];
+
+const WIDTH: f64 = 960.0;
+const PANEL_H: f64 = 380.0;
+const LEFT: f64 = 90.0;
+const RIGHT: f64 = 720.0;
+const TOP_PAD: f64 = 50.0;
+const BOTTOM_PAD: f64 = 60.0;
+
+/// Escapes text for XML content and attribute values.
+pub fn esc(s: &str) -> String {
+    let mut o = String::with_capacity(s.len());
+    for c in s.chars() {
+        match c {
+            '&' => o.push_str("&amp;"),
+            '<' => o.push_str("&lt;"),
+            '>' => o.push_str("&gt;"),
+            '"' => o.push_str("&quot;"),
+            '\'' => o.push_str("&apos;"),
+            c if (c as u32) < 0x20 && c != '\n' && c != '\t' => {}
+            c => o.push(c),
+        }
+    }
+    o
+}
+
+/// "Nice" tick positions (1, 2, 5 x 10^k steps) covering [lo, hi].
+pub fn nice_ticks(lo: f64, hi: f64, target: usize) -> Vec<f64> {
+    if !(lo.is_finite() && hi.is_finite()) || hi <= lo || target == 0 {
+        return Vec::new();
+    }
+    let raw = (hi - lo) / target as f64;
+    let mag = 10f64.powf(raw.log10().floor());
+    let step = [1.0, 2.0, 5.0, 10.0]
+        .iter()
+        .map(|m| m * mag)
+        .find(|s| *s >= raw)
+        .unwrap_or(10.0 * mag);
+    let start = (lo / step).ceil() * step;
+    let mut ticks = Vec::new();
+    let mut k = 0.0;
+    while start + k * step <= hi + step * 1e-9 && ticks.len() < 100 {
+        let v = start + k * step;
+        ticks.push(if v.abs() < step * 1e-9 { 0.0 } else { v });
+        k += 1.0;
+    }
+    ticks
+}
+
+fn fmt_tick(v: f64) -> String {
+    let s = format!("{v:.6}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    if s == "-0" {
+        "0".into()
+    } else {
+        s.to_string()
+    }
+}
+
+/// Data range of the finite points of all series, padded; a degenerate range is widened.
+fn range(series: &[Series], axis: usize) -> (f64, f64) {
+    let mut lo = f64::INFINITY;
+    let mut hi = f64::NEG_INFINITY;
+    for s in series {
+        for p in &s.points {
+            let v = p[axis];
+            if v.is_finite() {
+                lo = lo.min(v);
+                hi = hi.max(v);
+            }
+        }
+    }
+    if !lo.is_finite() || !hi.is_finite() {
+        return (0.0, 1.0);
+    }
+    if hi - lo < 1e-12 {
+        let d = if lo.abs() > 1e-12 { lo.abs() * 0.1 } else { 1.0 };
+        return (lo - d, hi + d);
+    }
+    let pad = (hi - lo) * 0.05;
+    (lo - pad, hi + pad)
+}
+
+/// Renders panels stacked vertically under one title, as a standalone SVG document.
+pub fn render(title: &str, subtitle: &str, panels: &[Panel]) -> String {
+    let n = panels.len().max(1) as f64;
+    let height = 40.0 + n * PANEL_H;
+    let mut o = String::new();
+    let _ = writeln!(o, r#"<?xml version="1.0" encoding="UTF-8"?>"#);
+    let _ = writeln!(
+        o,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{WIDTH}" height="{height}" viewBox="0 0 {WIDTH} {height}" font-family="sans-serif" font-size="13">"#
+    );
+    let _ = writeln!(o, "<title>{}</title>", esc(title));
+    let _ = writeln!(
+        o,
+        r#"<rect x="0" y="0" width="{WIDTH}" height="{height}" fill="white"/>"#
+    );
+    let _ = writeln!(
+        o,
+        r#"<text x="{}" y="22" text-anchor="middle" font-size="16" font-weight="bold">{}</text>"#,
+        WIDTH / 2.0,
+        esc(title)
+    );
+    if !subtitle.is_empty() {
+        let _ = writeln!(
+            o,
+            r##"<text x="{}" y="38" text-anchor="middle" fill="#a00">{}</text>"##,
+            WIDTH / 2.0,
+            esc(subtitle)
+        );
+    }
+    for (i, panel) in panels.iter().enumerate() {
+        render_panel(&mut o, panel, 40.0 + i as f64 * PANEL_H);
+    }
+    o.push_str("</svg>\n");
+    o
+}
+
+fn render_panel(o: &mut String, panel: &Panel, y0: f64) {
+    let top = y0 + TOP_PAD - 30.0;
+    let bottom = y0 + PANEL_H - BOTTOM_PAD;
+    let (xlo, xhi) = range(&panel.series, 0);
+    let (ylo, yhi) = range(&panel.series, 1);
+    let sx = |x: f64| LEFT + (x - xlo) / (xhi - xlo) * (RIGHT - LEFT);
+    let sy = |y: f64| bottom - (y - ylo) / (yhi - ylo) * (bottom - top);
+    let _ = writeln!(o, r#"<g class="panel">"#);
+    let _ = writeln!(
+        o,
+        r##"<rect x="{LEFT}" y="{top}" width="{}" height="{}" fill="none" stroke="#444"/>"##,
+        RIGHT - LEFT,
+        bottom - top
+    );
+    for t in nice_ticks(xlo, xhi, 8) {
+        let x = sx(t);
+        let _ = writeln!(
+            o,
+            r##"<line x1="{x:.2}" y1="{top}" x2="{x:.2}" y2="{bottom}" stroke="#ddd"/><text x="{x:.2}" y="{:.2}" text-anchor="middle">{}</text>"##,
+            bottom + 16.0,
+            fmt_tick(t)
+        );
+    }
+    for t in nice_ticks(ylo, yhi, 6) {
+        let y = sy(t);
+        let _ = writeln!(
+            o,
+            r##"<line x1="{LEFT}" y1="{y:.2}" x2="{RIGHT}" y2="{y:.2}" stroke="#ddd"/><text x="{:.2}" y="{:.2}" text-anchor="end">{}</text>"##,
+            LEFT - 6.0,
+            y + 4.0,
+            fmt_tick(t)
+        );
+    }
+    let _ = writeln!(
+        o,
+        r#"<text class="x-label" x="{:.2}" y="{:.2}" text-anchor="middle">{}</text>"#,
+        (LEFT + RIGHT) / 2.0,
+        bottom + 40.0,
+        esc(&panel.x_label)
+    );
+    let cy = (top + bottom) / 2.0;
+    let _ = writeln!(
+        o,
+        r#"<text class="y-label" x="24" y="{cy:.2}" text-anchor="middle" transform="rotate(-90 24 {cy:.2})">{}</text>"#,
+        esc(&panel.y_label)
+    );
+    let drawn: Vec<&Series> = panel
+        .series
+        .iter()
+        .filter(|s| s.points.iter().any(|p| p[0].is_finite() && p[1].is_finite()))
+        .collect();
+    if drawn.is_empty() {
+        let _ = writeln!(
+            o,
+            r##"<text x="{:.2}" y="{cy:.2}" text-anchor="middle" fill="#888">no data recorded</text>"##,
+            (LEFT + RIGHT) / 2.0
+        );
+    }
+    for s in &drawn {
+        let mut pts = String::new();
+        for p in s
+            .points
+            .iter()
+            .filter(|p| p[0].is_finite() && p[1].is_finite())
+        {
+            let _ = write!(pts, "{:.2},{:.2} ", sx(p[0]), sy(p[1]));
+        }
+        let dash = match s.style {
+            Style::Solid => "",
+            Style::Dashed => r#" stroke-dasharray="8 5""#,
+            Style::Dotted => r#" stroke-dasharray="2 4""#,
+        };
+        let _ = writeln!(
+            o,
+            r#"<polyline data-series="{}" points="{}" fill="none" stroke="{}" stroke-width="{}"{dash}><title>{}</title></polyline>"#,
+            esc(&s.name),
+            pts.trim_end(),
+            s.color,
+            s.width,
+            esc(&s.name)
+        );
+    }
+    // Legend to the right of the plot area.
+    let _ = writeln!(o, r#"<g class="legend">"#);
+    for (k, s) in drawn.iter().enumerate() {
+        let y = top + 12.0 + k as f64 * 20.0;
+        let dash = match s.style {
+            Style::Solid => "",
+            Style::Dashed => r#" stroke-dasharray="8 5""#,
+            Style::Dotted => r#" stroke-dasharray="2 4""#,
+        };
+        let _ = writeln!(
+            o,
+            r#"<line x1="{:.2}" y1="{y:.2}" x2="{:.2}" y2="{y:.2}" stroke="{}" stroke-width="{}"{dash}/><text x="{:.2}" y="{:.2}">{}</text>"#,
+            RIGHT + 15.0,
+            RIGHT + 45.0,
+            s.color,
+            s.width.max(2.0),
+            RIGHT + 52.0,
+            y + 4.0,
+            esc(&s.name)
+        );
+    }
+    let _ = writeln!(o, "</g>\n</g>");
+}
