@@ -1,1 +1,483 @@
-//! report (wip)
+//! `softcut report`: the paper's Figs. 5-7 as SVG and an index.html from a recording (dry or real).
+//!
+//! Reads `/plan/curve`, `/control/terms` and the metadata `softcut.run` / `softcut.summary` /
+//! `softcut.drops` written by [`crate::record`]. A recording cut short (no summary section, or a
+//! partial last chunk) is read up to its last complete chunk, and the figures say it was truncated.
+//!
+//! - Fig. 5: planned curve, vision-extracted curve and the tool path of each passage in the
+//!   object's x-y plane.
+//! - Fig. 6 (initial cut) and Fig. 7 (propagation): resistive force and tool z against progress s
+//!   along the curve, one series per passage. The initial cut is the passages up to and including
+//!   the one holding the run's peak resistive force (the rupture of the skin, after which the force
+//!   drops); with no force data, the first passage. Propagation is the later passages.
+#![allow(non_snake_case)]
+
+pub mod svg;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde_json::Value;
+
+use svg::{Panel, Series, Style, PALETTE};
+
+/// The files written by [`write`].
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ReportFiles {
+    pub fig5: PathBuf,
+    pub fig6: PathBuf,
+    pub fig7: PathBuf,
+    pub index: PathBuf,
+}
+
+/// What went wrong, naming the file.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    #[error("{path}: cannot read: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: not an MCAP recording: {message}")]
+    NotMcap { path: PathBuf, message: String },
+    #[error("{path}: nothing to report: {what}")]
+    NoData { path: PathBuf, what: String },
+    #[error("{path}: cannot write: {source}")]
+    Write {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+}
+
+/// One `/control/terms` sample as the report uses it (SI units, object frame O).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TermSample {
+    pub t_s: f64,
+    pub passage: u64,
+    pub s_m: Option<f64>,
+    pub p_OT: Option<[f64; 3]>,
+    pub resistive_force_n: Option<f64>,
+}
+
+/// Everything the report reads from a recording.
+#[derive(Debug, Clone, Default)]
+pub struct RunData {
+    pub curve_O: Vec<[f64; 3]>,
+    pub curve_length_m: Option<f64>,
+    pub terms: Vec<TermSample>,
+    /// Distinct vision-extracted cut points in O (m), in recording order.
+    pub vision_O: Vec<[f64; 3]>,
+    /// Metadata records by name (`softcut.run`, `softcut.summary`, `softcut.drops`).
+    pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    /// Messages per topic.
+    pub counts: BTreeMap<String, u64>,
+    /// The file has no summary section or ended inside a record.
+    pub truncated: bool,
+    /// Messages on the read topics whose JSON could not be used.
+    pub unreadable: u64,
+}
+
+impl RunData {
+    /// The run summary (metadata `softcut.summary`, key `json`), if recorded.
+    pub fn summary(&self) -> Option<Value> {
+        let s = self.metadata.get("softcut.summary")?.get("json")?;
+        serde_json::from_str(s).ok()
+    }
+
+    /// Distinct passage indices, ascending.
+    pub fn passages(&self) -> Vec<u64> {
+        let mut p: Vec<u64> = self.terms.iter().map(|t| t.passage).collect();
+        p.sort_unstable();
+        p.dedup();
+        p
+    }
+
+    /// Passages of the initial cut: up to and including the passage of the run's peak resistive
+    /// force; the first passage when no force was recorded.
+    pub fn initial_passages(&self) -> Vec<u64> {
+        let passages = self.passages();
+        let peak = self
+            .terms
+            .iter()
+            .filter_map(|t| t.resistive_force_n.map(|f| (f, t.passage)))
+            .fold(None, |acc: Option<(f64, u64)>, (f, p)| match acc {
+                Some((fa, _)) if fa >= f => acc,
+                _ => Some((f, p)),
+            });
+        match (peak, passages.first()) {
+            (Some((_, p_peak)), _) => passages.into_iter().filter(|p| *p <= p_peak).collect(),
+            (None, Some(first)) => vec![*first],
+            (None, None) => Vec::new(),
+        }
+    }
+}
+
+fn num(v: &Value) -> Option<f64> {
+    v.as_f64().filter(|x| x.is_finite())
+}
+
+fn point3(v: &Value) -> Option<[f64; 3]> {
+    let a = v.as_array()?;
+    if a.len() != 3 {
+        return None;
+    }
+    Some([num(a.first()?)?, num(a.get(1)?)?, num(a.get(2)?)?])
+}
+
+fn points3(v: Option<&Value>) -> Vec<[f64; 3]> {
+    v.and_then(|v| v.as_array())
+        .map(|a| a.iter().filter_map(point3).collect())
+        .unwrap_or_default()
+}
+
+/// Reads a recording, finished or cut short.
+pub fn read_run(path: &Path) -> Result<RunData, ReportError> {
+    let bytes = std::fs::read(path).map_err(|source| ReportError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    if !bytes.starts_with(mcap::MAGIC) {
+        return Err(ReportError::NotMcap {
+            path: path.to_path_buf(),
+            message: "the file does not start with the MCAP magic bytes".into(),
+        });
+    }
+    let mut run = RunData {
+        truncated: !matches!(mcap::Summary::read(&bytes), Ok(Some(_))),
+        ..RunData::default()
+    };
+    let stream =
+        mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
+            .map_err(|e| ReportError::NotMcap {
+                path: path.to_path_buf(),
+                message: e.to_string(),
+            })?;
+    let mut last_vision: Vec<[f64; 3]> = Vec::new();
+    for msg in stream {
+        let msg = match msg {
+            Ok(m) => m,
+            Err(_) => {
+                run.truncated = true;
+                break;
+            }
+        };
+        let topic = msg.channel.topic.as_str();
+        *run.counts.entry(topic.to_string()).or_insert(0) += 1;
+        if topic != "/control/terms" && topic != "/plan/curve" {
+            continue;
+        }
+        let v: Value = match serde_json::from_slice(&msg.data) {
+            Ok(v) => v,
+            Err(_) => {
+                run.unreadable += 1;
+                continue;
+            }
+        };
+        if topic == "/plan/curve" {
+            run.curve_O = points3(v.get("points_O"));
+            run.curve_length_m = v.get("length_m").and_then(num);
+            continue;
+        }
+        let (Some(t_s), Some(passage)) = (
+            v.get("t_s").and_then(num),
+            v.get("passage").and_then(|p| p.as_u64()),
+        ) else {
+            run.unreadable += 1;
+            continue;
+        };
+        run.terms.push(TermSample {
+            t_s,
+            passage,
+            s_m: v.get("s_m").and_then(num),
+            p_OT: v.get("p_OT").and_then(point3),
+            resistive_force_n: v.get("resistive_force_n").and_then(num),
+        });
+        let vision = points3(v.get("vision").and_then(|x| x.get("cut_points_O")));
+        if !vision.is_empty() && vision != last_vision {
+            run.vision_O.extend_from_slice(&vision);
+            last_vision = vision;
+        }
+    }
+    // Metadata records sit between chunks: scan records until the first that cannot be read.
+    if let Ok(reader) =
+        mcap::read::LinearReader::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
+    {
+        for rec in reader {
+            match rec {
+                Ok(mcap::records::Record::Metadata(m)) => {
+                    run.metadata.insert(m.name, m.metadata);
+                }
+                Ok(_) => {}
+                Err(_) => {
+                    run.truncated = true;
+                    break;
+                }
+            }
+        }
+    }
+    Ok(run)
+}
+
+/// At most `n` points, evenly picked (keeps the first and last).
+fn decimate<T: Copy>(v: &[T], n: usize) -> Vec<T> {
+    if v.len() <= n || n < 2 {
+        return v.to_vec();
+    }
+    (0..n)
+        .filter_map(|i| v.get(i * (v.len() - 1) / (n - 1)).copied())
+        .collect()
+}
+
+const MAX_POINTS: usize = 4000;
+const MM: f64 = 1e3;
+
+fn truncation_note(run: &RunData) -> &'static str {
+    if run.truncated {
+        "recording truncated: showing every complete chunk"
+    } else {
+        ""
+    }
+}
+
+/// Fig. 5: planned curve, vision-extracted curve, tool path of each passage (x-y plane of O, mm).
+pub fn fig5_svg(run: &RunData) -> String {
+    let mut series = vec![Series {
+        name: "planned curve".into(),
+        points: decimate(&run.curve_O, MAX_POINTS)
+            .iter()
+            .map(|p| [p[0] * MM, p[1] * MM])
+            .collect(),
+        color: "#000000",
+        style: Style::Solid,
+        width: 2.5,
+    }];
+    let mut vision: Vec<[f64; 2]> = run.vision_O.iter().map(|p| [p[0] * MM, p[1] * MM]).collect();
+    vision.sort_by(|a, b| a[0].total_cmp(&b[0]));
+    series.push(Series {
+        name: "vision-extracted curve".into(),
+        points: decimate(&vision, MAX_POINTS),
+        color: "#D55E00",
+        style: Style::Dashed,
+        width: 2.0,
+    });
+    for (k, p) in run.passages().iter().enumerate() {
+        let path: Vec<[f64; 2]> = run
+            .terms
+            .iter()
+            .filter(|t| t.passage == *p)
+            .filter_map(|t| t.p_OT.map(|q| [q[0] * MM, q[1] * MM]))
+            .collect();
+        series.push(Series {
+            name: format!("tool path, passage {p}"),
+            points: decimate(&path, MAX_POINTS),
+            color: PALETTE.get(k % PALETTE.len()).copied().unwrap_or("#000000"),
+            style: Style::Dotted,
+            width: 1.5,
+        });
+    }
+    svg::render(
+        "Fig. 5: cutting curve in the object's x-y plane",
+        truncation_note(run),
+        &[Panel {
+            x_label: "x in object frame O (mm)".into(),
+            y_label: "y in object frame O (mm)".into(),
+            series,
+        }],
+    )
+}
+
+/// Figs. 6 and 7: resistive force (N) and tool z in O (mm) against progress s along the curve (mm).
+pub fn force_z_svg(run: &RunData, title: &str, passages: &[u64]) -> String {
+    let mut force = Vec::new();
+    let mut z = Vec::new();
+    for (k, p) in passages.iter().enumerate() {
+        let color = PALETTE.get(k % PALETTE.len()).copied().unwrap_or("#000000");
+        let samples: Vec<&TermSample> = run.terms.iter().filter(|t| t.passage == *p).collect();
+        let f: Vec<[f64; 2]> = samples
+            .iter()
+            .filter_map(|t| Some([t.s_m? * MM, t.resistive_force_n?]))
+            .collect();
+        let zz: Vec<[f64; 2]> = samples
+            .iter()
+            .filter_map(|t| Some([t.s_m? * MM, t.p_OT?[2] * MM]))
+            .collect();
+        force.push(Series {
+            name: format!("passage {p}"),
+            points: decimate(&f, MAX_POINTS),
+            color,
+            style: Style::Solid,
+            width: 1.5,
+        });
+        z.push(Series {
+            name: format!("passage {p}"),
+            points: decimate(&zz, MAX_POINTS),
+            color,
+            style: Style::Solid,
+            width: 1.5,
+        });
+    }
+    svg::render(
+        title,
+        truncation_note(run),
+        &[
+            Panel {
+                x_label: "progress s along the curve (mm)".into(),
+                y_label: "resistive force (N)".into(),
+                series: force,
+            },
+            Panel {
+                x_label: "progress s along the curve (mm)".into(),
+                y_label: "tool z in object frame O (mm)".into(),
+                series: z,
+            },
+        ],
+    )
+}
+
+fn scalar_text(v: &Value) -> Option<String> {
+    match v {
+        Value::String(s) => Some(s.clone()),
+        Value::Number(n) => Some(n.to_string()),
+        Value::Bool(b) => Some(b.to_string()),
+        Value::Null => Some("-".into()),
+        _ => None,
+    }
+}
+
+/// index.html: the run's provenance, summary table, per-passage table and the three figures.
+pub fn index_html(run: &RunData, source: &Path) -> String {
+    use std::fmt::Write as _;
+    let e = svg::esc;
+    let mut o = String::new();
+    let _ = write!(
+        o,
+        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>softcut report: {}</title>\n<style>body{{font-family:sans-serif;max-width:1000px;margin:auto}}table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #bbb;padding:3px 8px;text-align:left}}.warn{{color:#a00;font-weight:bold}}img{{max-width:100%;border:1px solid #ddd}}</style></head><body>\n<h1>softcut report</h1>\n<p>Recording: <code>{}</code></p>\n",
+        e(&source.display().to_string()),
+        e(&source.display().to_string())
+    );
+    if run.truncated {
+        o.push_str("<p class=\"warn\">This recording was cut short: the report shows every complete chunk.</p>\n");
+    }
+    if let Some(meta) = run.metadata.get("softcut.run") {
+        o.push_str("<h2>What produced it</h2>\n<table>\n");
+        for (k, v) in meta {
+            let _ = writeln!(o, "<tr><th>{}</th><td>{}</td></tr>", e(k), e(v));
+        }
+        o.push_str("</table>\n");
+    }
+    o.push_str("<h2>Summary</h2>\n");
+    match run.summary() {
+        Some(Value::Object(summary)) => {
+            o.push_str("<table>\n");
+            for (k, v) in &summary {
+                if let Some(t) = scalar_text(v) {
+                    let _ = writeln!(o, "<tr><th>{}</th><td>{}</td></tr>", e(k), e(&t));
+                } else if let Value::Object(inner) = v {
+                    for (k2, v2) in inner {
+                        if let Some(t) = scalar_text(v2) {
+                            let _ =
+                                writeln!(o, "<tr><th>{}.{}</th><td>{}</td></tr>", e(k), e(k2), e(&t));
+                        }
+                    }
+                }
+            }
+            o.push_str("</table>\n");
+            if let Some(Value::Array(rows)) = summary.get("per_passage") {
+                let mut cols: Vec<String> = Vec::new();
+                for r in rows {
+                    if let Value::Object(m) = r {
+                        for k in m.keys() {
+                            if !cols.contains(k) {
+                                cols.push(k.clone());
+                            }
+                        }
+                    }
+                }
+                o.push_str("<h3>Per passage</h3>\n<table>\n<tr>");
+                for c in &cols {
+                    let _ = write!(o, "<th>{}</th>", e(c));
+                }
+                o.push_str("</tr>\n");
+                for r in rows {
+                    o.push_str("<tr>");
+                    for c in &cols {
+                        let t = r.get(c).and_then(scalar_text).unwrap_or_default();
+                        let _ = write!(o, "<td>{}</td>", e(&t));
+                    }
+                    o.push_str("</tr>\n");
+                }
+                o.push_str("</table>\n");
+            }
+        }
+        _ => o.push_str("<p class=\"warn\">No run summary was recorded (the run did not finish normally).</p>\n"),
+    }
+    o.push_str("<h2>Recording contents</h2>\n<table>\n<tr><th>topic</th><th>messages</th></tr>\n");
+    for (t, n) in &run.counts {
+        let _ = writeln!(o, "<tr><td>{}</td><td>{n}</td></tr>", e(t));
+    }
+    if let Some(d) = run.metadata.get("softcut.drops").and_then(|d| d.get("total")) {
+        let _ = writeln!(o, "<tr><td>dropped by the recorder</td><td>{}</td></tr>", e(d));
+    }
+    o.push_str("</table>\n");
+    for (file, caption) in [
+        ("fig5-xy.svg", "Fig. 5: planned curve, vision-extracted curve and the tool path of each passage, in the object's x-y plane."),
+        ("fig6-initial.svg", "Fig. 6: initial cut: resistive force and tool z against progress along the curve."),
+        ("fig7-propagation.svg", "Fig. 7: propagation: resistive force and tool z against progress along the curve."),
+    ] {
+        let _ = writeln!(
+            o,
+            "<figure><img src=\"{file}\" alt=\"{}\"><figcaption>{}</figcaption></figure>",
+            e(caption),
+            e(caption)
+        );
+    }
+    o.push_str("</body></html>\n");
+    o
+}
+
+/// Reads `run` and writes fig5-xy.svg, fig6-initial.svg, fig7-propagation.svg and index.html into
+/// `out_dir` (created if missing).
+pub fn write(run: &Path, out_dir: &Path) -> Result<ReportFiles, ReportError> {
+    let data = read_run(run)?;
+    if data.curve_O.is_empty() && data.terms.is_empty() {
+        return Err(ReportError::NoData {
+            path: run.to_path_buf(),
+            what: "no /plan/curve and no /control/terms message could be read".into(),
+        });
+    }
+    std::fs::create_dir_all(out_dir).map_err(|source| ReportError::Write {
+        path: out_dir.to_path_buf(),
+        source,
+    })?;
+    let initial = data.initial_passages();
+    let propagation: Vec<u64> = data
+        .passages()
+        .into_iter()
+        .filter(|p| !initial.contains(p))
+        .collect();
+    let files = ReportFiles {
+        fig5: out_dir.join("fig5-xy.svg"),
+        fig6: out_dir.join("fig6-initial.svg"),
+        fig7: out_dir.join("fig7-propagation.svg"),
+        index: out_dir.join("index.html"),
+    };
+    let contents = [
+        (&files.fig5, fig5_svg(&data)),
+        (
+            &files.fig6,
+            force_z_svg(&data, "Fig. 6: initial cut", &initial),
+        ),
+        (
+            &files.fig7,
+            force_z_svg(&data, "Fig. 7: propagation", &propagation),
+        ),
+        (&files.index, index_html(&data, run)),
+    ];
+    for (path, text) in contents {
+        std::fs::write(path, text).map_err(|source| ReportError::Write {
+            path: path.clone(),
+            source,
+        })?;
+    }
+    Ok(files)
+}
