@@ -1,9 +1,11 @@
 # yaml-language-server: $schema=../schema/cell.schema.json
-# The two-arm cell. World W: table top, z up. Cutter base B1 at the W origin; puller base B2
-# across the table, rotated -90 deg about z so that it faces the block.
+# The two-arm cell. World W: table top, z up. Cutter base B1 at the W origin, turned 180 deg about z
+# so that its preferred posture (which reaches along -x of the base) lies over the block; puller
+# base B2 across the table on the far side of the block, whose preferred posture reaches along -x of W
+# towards the block.
 version: 1
-cutter_base: { translation: [0, 0, 0] }
-puller_base: { translation: ["550 mm", "700 mm", 0], rpy: [0, 0, "-90 deg"] }
+cutter_base: { translation: [0, 0, 0], rpy: [0, 0, "180 deg"] }
+puller_base: { translation: ["1150 mm", 0, 0] }
 # Blade cutting point T, 200 mm along the cutter's flange z axis.
 cutter_tool: { translation: [0, 0, "200 mm"] }
 # Hooks G, 120 mm along the puller's flange z axis.

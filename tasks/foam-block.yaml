@@ -9,7 +9,7 @@ description: Curved cut across a 200 x 200 x 100 mm foam block (paper, Section V
 object:
   size: ["200 mm", "200 mm", "100 mm"]
   # X_WO: the block sits 450 mm in front of the cutter's base, centred on y_W = 0.
-  pose: { translation: ["450 mm", "-100 mm", 0], rpy: [0, 0, 0] }
+  pose: { translation: ["450 mm", "100 mm", 0], rpy: [0, 0, "-90 deg"] }   # x of O along -y of W
   markers:
     offset: "15 mm"     # dot row 15 mm on the +y side of the cut line
     spacing: "10 mm"
@@ -24,7 +24,7 @@ object:
     pull_contact_reduction: 0.6
     deformation_tolerance: "8 mm"
     pull_deformation: "3 mm"
-    placement_error: { dx: "2 mm", dy: "-3 mm", yaw: "1.5 deg" }
+    placement_error: { dx: "2 mm", dy: "2 mm", yaw: "1.5 deg" }
 
 # y = a0 + a1 x + a2 x^2 + a3 x^3 in O (metres), a cubic bending +-5 mm about y = 100 mm.
 curve:
@@ -45,7 +45,7 @@ passages:
 cutting_angle: "20 deg"
 
 force:
-  k_z: "1e-3 m/s/N"     # eq. 16: zdot_T = min(0, k_z f_x)
+  k_z: "1e-2 m/s/N"     # eq. 16: zdot_T = min(0, k_z f_x)
   filter_cutoff: "10 Hz"
   max_slice_speed: "20 mm/s"
 

@@ -1,10 +1,15 @@
 //! The command line: clap definitions, dispatch and exit codes (see ../shared/notes/cli-contract.md).
 //! The only code that knows the terminal.
 
+use std::path::Path;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
 
+pub mod bench;
+pub mod dry_run;
+pub mod plan;
+pub mod report;
 pub mod schema;
 pub mod validate;
 
@@ -26,7 +31,11 @@ pub enum Format {
 }
 
 #[derive(Debug, Parser)]
-#[command(name = "softcut", version, about = "Force/vision robotic cutting of soft materials, from reviewed cut plans")]
+#[command(
+    name = "softcut",
+    version,
+    about = "Force/vision robotic cutting of soft materials, from reviewed cut plans"
+)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
@@ -38,6 +47,15 @@ pub enum Command {
     Validate(ValidateArgs),
     /// Print the JSON Schema (draft-07) of cut-plan files.
     Schema(SchemaArgs),
+    /// Check the whole cut kinematically before anything moves, and print it.
+    Plan(plan::PlanArgs),
+    /// Run the whole cut on the simulated cell (closed loop, faster than real time).
+    #[command(name = "dry-run")]
+    DryRun(dry_run::DryRunArgs),
+    /// Draw the paper's figures (Figs. 5-7) of a recorded run.
+    Report(report::ReportArgs),
+    /// Measure this machine against the control cycle.
+    Bench(bench::BenchArgs),
 }
 
 pub use schema::SchemaArgs;
@@ -48,7 +66,11 @@ pub fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) => {
-            let code = if e.use_stderr() { exit::USAGE } else { exit::OK };
+            let code = if e.use_stderr() {
+                exit::USAGE
+            } else {
+                exit::OK
+            };
             let _ = e.print();
             return ExitCode::from(code);
         }
@@ -56,6 +78,38 @@ pub fn main() -> ExitCode {
     let code = match &cli.command {
         Command::Validate(args) => validate::run(args),
         Command::Schema(args) => schema::run(args),
+        Command::Plan(args) => plan::run(args),
+        Command::DryRun(args) => dry_run::run(args),
+        Command::Report(args) => report::run(args),
+        Command::Bench(args) => bench::run(args),
     };
     ExitCode::from(code)
+}
+
+/// Load and validate a plan for a command that needs it; diagnostics go to stderr.
+/// Returns the contract's exit code on failure: 2 when a file cannot be read, 1 when invalid.
+pub(crate) fn load_plan(path: &Path) -> Result<crate::plan::model::Plan, u8> {
+    match crate::plan::load(path) {
+        Ok(plan) => Ok(plan),
+        Err(diagnostics) => {
+            let report = crate::plan::ValidationReport {
+                diagnostics,
+                unreadable: Vec::new(),
+            };
+            eprint!("{}", report.render_text());
+            Err(if std::fs::read(path).is_err() {
+                exit::USAGE
+            } else {
+                exit::INVALID
+            })
+        }
+    }
+}
+
+/// The plan's file name and content hash, as runs and plans report them.
+pub(crate) fn plan_ref(path: &Path) -> crate::runner::summary::PlanRef {
+    crate::runner::summary::PlanRef {
+        file: path.display().to_string(),
+        sha256: crate::plan::sha256_file(path).unwrap_or_default(),
+    }
 }

@@ -1,0 +1,139 @@
+//! summary.json of a run (the command-line contract's fields) and its one-screen text form.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use serde::Serialize;
+
+use crate::cli::exit;
+
+/// Which plan produced a run.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct PlanRef {
+    pub file: String,
+    pub sha256: String,
+}
+
+/// One passage of a run.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct PassageSummary {
+    pub index: usize,
+    pub depth_m: f64,
+    /// Arc length along the curve the blade reached in this passage.
+    pub reached_s_m: f64,
+    pub peak_force_n: f64,
+    /// How the passage ended (e.g. "rose above the top", "reached the end", "stopped").
+    pub end: String,
+}
+
+/// summary.json, as in ../shared/notes/cli-contract.md (fields may be added, never renamed).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Summary {
+    pub plan: PlanRef,
+    pub separated: bool,
+    pub passages: usize,
+    pub stop_reason: Option<String>,
+    pub sim_time_s: f64,
+    pub wall_time_s: f64,
+    pub realtime_factor: f64,
+    pub peak_resistive_force_n: f64,
+    pub global_deformation_events: usize,
+    pub cut_deviation_rms_mm: f64,
+    pub cut_deviation_max_mm: f64,
+    pub limit_violations: usize,
+    pub dropped_log_messages: u64,
+    pub per_passage: Vec<PassageSummary>,
+    /// Extensions (see README): the switches the run used, its seed, the peak friction force.
+    pub seed: u64,
+    pub controllers: Controllers,
+    pub peak_friction_force_n: f64,
+    pub recording: String,
+}
+
+/// Which controllers were on.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct Controllers {
+    pub force: bool,
+    pub vision: bool,
+    pub pull: bool,
+}
+
+impl Summary {
+    /// The contract's exit code: 0 separated, 3 stopped, 4 finished without separating.
+    pub fn exit_code(&self) -> u8 {
+        if self.stop_reason.is_some() {
+            exit::STOPPED
+        } else if self.separated {
+            exit::OK
+        } else {
+            exit::NOT_SEPARATED
+        }
+    }
+
+    /// The one-screen text summary.
+    pub fn render_text(&self, out_dir: &Path) -> String {
+        let mut s = String::new();
+        let verdict = match (&self.stop_reason, self.separated) {
+            (Some(r), _) => format!("STOPPED: {r}"),
+            (None, true) => "separated".to_string(),
+            (None, false) => "NOT separated".to_string(),
+        };
+        let on = |b: bool| if b { "on" } else { "off" };
+        let _ = writeln!(s, "dry-run {}: {verdict}", self.plan.file);
+        let _ = writeln!(
+            s,
+            "  controllers       force {}, vision {}, pull {}   (seed {})",
+            on(self.controllers.force),
+            on(self.controllers.vision),
+            on(self.controllers.pull),
+            self.seed
+        );
+        let _ = writeln!(s, "  passages          {}", self.passages);
+        let _ = writeln!(
+            s,
+            "  time              {:.1} s simulated in {:.1} s ({:.0}x real time)",
+            self.sim_time_s, self.wall_time_s, self.realtime_factor
+        );
+        let _ = writeln!(
+            s,
+            "  peak force        {:.2} N resistive, {:.2} N friction",
+            self.peak_resistive_force_n, self.peak_friction_force_n
+        );
+        let _ = writeln!(
+            s,
+            "  cut deviation     {:.2} mm RMS, {:.2} mm max (in the material)",
+            self.cut_deviation_rms_mm, self.cut_deviation_max_mm
+        );
+        let _ = writeln!(
+            s,
+            "  defects           {} global deformation, {} limit violations",
+            self.global_deformation_events, self.limit_violations
+        );
+        if self.dropped_log_messages > 0 {
+            let _ = writeln!(
+                s,
+                "  recording         {} messages dropped (queue full)",
+                self.dropped_log_messages
+            );
+        }
+        let _ = writeln!(s, "  passage  depth    reached   peak force  end");
+        for p in &self.per_passage {
+            let _ = writeln!(
+                s,
+                "  {:>7}  {:>5.1} mm {:>6.1} mm {:>8.2} N   {}",
+                p.index,
+                p.depth_m * 1e3,
+                p.reached_s_m * 1e3,
+                p.peak_force_n,
+                p.end
+            );
+        }
+        let _ = writeln!(
+            s,
+            "  wrote             {}, {}",
+            out_dir.join("run.mcap").display(),
+            out_dir.join("summary.json").display()
+        );
+        s
+    }
+}
