@@ -19,7 +19,11 @@
 //!   back inside (its outward bound becomes 0). When the box is still empty: [`QpError::EmptyBox`].
 //! - Singularity handling (MoveIt Servo style): the condition number of the unit-normalised
 //!   Jacobian `J_n = diag(1/L, 1/L, 1/L, 1, 1, 1) J` (L = `characteristic_length_m`) is computed
-//!   every tick; `s = 1` below `cond_slowdown`, falls linearly to 0 at `cond_stop`.
+//!   every tick; `s = 1` below `cond_slowdown`, falls linearly to 0 at `cond_stop`. The task
+//!   weights W are deliberately left out (a zero weight would make every J look singular). Unlike
+//!   MoveIt Servo the scaling does not look at whether V* moves towards or away from the
+//!   singularity: at `s = 0` only the redundancy task (towards `q_preferred`) and the damping act,
+//!   and callers should treat it as a stop condition.
 //!
 //! Fast path: the unconstrained optimum (7x7 Cholesky) is returned as is when it lies inside the
 //! box (it is then the QP's optimum). Otherwise one Clarabel solver, set up once with presolve and
@@ -436,11 +440,14 @@ impl VelocityQp {
         &self.settings
     }
 
-    /// Replaces the tuning (validated; the Clarabel solver is unaffected except for its
-    /// iteration cap, which stays the one given to [`VelocityQp::new`]).
+    /// Replaces the tuning (validated). The Clarabel solver is set up once, so its iteration cap
+    /// stays the one given to [`VelocityQp::new`]: `settings.max_iterations` is ignored here.
     pub fn set_settings(&mut self, settings: QpSettings) -> Result<(), QpError> {
         settings.validate()?;
-        self.settings = settings;
+        self.settings = QpSettings {
+            max_iterations: self.settings.max_iterations,
+            ..settings
+        };
         Ok(())
     }
 
