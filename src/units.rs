@@ -134,7 +134,7 @@ impl Dimension {
 fn regex_escape(s: &str) -> String {
     let mut out = String::new();
     for c in s.chars() {
-        if "\\.+*?()|[]{}^$/".contains(c) {
+        if "\\.+*?()|[]{}^$".contains(c) {
             out.push('\\');
         }
         out.push(c);
@@ -149,7 +149,7 @@ pub enum UnitError {
     Malformed(String),
     #[error("the value is not finite (NaN or infinity)")]
     NotFinite,
-    #[error("unit `{unit}` is for {found}, this field is a {expected}")]
+    #[error("unit `{unit}` is a unit of {found}, this field is a {expected}")]
     WrongDimension {
         unit: String,
         found: &'static str,
@@ -210,7 +210,8 @@ pub fn parse(text: &str, d: Dimension) -> Result<f64, UnitError> {
 /// Help text listing the accepted units of `d`.
 pub fn help_for(d: Dimension) -> String {
     format!(
-        "a {}: a number in {} or a string like \"1.5 {}\"; units: {}",
+        "{} {}: a number in {} or a string like \"1.5 {}\"; units: {}",
+        if d.name().starts_with(['a', 'e', 'i', 'o', 'u']) { "an" } else { "a" },
         d.name(),
         d.si_unit(),
         units_of(d).get(1).map(|u| u.0).unwrap_or(d.si_unit()),

@@ -112,7 +112,8 @@ fn plain_scalar(text: &str) -> Json {
     Json::String(t.to_string())
 }
 
-fn to_json(n: &Node) -> Json {
+/// The JSON reading of a located YAML tree (YAML 1.2 core schema for plain scalars).
+pub fn to_json(n: &Node) -> Json {
     match &n.value {
         Value::Scalar { text, quoted: true } => Json::String(text.clone()),
         Value::Scalar { text, .. } => plain_scalar(text),
@@ -150,6 +151,25 @@ impl<'a> Checker<'a> {
             message,
             help,
         });
+    }
+
+    fn report_not_allowed(&mut self, path: &str, line: usize, col: usize, value: &Json, allowed: &[&Json]) {
+        let names: Vec<String> = allowed.iter().map(|a| a.to_string()).collect();
+        let hint = match value {
+            Json::String(s) => {
+                let strs: Vec<&str> = allowed.iter().filter_map(|a| a.as_str()).collect();
+                closest(s, &strs).map(|c| format!("did you mean `{c}`? "))
+            }
+            _ => None,
+        }
+        .unwrap_or_default();
+        self.report(
+            path,
+            line,
+            col,
+            format!("{value} is not allowed here"),
+            Some(format!("{hint}allowed: {}", names.join(", "))),
+        );
     }
 
     fn resolve(&self, schema: &'a Json) -> &'a Json {
@@ -231,6 +251,13 @@ impl<'a> Checker<'a> {
             .or_else(|| schema.get("oneOf"))
             .and_then(Json::as_array)
         {
+            let consts: Vec<&Json> = branches.iter().filter_map(|b| self.resolve(b).get("const")).collect();
+            if !consts.is_empty() && consts.len() == branches.len() {
+                if !consts.contains(&value) {
+                    self.report_not_allowed(path, line, col, value, &consts);
+                }
+                return;
+            }
             let mut first_errors = None;
             for b in branches {
                 let mut sub = Checker::new(self.root);
@@ -255,22 +282,8 @@ impl<'a> Checker<'a> {
         }
         if let Some(allowed) = schema.get("enum").and_then(Json::as_array) {
             if !allowed.contains(value) {
-                let names: Vec<String> = allowed.iter().map(|a| a.to_string()).collect();
-                let hint = match value {
-                    Json::String(s) => {
-                        let strs: Vec<&str> = allowed.iter().filter_map(Json::as_str).collect();
-                        closest(s, &strs).map(|c| format!("did you mean `{c}`? "))
-                    }
-                    _ => None,
-                }
-                .unwrap_or_default();
-                self.report(
-                    path,
-                    line,
-                    col,
-                    format!("{value} is not allowed here"),
-                    Some(format!("{hint}allowed: {}", names.join(", "))),
-                );
+                let allowed: Vec<&Json> = allowed.iter().collect();
+                self.report_not_allowed(path, line, col, value, &allowed);
                 return;
             }
         }

@@ -280,6 +280,7 @@ fn check_plan(s: &mut Sink, f: &raw::PlanFile, name: String, base: &Path) -> Opt
         && coefficients.iter().all(|x| x.is_finite())
     {
         let n = 400;
+        let mut marker_warned = false;
         for k in 0..=n {
             let x = b + (a - b) * k as f64 / n as f64;
             let y = poly(&coefficients, x);
@@ -292,13 +293,13 @@ fn check_plan(s: &mut Sink, f: &raw::PlanFile, name: String, base: &Path) -> Opt
                 break;
             }
             let ym = y + m.offset.0;
-            if !(0.0..=width).contains(&ym) {
+            if !marker_warned && !(0.0..=width).contains(&ym) {
+                marker_warned = true;
                 s.warning(
                     "object.markers.offset",
                     format!("the marker row leaves the top face at x = {x:.4} m"),
                     "move the dots to the other side of the curve or closer to it",
                 );
-                break;
             }
         }
     }

@@ -327,12 +327,15 @@ pub fn parse(bytes: &[u8]) -> Result<Node, YamlError> {
             return Err(err);
         }
         let (l, c) = pos(e.marker());
-        return Err(YamlError::at(
-            l,
-            c,
-            format!("YAML syntax: {}", e.info()),
-            None,
-        ));
+        if e.info().contains("anchor") {
+            return Err(YamlError::at(
+                l,
+                c,
+                "YAML aliases (`*name`) are not allowed",
+                Some("write the value out in full"),
+            ));
+        }
+        return Err(YamlError::at(l, c, format!("YAML syntax: {}", e.info()), None));
     }
     if let Some(err) = b.error {
         return Err(err);
