@@ -211,7 +211,11 @@ pub fn parse(text: &str, d: Dimension) -> Result<f64, UnitError> {
 pub fn help_for(d: Dimension) -> String {
     format!(
         "{} {}: a number in {} or a string like \"1.5 {}\"; units: {}",
-        if d.name().starts_with(['a', 'e', 'i', 'o', 'u']) { "an" } else { "a" },
+        if d.name().starts_with(['a', 'e', 'i', 'o', 'u']) {
+            "an"
+        } else {
+            "a"
+        },
         d.name(),
         d.si_unit(),
         units_of(d).get(1).map(|u| u.0).unwrap_or(d.si_unit()),

@@ -28,8 +28,16 @@ fn committed_schemas_are_current() {
         assert_eq!(out.status.code(), Some(0));
         let printed: Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{e}"));
         let file = root().join(format!("schema/{}.schema.json", kind.name()));
-        let committed: Value = serde_json::from_str(&std::fs::read_to_string(&file).unwrap_or_default())
-            .unwrap_or_else(|e| panic!("{}: {e}; regenerate with `softcut schema --kind {} > {}`", file.display(), kind.name(), file.display()));
+        let committed: Value =
+            serde_json::from_str(&std::fs::read_to_string(&file).unwrap_or_default())
+                .unwrap_or_else(|e| {
+                    panic!(
+                        "{}: {e}; regenerate with `softcut schema --kind {} > {}`",
+                        file.display(),
+                        kind.name(),
+                        file.display()
+                    )
+                });
         assert!(
             printed == committed,
             "schema/{}.schema.json is stale: run `cargo run -- schema --kind {} > schema/{}.schema.json`",
@@ -37,11 +45,21 @@ fn committed_schemas_are_current() {
             kind.name(),
             kind.name()
         );
-        assert_eq!(printed["$schema"], "http://json-schema.org/draft-07/schema#");
-        assert!(jsonschema::draft7::meta::is_valid(&printed), "{} is not a valid draft-07 schema", kind.name());
+        assert_eq!(
+            printed["$schema"],
+            "http://json-schema.org/draft-07/schema#"
+        );
+        assert!(
+            jsonschema::draft7::meta::is_valid(&printed),
+            "{} is not a valid draft-07 schema",
+            kind.name()
+        );
     }
     // Default kind is the plan.
-    let out = Command::new(env!("CARGO_BIN_EXE_softcut")).arg("schema").output().unwrap_or_else(|e| panic!("{e}"));
+    let out = Command::new(env!("CARGO_BIN_EXE_softcut"))
+        .arg("schema")
+        .output()
+        .unwrap_or_else(|e| panic!("{e}"));
     let printed: Value = serde_json::from_slice(&out.stdout).unwrap_or_default();
     assert_eq!(printed, plan::schema_json(SchemaKind::Plan));
 }
@@ -59,11 +77,21 @@ fn example_files_validate_against_their_schema() {
     for (rel, kind) in files {
         let text = std::fs::read_to_string(root().join(rel)).unwrap_or_default();
         let first = text.lines().next().unwrap_or_default();
-        assert_eq!(first, format!("# yaml-language-server: $schema=../schema/{}.schema.json", kind.name()), "{rel}");
+        assert_eq!(
+            first,
+            format!(
+                "# yaml-language-server: $schema=../schema/{}.schema.json",
+                kind.name()
+            ),
+            "{rel}"
+        );
         let schema = plan::schema_json(kind);
         let validator = jsonschema::draft7::new(&schema).unwrap_or_else(|e| panic!("{e}"));
         let instance = yaml_as_json(rel);
-        let errors: Vec<String> = validator.iter_errors(&instance).map(|e| format!("{} at {}", e, e.instance_path)).collect();
+        let errors: Vec<String> = validator
+            .iter_errors(&instance)
+            .map(|e| format!("{} at {}", e, e.instance_path))
+            .collect();
         assert!(errors.is_empty(), "{rel}: {errors:#?}");
     }
 }
@@ -81,16 +109,31 @@ fn schema_rejects_what_validate_rejects_structurally() {
         "tests/data/enum-typo.yaml",
         "tests/data/missing-field.yaml",
     ] {
-        assert!(!validator.is_valid(&yaml_as_json(rel)), "{rel} passes the JSON Schema");
+        assert!(
+            !validator.is_valid(&yaml_as_json(rel)),
+            "{rel} passes the JSON Schema"
+        );
     }
     // Quantities: a number or a string with a unit of the right dimension.
     let length = &schema["definitions"]["Length"];
     let v = jsonschema::draft7::new(length).unwrap_or_else(|e| panic!("{e}"));
-    for ok in [serde_json::json!(0.2), serde_json::json!("200 mm"), serde_json::json!("-1.5e-2 m"), serde_json::json!("3cm")] {
+    for ok in [
+        serde_json::json!(0.2),
+        serde_json::json!("200 mm"),
+        serde_json::json!("-1.5e-2 m"),
+        serde_json::json!("3cm"),
+    ] {
         assert!(v.is_valid(&ok), "{ok}");
     }
-    for bad in [serde_json::json!("20 deg"), serde_json::json!("mm"), serde_json::json!("1 2 mm"), serde_json::json!(true)] {
+    for bad in [
+        serde_json::json!("20 deg"),
+        serde_json::json!("mm"),
+        serde_json::json!("1 2 mm"),
+        serde_json::json!(true),
+    ] {
         assert!(!v.is_valid(&bad), "{bad}");
     }
-    assert!(length["description"].as_str().is_some_and(|d| d.contains("m, mm, cm")));
+    assert!(length["description"]
+        .as_str()
+        .is_some_and(|d| d.contains("m, mm, cm")));
 }

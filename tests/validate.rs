@@ -77,12 +77,19 @@ fn every_broken_plan_gets_its_diagnostic() {
     files.sort();
     assert!(files.len() >= 25, "corpus too small: {}", files.len());
     for file in files {
-        let rel = file.strip_prefix(root()).unwrap_or(&file).to_string_lossy().to_string();
+        let rel = file
+            .strip_prefix(root())
+            .unwrap_or(&file)
+            .to_string_lossy()
+            .to_string();
         let (code, json) = validate_json(&[&rel]);
         assert_eq!(code, 1, "{rel}: exit code, {json:#}");
         assert_eq!(json["valid"], Value::Bool(false), "{rel}");
         let diags = json["diagnostics"].as_array().cloned().unwrap_or_default();
-        assert_eq!(json["error_count"].as_u64(), Some(diags.iter().filter(|d| d["severity"] == "error").count() as u64));
+        assert_eq!(
+            json["error_count"].as_u64(),
+            Some(diags.iter().filter(|d| d["severity"] == "error").count() as u64)
+        );
         for (line, col, field, msg) in expectations(&file) {
             let found = diags.iter().any(|d| {
                 d["file"].as_str() == Some(rel.as_str())
@@ -92,14 +99,22 @@ fn every_broken_plan_gets_its_diagnostic() {
                     && d["message"].as_str().is_some_and(|m| m.contains(&msg))
                     && d["severity"] == "error"
             });
-            assert!(found, "{rel}: no error at {line}:{col} `{field}` containing {msg:?}; got {diags:#?}");
+            assert!(
+                found,
+                "{rel}: no error at {line}:{col} `{field}` containing {msg:?}; got {diags:#?}"
+            );
         }
         // Every diagnostic carries the contract's fields.
         for d in &diags {
-            for k in ["severity", "file", "line", "column", "path", "message", "help"] {
+            for k in [
+                "severity", "file", "line", "column", "path", "message", "help",
+            ] {
                 assert!(d.get(k).is_some(), "{rel}: diagnostic without `{k}`: {d}");
             }
-            assert!(d["line"].as_u64().is_some_and(|l| l >= 1) && d["column"].as_u64().is_some_and(|c| c >= 1));
+            assert!(
+                d["line"].as_u64().is_some_and(|l| l >= 1)
+                    && d["column"].as_u64().is_some_and(|c| c >= 1)
+            );
         }
     }
 }
@@ -111,7 +126,12 @@ fn unknown_field_suggests_the_closest_name() {
         .as_array()
         .and_then(|ds| ds.iter().find(|d| d["path"] == "cutting_angel").cloned())
         .unwrap_or_default();
-    assert!(d["help"].as_str().is_some_and(|h| h.contains("did you mean `cutting_angle`?")), "{d}");
+    assert!(
+        d["help"]
+            .as_str()
+            .is_some_and(|h| h.contains("did you mean `cutting_angle`?")),
+        "{d}"
+    );
 }
 
 #[test]
@@ -121,16 +141,34 @@ fn a_broken_calibration_is_reported_in_its_own_file() {
     let diags = json["diagnostics"].as_array().cloned().unwrap_or_default();
     let in_cal: Vec<_> = diags
         .iter()
-        .filter(|d| d["file"].as_str().is_some_and(|f| f.ends_with("calibrations/bad-camera.yaml")))
+        .filter(|d| {
+            d["file"]
+                .as_str()
+                .is_some_and(|f| f.ends_with("calibrations/bad-camera.yaml"))
+        })
         .collect();
     // fx = -600 on line 5 column 19, cy = 900 > image height 480 on line 5 column 53.
-    assert!(in_cal.iter().any(|d| d["path"] == "intrinsics.fx" && d["line"] == 5 && d["column"] == 19), "{diags:#?}");
-    assert!(in_cal.iter().any(|d| d["path"] == "intrinsics.cy" && d["line"] == 5 && d["column"] == 53), "{diags:#?}");
+    assert!(
+        in_cal
+            .iter()
+            .any(|d| d["path"] == "intrinsics.fx" && d["line"] == 5 && d["column"] == 19),
+        "{diags:#?}"
+    );
+    assert!(
+        in_cal
+            .iter()
+            .any(|d| d["path"] == "intrinsics.cy" && d["line"] == 5 && d["column"] == 53),
+        "{diags:#?}"
+    );
 }
 
 #[test]
 fn every_problem_in_one_run() {
-    let (_, json) = validate_json(&["tests/data/multiple.yaml", "tests/data/nan.yaml", "tasks/foam-block.yaml"]);
+    let (_, json) = validate_json(&[
+        "tests/data/multiple.yaml",
+        "tests/data/nan.yaml",
+        "tasks/foam-block.yaml",
+    ]);
     // multiple.yaml: wrong unit, unknown field, missing field, NaN; nan.yaml: NaN.
     assert_eq!(json["error_count"], 5, "{json:#}");
 }
@@ -146,10 +184,19 @@ fn hostile_files_get_an_error_not_a_panic() {
     let huge = huge.to_string_lossy().to_string();
     let cases = [
         ("tests/data/hostile-billion-laughs.yaml", "anchors"),
-        ("tests/data/hostile-deep-nesting.yaml", "nesting deeper than 32"),
-        ("tests/data/hostile-deep-block.yaml", "nesting deeper than 32"),
+        (
+            "tests/data/hostile-deep-nesting.yaml",
+            "nesting deeper than 32",
+        ),
+        (
+            "tests/data/hostile-deep-block.yaml",
+            "nesting deeper than 32",
+        ),
         ("tests/data/hostile-binary.yaml", "not UTF-8"),
-        ("tests/data/hostile-not-a-mapping.yaml", "expected a mapping"),
+        (
+            "tests/data/hostile-not-a-mapping.yaml",
+            "expected a mapping",
+        ),
         ("tests/data/hostile-empty.yaml", "empty"),
         (huge.as_str(), "larger than the 1048576 byte limit"),
     ];
@@ -157,7 +204,10 @@ fn hostile_files_get_an_error_not_a_panic() {
         let start = std::time::Instant::now();
         let (code, json) = validate_json(&[file]);
         assert_eq!(code, 1, "{file}: {json:#}");
-        let m = json["diagnostics"][0]["message"].as_str().unwrap_or_default().to_string();
+        let m = json["diagnostics"][0]["message"]
+            .as_str()
+            .unwrap_or_default()
+            .to_string();
         assert!(m.contains(msg), "{file}: {m}");
         assert!(start.elapsed().as_secs() < 20, "{file} took too long");
     }
@@ -185,28 +235,46 @@ fn text_rendering_and_exit_codes() {
 
 #[test]
 fn loaded_plan_is_in_si_units() {
-    let plan = softcut::plan::load(&root().join("tasks/foam-block.yaml")).unwrap_or_else(|d| panic!("{d:#?}"));
+    let plan = softcut::plan::load(&root().join("tasks/foam-block.yaml"))
+        .unwrap_or_else(|d| panic!("{d:#?}"));
     assert_eq!(plan.name, "foam-block");
     assert!((plan.object.size - nalgebra::Vector3::new(0.2, 0.2, 0.1)).norm() < 1e-12);
     assert!((plan.cutting_angle_rad - 20f64.to_radians()).abs() < 1e-12);
     assert!((plan.passages.feed_m_s - 0.01).abs() < 1e-15);
     assert_eq!(plan.passages.depths_m.len(), 20);
-    assert!((plan.passages.depth(25) - 0.1).abs() < 1e-12, "last depth repeats");
-    assert_eq!(plan.curve.coefficients, vec![0.096523, 0.40077, -5.49, 18.3]);
+    assert!(
+        (plan.passages.depth(25) - 0.1).abs() < 1e-12,
+        "last depth repeats"
+    );
+    assert_eq!(
+        plan.curve.coefficients,
+        vec![0.096523, 0.40077, -5.49, 18.3]
+    );
     assert!((plan.pull.wrench_O[1] - 8.0).abs() < 1e-12);
     // The cubic is written so that y(b) and y(a) are both 0.1 m (roots at b, a and mid-x).
-    let y = |x: f64| plan.curve.coefficients.iter().rev().fold(0.0, |acc, c| acc * x + c);
+    let y = |x: f64| {
+        plan.curve
+            .coefficients
+            .iter()
+            .rev()
+            .fold(0.0, |acc, c| acc * x + c)
+    };
     assert!((y(0.01) - 0.1).abs() < 1e-4 && (y(0.19) - 0.1).abs() < 1e-4);
     // The robot model: flange at 1.1785 m above the base at q = 0 (sum of the offsets).
     let r = &plan.calibration.cutter;
-    let z: f64 = r.X_B0.translation.z + r.joints.iter().map(|j| j.r).sum::<f64>() + r.X_NF.translation.z;
+    let z: f64 =
+        r.X_B0.translation.z + r.joints.iter().map(|j| j.r).sum::<f64>() + r.X_NF.translation.z;
     assert!((z - 1.1785).abs() < 1e-12);
     assert!((r.qd_max[4] - 204f64.to_radians()).abs() < 1e-12);
     // The puller base is rotated -90 deg about z: its x axis points along -y of W.
     let x_axis = plan.calibration.cell.X_WB_puller.rotation * nalgebra::Vector3::x();
     assert!((x_axis - nalgebra::Vector3::new(0.0, -1.0, 0.0)).norm() < 1e-12);
     // The slab plan's descending coefficients arrive ascending.
-    let slab = softcut::plan::load(&root().join("tasks/wave-slab.yaml")).unwrap_or_else(|d| panic!("{d:#?}"));
+    let slab = softcut::plan::load(&root().join("tasks/wave-slab.yaml"))
+        .unwrap_or_else(|d| panic!("{d:#?}"));
     assert_eq!(slab.curve.coefficients, vec![0.05832, 0.09, -0.3]);
-    assert!(matches!(slab.passages.interpolation, softcut::plan::model::Interpolation::Quintic));
+    assert!(matches!(
+        slab.passages.interpolation,
+        softcut::plan::model::Interpolation::Quintic
+    ));
 }

@@ -153,7 +153,14 @@ impl<'a> Checker<'a> {
         });
     }
 
-    fn report_not_allowed(&mut self, path: &str, line: usize, col: usize, value: &Json, allowed: &[&Json]) {
+    fn report_not_allowed(
+        &mut self,
+        path: &str,
+        line: usize,
+        col: usize,
+        value: &Json,
+        allowed: &[&Json],
+    ) {
         let names: Vec<String> = allowed.iter().map(|a| a.to_string()).collect();
         let hint = match value {
             Json::String(s) => {
@@ -251,7 +258,10 @@ impl<'a> Checker<'a> {
             .or_else(|| schema.get("oneOf"))
             .and_then(Json::as_array)
         {
-            let consts: Vec<&Json> = branches.iter().filter_map(|b| self.resolve(b).get("const")).collect();
+            let consts: Vec<&Json> = branches
+                .iter()
+                .filter_map(|b| self.resolve(b).get("const"))
+                .collect();
             if !consts.is_empty() && consts.len() == branches.len() {
                 if !consts.contains(&value) {
                     self.report_not_allowed(path, line, col, value, &consts);

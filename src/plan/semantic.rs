@@ -212,7 +212,7 @@ fn check_plan(s: &mut Sink, f: &raw::PlanFile, name: String, base: &Path) -> Opt
     );
     for (i, r) in mat.regions.iter().enumerate() {
         let p = format!("object.material.regions[{i}]");
-        if !(r.from.0 < r.to.0) {
+        if r.from.0 >= r.to.0 {
             s.error(
                 &format!("{p}.to"),
                 "region ends before it starts",
@@ -254,7 +254,7 @@ fn check_plan(s: &mut Sink, f: &raw::PlanFile, name: String, base: &Path) -> Opt
         );
     }
     let (b, a) = (c.start.0, c.end.0);
-    if !(b < a) {
+    if b >= a {
         s.error(
             "curve.end",
             format!("end a = {a} m is not after start b = {b} m"),

@@ -335,7 +335,12 @@ pub fn parse(bytes: &[u8]) -> Result<Node, YamlError> {
                 Some("write the value out in full"),
             ));
         }
-        return Err(YamlError::at(l, c, format!("YAML syntax: {}", e.info()), None));
+        return Err(YamlError::at(
+            l,
+            c,
+            format!("YAML syntax: {}", e.info()),
+            None,
+        ));
     }
     if let Some(err) = b.error {
         return Err(err);
