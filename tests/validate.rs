@@ -278,3 +278,60 @@ fn loaded_plan_is_in_si_units() {
         softcut::plan::model::Interpolation::Quintic
     ));
 }
+
+mod fuzz {
+    use proptest::prelude::*;
+
+    fn base_plan() -> String {
+        let text = std::fs::read_to_string(super::root().join("tasks/foam-block.yaml")).unwrap_or_default();
+        let cal = super::root().join("calibrations");
+        text.replace("../calibrations", &cal.to_string_lossy())
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 192, .. ProptestConfig::default() })]
+        /// Any edit of a valid plan (random bytes over a random span) gives a report, never a
+        /// panic, and every error is located inside the file.
+        #[test]
+        fn random_edits_never_panic(start in 0usize..4000, len in 0usize..40, junk in proptest::collection::vec(any::<u8>(), 0..40)) {
+            let mut bytes = base_plan().into_bytes();
+            let s = start.min(bytes.len());
+            let e = (s + len).min(bytes.len());
+            bytes.splice(s..e, junk);
+            let dir = tempfile::tempdir().map_err(|e| TestCaseError::fail(e.to_string()))?;
+            let path = dir.path().join("edited.yaml");
+            std::fs::write(&path, &bytes).map_err(|e| TestCaseError::fail(e.to_string()))?;
+            let report = softcut::plan::validate_paths(std::slice::from_ref(&path));
+            let lines = bytes.iter().filter(|&&b| b == b'\n').count() + 1;
+            for d in &report.diagnostics {
+                prop_assert!(d.line >= 1 && d.column >= 1, "{d}");
+                if d.file == path {
+                    prop_assert!(d.line <= lines + 1, "{d} beyond {lines} lines");
+                }
+            }
+            // The loader agrees with the validator.
+            prop_assert_eq!(softcut::plan::load(&path).is_ok(), report.valid());
+        }
+    }
+}
+
+#[test]
+fn warnings_do_not_fail_validation() {
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let text = std::fs::read_to_string(root().join("tasks/foam-block.yaml")).unwrap_or_default();
+    let cal = root().join("calibrations");
+    let text = text
+        .replace("../calibrations", &cal.to_string_lossy())
+        .replace("max_passages: 22", "max_passages: 12");
+    let plan = dir.path().join("short.yaml");
+    std::fs::write(&plan, &text).unwrap_or_else(|e| panic!("{e}"));
+    let line = text.lines().position(|l| l.contains("max_passages: 12")).map(|i| i + 1);
+    let (code, json) = validate_json(&[plan.to_string_lossy().as_ref()]);
+    assert_eq!(code, 0, "{json:#}");
+    assert_eq!((json["valid"].as_bool(), json["warning_count"].as_u64()), (Some(true), Some(1)));
+    let d = &json["diagnostics"][0];
+    assert_eq!(d["severity"], "warning");
+    assert_eq!(d["path"], "passages.max_passages");
+    assert_eq!(d["line"].as_u64(), line.map(|l| l as u64));
+    assert!(d["message"].as_str().is_some_and(|m| m.contains("only 12 of the 20 scheduled depths")), "{d}");
+}

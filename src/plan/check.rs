@@ -341,6 +341,18 @@ impl<'a> Checker<'a> {
                 return;
             }
         }
+        let int_max = match schema.get("format").and_then(Json::as_str) {
+            Some("uint8") => Some(f64::from(u8::MAX)),
+            Some("uint16") => Some(f64::from(u16::MAX)),
+            Some("uint32") => Some(f64::from(u32::MAX)),
+            Some("int32") => Some(f64::from(i32::MAX)),
+            _ => None,
+        };
+        if let (Some(max), Some(x)) = (int_max, value.as_f64()) {
+            if x > max {
+                self.report(path, line, col, format!("{x} is too large (at most {max})"), None);
+            }
+        }
         if let (Some(min), Some(x)) = (schema.get("minimum").and_then(Json::as_f64), value.as_f64())
         {
             if x < min {
