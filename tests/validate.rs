@@ -283,7 +283,8 @@ mod fuzz {
     use proptest::prelude::*;
 
     fn base_plan() -> String {
-        let text = std::fs::read_to_string(super::root().join("tasks/foam-block.yaml")).unwrap_or_default();
+        let text = std::fs::read_to_string(super::root().join("tasks/foam-block.yaml"))
+            .unwrap_or_default();
         let cal = super::root().join("calibrations");
         text.replace("../calibrations", &cal.to_string_lossy())
     }
@@ -325,13 +326,46 @@ fn warnings_do_not_fail_validation() {
         .replace("max_passages: 22", "max_passages: 12");
     let plan = dir.path().join("short.yaml");
     std::fs::write(&plan, &text).unwrap_or_else(|e| panic!("{e}"));
-    let line = text.lines().position(|l| l.contains("max_passages: 12")).map(|i| i + 1);
+    let line = text
+        .lines()
+        .position(|l| l.contains("max_passages: 12"))
+        .map(|i| i + 1);
     let (code, json) = validate_json(&[plan.to_string_lossy().as_ref()]);
     assert_eq!(code, 0, "{json:#}");
-    assert_eq!((json["valid"].as_bool(), json["warning_count"].as_u64()), (Some(true), Some(1)));
+    assert_eq!(
+        (json["valid"].as_bool(), json["warning_count"].as_u64()),
+        (Some(true), Some(1))
+    );
     let d = &json["diagnostics"][0];
     assert_eq!(d["severity"], "warning");
     assert_eq!(d["path"], "passages.max_passages");
     assert_eq!(d["line"].as_u64(), line.map(|l| l as u64));
-    assert!(d["message"].as_str().is_some_and(|m| m.contains("only 12 of the 20 scheduled depths")), "{d}");
+    assert!(
+        d["message"]
+            .as_str()
+            .is_some_and(|m| m.contains("only 12 of the 20 scheduled depths")),
+        "{d}"
+    );
+}
+
+#[test]
+fn calibration_files_validate_on_their_own() {
+    let (code, json) = validate_json(&[
+        "calibrations/kuka-lwr4plus.yaml",
+        "calibrations/cell.yaml",
+        "calibrations/camera.yaml",
+        "calibrations/force-sensor.yaml",
+    ]);
+    assert_eq!(
+        (code, json["error_count"].as_u64()),
+        (0, Some(0)),
+        "{json:#}"
+    );
+    let (code, json) = validate_json(&["tests/data/calibrations/bad-camera.yaml"]);
+    assert_eq!(code, 1);
+    let paths: Vec<&str> = json["diagnostics"]
+        .as_array()
+        .map(|ds| ds.iter().filter_map(|d| d["path"].as_str()).collect())
+        .unwrap_or_default();
+    assert_eq!(paths, vec!["intrinsics.fx", "intrinsics.cy"]);
 }

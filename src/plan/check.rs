@@ -350,7 +350,13 @@ impl<'a> Checker<'a> {
         };
         if let (Some(max), Some(x)) = (int_max, value.as_f64()) {
             if x > max {
-                self.report(path, line, col, format!("{x} is too large (at most {max})"), None);
+                self.report(
+                    path,
+                    line,
+                    col,
+                    format!("{x} is too large (at most {max})"),
+                    None,
+                );
             }
         }
         if let (Some(min), Some(x)) = (schema.get("minimum").and_then(Json::as_f64), value.as_f64())

@@ -302,11 +302,33 @@ pub fn load(path: &Path) -> Result<Plan, Vec<Diagnostic>> {
     }
 }
 
+/// The kind of a file from its yaml-language-server modeline (`$schema=.../<kind>.schema.json`
+/// on the first line); plan when there is none.
+pub fn kind_of(path: &Path) -> SchemaKind {
+    let mut head = [0u8; 256];
+    let n = std::fs::File::open(path)
+        .and_then(|mut f| std::io::Read::read(&mut f, &mut head))
+        .unwrap_or(0);
+    let text = String::from_utf8_lossy(head.get(..n).unwrap_or_default());
+    let first = text.lines().next().unwrap_or_default();
+    if !first.contains("yaml-language-server") {
+        return SchemaKind::Plan;
+    }
+    SchemaKind::ALL
+        .into_iter()
+        .find(|k| first.contains(&format!("/{}.schema.json", k.name())))
+        .unwrap_or(SchemaKind::Plan)
+}
+
 /// Validate plan files (and their calibrations); every problem of every file in one report.
+/// A calibration file given directly (recognised by its modeline) is validated as such.
 pub fn validate_paths(paths: &[PathBuf]) -> ValidationReport {
     let mut report = ValidationReport::default();
     for p in paths {
-        let o = semantic::load_plan(p);
+        let o = match kind_of(p) {
+            SchemaKind::Plan => semantic::load_plan(p),
+            kind => semantic::validate_calibration(p, kind),
+        };
         if o.unreadable {
             report.unreadable.push(p.clone());
         }

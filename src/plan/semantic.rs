@@ -963,3 +963,42 @@ fn check_force_sensor(s: &mut Sink, f: &raw::ForceSensorFile) -> ForceSensorCali
         rate_hz: f.rate.0,
     }
 }
+
+fn validate_cal<R: CalFile, M>(path: &Path, check: fn(&mut Sink, &R) -> M) -> Outcome {
+    match read_file::<R>(path, R::KIND) {
+        Ok((raw, tree)) => {
+            let mut cs = Sink {
+                file: path.to_path_buf(),
+                tree: Some(&tree),
+                out: Vec::new(),
+            };
+            let _ = check(&mut cs, &raw);
+            Outcome {
+                plan: None,
+                diagnostics: cs.out,
+                unreadable: false,
+            }
+        }
+        Err(FileError::Unreadable(d)) => Outcome {
+            plan: None,
+            diagnostics: vec![d],
+            unreadable: true,
+        },
+        Err(FileError::Invalid(ds)) => Outcome {
+            plan: None,
+            diagnostics: ds,
+            unreadable: false,
+        },
+    }
+}
+
+/// Validate a calibration file on its own (`softcut validate calibrations/camera.yaml`).
+pub(crate) fn validate_calibration(path: &Path, kind: SchemaKind) -> Outcome {
+    match kind {
+        SchemaKind::Robot => validate_cal(path, check_robot),
+        SchemaKind::Cell => validate_cal(path, check_cell),
+        SchemaKind::Camera => validate_cal(path, check_camera),
+        SchemaKind::ForceSensor => validate_cal(path, check_force_sensor),
+        SchemaKind::Plan => load_plan(path),
+    }
+}
