@@ -147,6 +147,8 @@ fn regex_escape(s: &str) -> String {
 pub enum UnitError {
     #[error("`{0}` is not a number followed by a unit")]
     Malformed(String),
+    #[error("`{0}` is a string without a unit")]
+    MissingUnit(String),
     #[error("the value is not finite (NaN or infinity)")]
     NotFinite,
     #[error("unit `{unit}` is a unit of {found}, this field is a {expected}")]
@@ -159,7 +161,8 @@ pub enum UnitError {
     UnknownUnit(String),
 }
 
-/// Parse `"<number> <unit>"` into SI for dimension `d`.
+/// Parse `"<number> <unit>"` into SI for dimension `d` (the unit is required: a bare number is
+/// written as a YAML number, not a string).
 pub fn parse(text: &str, d: Dimension) -> Result<f64, UnitError> {
     let t = text.trim();
     let split = t
@@ -185,7 +188,7 @@ pub fn parse(text: &str, d: Dimension) -> Result<f64, UnitError> {
     }
     let unit: String = unit.chars().filter(|c| !c.is_whitespace()).collect();
     if unit.is_empty() {
-        return Ok(value);
+        return Err(UnitError::MissingUnit(text.to_string()));
     }
     if let Some((_, f)) = units_of(d).iter().find(|(u, _)| *u == unit) {
         let v = value * f;
@@ -231,7 +234,10 @@ mod tests {
     fn converts_to_si() {
         assert_eq!(parse("200 mm", Dimension::Length), Ok(0.2));
         assert_eq!(parse("20cm", Dimension::Length), Ok(0.2));
-        assert_eq!(parse("0.5", Dimension::Length), Ok(0.5));
+        assert_eq!(
+            parse("0.5", Dimension::Length),
+            Err(UnitError::MissingUnit("0.5".into()))
+        );
         let d = parse("20 deg", Dimension::Angle).unwrap_or(f64::NAN);
         assert!((d - 20.0 * std::f64::consts::PI / 180.0).abs() < 1e-15);
         assert_eq!(parse("10 mm/s", Dimension::Speed), Ok(0.01));

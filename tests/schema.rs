@@ -129,6 +129,7 @@ fn schema_rejects_what_validate_rejects_structurally() {
         serde_json::json!("20 deg"),
         serde_json::json!("mm"),
         serde_json::json!("1 2 mm"),
+        serde_json::json!("0.2"),
         serde_json::json!(true),
     ] {
         assert!(!v.is_valid(&bad), "{bad}");

@@ -302,6 +302,11 @@ pub fn load(path: &Path) -> Result<Plan, Vec<Diagnostic>> {
     }
 }
 
+/// `plan::validate` of ARCHITECTURE.md: the same as [`validate_paths`].
+pub fn validate(paths: &[PathBuf]) -> ValidationReport {
+    validate_paths(paths)
+}
+
 /// The kind of a file from its yaml-language-server modeline (`$schema=.../<kind>.schema.json`
 /// on the first line); plan when there is none.
 pub fn kind_of(path: &Path) -> SchemaKind {

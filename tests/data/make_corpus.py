@@ -49,6 +49,7 @@ CASES = {
     "wrong-type": ('max_passages: 22', 'max_passages: "twenty"', [('"twenty"', 0, "passages.max_passages", "expected a whole number, found a string")]),
     "integer-overflow": ('max_passages: 22', 'max_passages: 99999999999', [('99999999999', 0, "passages.max_passages", "too large")]),
     "huge-number": ('max_force: "25 N"', 'max_force: 1e400', [('1e400', 0, "limits.max_force", "the value is not finite")]),
+    "string-without-unit": ('approach_height: "30 mm"', 'approach_height: "0.03"', [('"0.03"', 0, "passages.approach_height", "a string without a unit")]),
     "version": ('version: 1', 'version: 2', [('version: 2', 9, "version", "2 is not allowed here")]),
     "enum-typo": ('kind: constant_feed', 'kind: constant_fed', [('constant_fed', 0, "passages.interpolation.kind", "is not allowed here")]),
     "nested-unknown": ('damping_ratio: 0.9', 'dampingratio: 0.9', [('dampingratio', 0, "pull.dampingratio", "unknown field"),
