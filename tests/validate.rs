@@ -169,8 +169,9 @@ fn every_problem_in_one_run() {
         "tests/data/nan.yaml",
         "tasks/foam-block.yaml",
     ]);
-    // multiple.yaml: wrong unit, unknown field, missing field, NaN; nan.yaml: NaN.
-    assert_eq!(json["error_count"], 5, "{json:#}");
+    // multiple.yaml: wrong unit, unknown field, missing field, NaN (structural), min_points below 3
+    // and an inverted workspace box (semantic, in sound sections); nan.yaml: NaN.
+    assert_eq!(json["error_count"], 7, "{json:#}");
 }
 
 #[test]

@@ -82,12 +82,14 @@ pub(crate) fn load_plan(path: &Path) -> Outcome {
                 unreadable: true,
             }
         }
-        Err(FileError::Invalid(ds)) => {
+        Err(FileError::Invalid(mut ds)) => {
+            let more = salvage(path, &ds);
+            ds.extend(more);
             return Outcome {
                 plan: None,
                 diagnostics: ds,
                 unreadable: false,
-            }
+            };
         }
     };
     let mut s = Sink {
@@ -100,7 +102,7 @@ pub(crate) fn load_plan(path: &Path) -> Outcome {
         .map(|n| n.to_string_lossy().to_string())
         .unwrap_or_else(|| "plan".into());
     let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
-    let plan = check_plan(&mut s, &file, name, &base);
+    let plan = check_plan(&mut s, &file, name, &base, &[]);
     let has_errors = s.out.iter().any(|d| d.severity == Severity::Error);
     Outcome {
         plan: if has_errors { None } else { plan },
@@ -109,7 +111,87 @@ pub(crate) fn load_plan(path: &Path) -> Outcome {
     }
 }
 
-fn check_plan(s: &mut Sink, f: &raw::PlanFile, name: String, base: &Path) -> Option<Plan> {
+/// Top-level sections of a plan file.
+const SECTIONS: [&str; 11] = [
+    "version",
+    "object",
+    "curve",
+    "passages",
+    "cutting_angle",
+    "force",
+    "vision",
+    "tracking",
+    "pull",
+    "limits",
+    "calibration",
+];
+
+/// After structural errors, still run the semantic checks of the sections that are structurally
+/// sound, so one run reports every problem: failed sections are stood in for by the paper's plan
+/// (compiled in), checks that involve a stand-in are skipped, and no diagnostic about a stand-in
+/// is kept.
+fn salvage(path: &Path, structural: &[Diagnostic]) -> Vec<Diagnostic> {
+    let mut failed: Vec<&str> = Vec::new();
+    for d in structural {
+        let head = d.path.split(['.', '[']).next().unwrap_or("");
+        match SECTIONS.iter().find(|s| **s == head) {
+            Some(sec) => failed.push(sec),
+            None if head.is_empty() => return Vec::new(),
+            None => {}
+        }
+    }
+    let Ok(bytes) = std::fs::read(path) else {
+        return Vec::new();
+    };
+    let Ok(tree) = super::yaml::parse(&bytes) else {
+        return Vec::new();
+    };
+    let Ok(stand_in_tree) = super::yaml::parse(include_bytes!("../../tasks/foam-block.yaml"))
+    else {
+        return Vec::new();
+    };
+    let file_json = super::check::to_json(&tree);
+    let stand_in = super::check::to_json(&stand_in_tree);
+    let mut merged = serde_json::Map::new();
+    for sec in SECTIONS {
+        let from = if failed.contains(&sec) {
+            &stand_in
+        } else {
+            &file_json
+        };
+        if let Some(v) = from.get(sec) {
+            merged.insert(sec.to_string(), v.clone());
+        }
+    }
+    let Ok(file) = serde_json::from_value::<raw::PlanFile>(serde_json::Value::Object(merged))
+    else {
+        return Vec::new();
+    };
+    let mut s = Sink {
+        file: path.to_path_buf(),
+        tree: Some(&tree),
+        out: Vec::new(),
+    };
+    let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
+    let _ = check_plan(&mut s, &file, String::new(), &base, &failed);
+    s.out
+        .into_iter()
+        .filter(|d| {
+            let head = d.path.split(['.', '[']).next().unwrap_or("");
+            d.file != path || !failed.contains(&head)
+        })
+        .collect()
+}
+
+fn check_plan(
+    s: &mut Sink,
+    f: &raw::PlanFile,
+    name: String,
+    base: &Path,
+    failed: &[&str],
+) -> Option<Plan> {
+    let ok = |sec: &str| !failed.contains(&sec);
+    let obj_ok = ok("object");
     // ---- object
     let size = v3(&f.object.size, |l| l.0);
     for (i, v) in size.iter().enumerate() {
@@ -268,14 +350,15 @@ fn check_plan(s: &mut Sink, f: &raw::PlanFile, name: String, base: &Path) -> Opt
             "0 <= b < a <= block length",
         );
     }
-    if a > length {
+    if obj_ok && a > length {
         s.error(
             "curve.end",
             format!("end a = {a} m is beyond the block length {length} m"),
             "0 <= b < a <= block length",
         );
     }
-    if b < a
+    if obj_ok
+        && b < a
         && coefficients.len() <= bounds::MAX_DEGREE + 1
         && coefficients.iter().all(|x| x.is_finite())
     {
@@ -350,7 +433,7 @@ fn check_plan(s: &mut Sink, f: &raw::PlanFile, name: String, base: &Path) -> Opt
     let mut prev = 0.0;
     for (i, d) in pa.depths.iter().enumerate() {
         let p = format!("passages.depths[{i}]");
-        if d.0 <= 0.0 || d.0 > height {
+        if d.0 <= 0.0 || (obj_ok && d.0 > height) {
             s.error(
                 &p,
                 format!(
@@ -478,7 +561,7 @@ fn check_plan(s: &mut Sink, f: &raw::PlanFile, name: String, base: &Path) -> Opt
             ),
             "the paper pulls with a few newtons",
         );
-    } else if force.norm() > f.limits.max_force.0 {
+    } else if ok("limits") && force.norm() > f.limits.max_force.0 {
         s.error(
             "pull.force",
             format!(
@@ -525,12 +608,13 @@ fn check_plan(s: &mut Sink, f: &raw::PlanFile, name: String, base: &Path) -> Opt
     );
     let g = v3(&pu.grasp.translation, |x| x.0);
     let tol = 0.02;
-    if g.x < -tol
-        || g.x > length + tol
-        || g.y < -tol
-        || g.y > width + tol
-        || g.z < -tol
-        || g.z > height + tol
+    if obj_ok
+        && (g.x < -tol
+            || g.x > length + tol
+            || g.y < -tol
+            || g.y > width + tol
+            || g.z < -tol
+            || g.z > height + tol)
     {
         s.error(
             "pull.grasp.translation",
@@ -584,7 +668,7 @@ fn check_plan(s: &mut Sink, f: &raw::PlanFile, name: String, base: &Path) -> Opt
         }
     }
     let deepest = pa.depths.iter().map(|d| d.0).fold(0.0, f64::max);
-    if b < a {
+    if b < a && obj_ok && ok("curve") && ok("passages") {
         let corners = [
             Vector3::new(b, poly(&coefficients, b), height + pa.approach_height.0),
             Vector3::new(a, poly(&coefficients, a), height - deepest),
@@ -598,6 +682,9 @@ fn check_plan(s: &mut Sink, f: &raw::PlanFile, name: String, base: &Path) -> Opt
     }
 
     // ---- calibrations
+    if !ok("calibration") {
+        return None;
+    }
     let cal = &f.calibration;
     let cell = load_cal(s, base, "calibration.cell", &cal.cell, check_cell);
     let cutter = load_cal(s, base, "calibration.cutter", &cal.cutter, check_robot);

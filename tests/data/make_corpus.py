@@ -63,9 +63,14 @@ CASES = {
     "multiple": ('feed: "10 mm/s"', 'feed: "10 deg"',
                  [('"10 deg"', 0, "passages.feed", "unit of angle"),
                   ('cutting_angel', 0, "cutting_angel", "unknown field"),
-                  ('.nan', 0, "force.k_z", "not a finite number")]),
+                  ('.nan', 0, "force.k_z", "not a finite number"),
+                  # semantic checks still run on the structurally sound sections
+                  ('min_points: 2', 12, "vision.min_points", "below 3"),
+                  ('"-60 mm"', 0, "limits.workspace.max[1]", "not above min")]),
 }
-EXTRA = {"multiple": [('cutting_angle: "20 deg"', 'cutting_angel: "20 deg"'), ('k_z: "1e-3 m/s/N"', 'k_z: .nan')]}
+EXTRA = {"multiple": [('cutting_angle: "20 deg"', 'cutting_angel: "20 deg"'), ('k_z: "1e-3 m/s/N"', 'k_z: .nan'),
+                      ('min_points: 3', 'min_points: 2'),
+                      ('max: ["250 mm", "250 mm", "300 mm"]', 'max: ["250 mm", "-60 mm", "300 mm"]')]}
 
 for name, (old, new, expects) in CASES.items():
     assert old in base, name

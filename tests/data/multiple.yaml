@@ -1,8 +1,10 @@
 # yaml-language-server: $schema=../../schema/plan.schema.json
 # broken on purpose: multiple
-# expect: 41:9 passages.feed | unit of angle
-# expect: 49:1 cutting_angel | unknown field
-# expect: 52:8 force.k_z | not a finite number
+# expect: 43:9 passages.feed | unit of angle
+# expect: 51:1 cutting_angel | unknown field
+# expect: 54:8 force.k_z | not a finite number
+# expect: 62:15 vision.min_points | below 3
+# expect: 85:21 limits.workspace.max[1] | not above min
 # The paper's experiment (Long, Khalil & Martinet, IROS 2014, Section V): a 200 x 200 x 100 mm foam
 # block, a curved cut across it, about 20 passages. Object frame O: origin at a bottom corner of the
 # block, x along its length, y across, z up; top surface at z = 100 mm. Quantities are SI numbers or
@@ -57,7 +59,7 @@ vision:
   k_p: "2 1/s"
   k_r: "1 1/s"
   lookahead: ["10 mm", "20 mm", "30 mm", "40 mm"]
-  min_points: 3
+  min_points: 2
   camera_rate: "30 Hz"
   max_age: "0.2 s"
 
@@ -80,7 +82,7 @@ limits:
   velocity_scale: 0.5
   workspace:
     min: ["-50 mm", "-50 mm", "-10 mm"]
-    max: ["250 mm", "250 mm", "300 mm"]
+    max: ["250 mm", "-60 mm", "300 mm"]
   max_sensor_age: "5 ms"
 
 calibration:                    # relative to this file
