@@ -200,6 +200,8 @@ fn hostile_files_get_an_error_not_a_panic() {
         ),
         ("tests/data/hostile-empty.yaml", "empty"),
         (huge.as_str(), "larger than the 1048576 byte limit"),
+        // A device that never ends: bounded read, then the size limit.
+        ("/dev/zero", "larger than the 1048576 byte limit"),
     ];
     for (file, msg) in cases {
         let start = std::time::Instant::now();

@@ -117,7 +117,7 @@ impl ValidationReport {
             "diagnostics": self.diagnostics.iter().map(Diagnostic::to_json).collect::<Vec<_>>(),
         })
     }
-    /// Text rendering, one block per diagnostic, and a summary line.
+    /// Text rendering, one block per diagnostic (the CLI prints the summary on stderr).
     pub fn render_text(&self) -> String {
         let mut out = String::new();
         for d in &self.diagnostics {
@@ -239,6 +239,17 @@ fn diag(
     }
 }
 
+/// Read at most `MAX_BYTES + 1` bytes (so a device or a growing file cannot hang the loader; the
+/// parser refuses anything over the limit).
+pub(crate) fn read_bounded(path: &Path) -> Result<Vec<u8>, std::io::Error> {
+    use std::io::Read;
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)?
+        .take(yaml::MAX_BYTES as u64 + 1)
+        .read_to_end(&mut bytes)?;
+    Ok(bytes)
+}
+
 /// Read, check and deserialize one file of `kind`; returns the raw value and its located tree.
 pub(crate) fn read_file<T: DeserializeOwned>(
     path: &Path,
@@ -261,7 +272,7 @@ pub(crate) fn read_file<T: DeserializeOwned>(
             Some("plan and calibration files are small text files".into()),
         )]));
     }
-    let bytes = std::fs::read(path).map_err(|e| {
+    let bytes = read_bounded(path).map_err(|e| {
         FileError::Unreadable(diag(path, 1, 1, "", format!("cannot read file: {e}"), None))
     })?;
     let tree = yaml::parse(&bytes).map_err(|e| {

@@ -140,7 +140,7 @@ fn salvage(path: &Path, structural: &[Diagnostic]) -> Vec<Diagnostic> {
             None => {}
         }
     }
-    let Ok(bytes) = std::fs::read(path) else {
+    let Ok(bytes) = super::read_bounded(path) else {
         return Vec::new();
     };
     let Ok(tree) = super::yaml::parse(&bytes) else {
