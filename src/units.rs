@@ -249,6 +249,27 @@ mod tests {
         assert_eq!(parse("200 J/m^2", Dimension::Toughness), Ok(200.0));
     }
 
+    proptest::proptest! {
+        /// Any finite value written with a unit reads back as value x factor.
+        #[test]
+        fn round_trips_any_value(x in -1e6f64..1e6) {
+            let mm = parse(&format!("{x} mm"), Dimension::Length);
+            proptest::prop_assert!(mm.is_ok_and(|v| (v - x * 1e-3).abs() <= 1e-15 * x.abs().max(1.0)));
+            let deg = parse(&format!("{x:e}deg"), Dimension::Angle);
+            proptest::prop_assert!(deg.is_ok_and(|v| (v - x.to_radians()).abs() <= 1e-12 * x.abs().max(1.0)));
+        }
+    }
+
+    #[test]
+    fn schema_pattern_names_every_unit() {
+        for d in Dimension::ALL {
+            let p = d.pattern();
+            for u in d.unit_names() {
+                assert!(p.contains(&regex_escape(u)), "{p} lacks {u}");
+            }
+        }
+    }
+
     #[test]
     fn rejects_wrong_and_unknown_units() {
         assert_eq!(

@@ -481,3 +481,34 @@ impl<'a> Checker<'a> {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn edit_distance_and_suggestions() {
+        // Classic closed values.
+        assert_eq!(levenshtein("kitten", "sitting"), 3);
+        assert_eq!(levenshtein("", "abc"), 3);
+        assert_eq!(levenshtein("flaw", "lawn"), 2);
+        let allowed = ["cutting_angle", "curve", "calibration", "force"];
+        assert_eq!(closest("cuting_angle", &allowed), Some("cutting_angle"));
+        assert_eq!(closest("Force", &allowed), Some("force"));
+        assert_eq!(closest("zzzzzzzz", &allowed), None);
+    }
+
+    #[test]
+    fn plain_scalars_follow_the_yaml_core_schema() {
+        assert_eq!(plain_scalar("12"), Json::from(12));
+        assert_eq!(plain_scalar("-1.5e-3"), Json::from(-1.5e-3));
+        assert_eq!(plain_scalar("~"), Json::Null);
+        assert_eq!(plain_scalar("true"), Json::Bool(true));
+        assert_eq!(plain_scalar("200 mm"), Json::from("200 mm"));
+        // NaN and infinities never become numbers.
+        for t in [".nan", ".inf", "-.inf", "inf", "NaN", "1e400"] {
+            assert!(!plain_scalar(t).is_number(), "{t}");
+        }
+        assert!(is_non_finite_literal("-.Inf") && !is_non_finite_literal("info"));
+    }
+}
