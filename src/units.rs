@@ -134,7 +134,7 @@ impl Dimension {
 fn regex_escape(s: &str) -> String {
     let mut out = String::new();
     for c in s.chars() {
-        if "\\.+*?()|[]{}^$/".contains(c) {
+        if "\\.+*?()|[]{}^$".contains(c) {
             out.push('\\');
         }
         out.push(c);
@@ -147,9 +147,11 @@ fn regex_escape(s: &str) -> String {
 pub enum UnitError {
     #[error("`{0}` is not a number followed by a unit")]
     Malformed(String),
+    #[error("`{0}` is a string without a unit")]
+    MissingUnit(String),
     #[error("the value is not finite (NaN or infinity)")]
     NotFinite,
-    #[error("unit `{unit}` is for {found}, this field is a {expected}")]
+    #[error("unit `{unit}` is a unit of {found}, this field is a {expected}")]
     WrongDimension {
         unit: String,
         found: &'static str,
@@ -159,7 +161,8 @@ pub enum UnitError {
     UnknownUnit(String),
 }
 
-/// Parse `"<number> <unit>"` into SI for dimension `d`.
+/// Parse `"<number> <unit>"` into SI for dimension `d` (the unit is required: a bare number is
+/// written as a YAML number, not a string).
 pub fn parse(text: &str, d: Dimension) -> Result<f64, UnitError> {
     let t = text.trim();
     let split = t
@@ -185,7 +188,7 @@ pub fn parse(text: &str, d: Dimension) -> Result<f64, UnitError> {
     }
     let unit: String = unit.chars().filter(|c| !c.is_whitespace()).collect();
     if unit.is_empty() {
-        return Ok(value);
+        return Err(UnitError::MissingUnit(text.to_string()));
     }
     if let Some((_, f)) = units_of(d).iter().find(|(u, _)| *u == unit) {
         let v = value * f;
@@ -210,7 +213,12 @@ pub fn parse(text: &str, d: Dimension) -> Result<f64, UnitError> {
 /// Help text listing the accepted units of `d`.
 pub fn help_for(d: Dimension) -> String {
     format!(
-        "a {}: a number in {} or a string like \"1.5 {}\"; units: {}",
+        "{} {}: a number in {} or a string like \"1.5 {}\"; units: {}",
+        if d.name().starts_with(['a', 'e', 'i', 'o', 'u']) {
+            "an"
+        } else {
+            "a"
+        },
         d.name(),
         d.si_unit(),
         units_of(d).get(1).map(|u| u.0).unwrap_or(d.si_unit()),
@@ -226,7 +234,10 @@ mod tests {
     fn converts_to_si() {
         assert_eq!(parse("200 mm", Dimension::Length), Ok(0.2));
         assert_eq!(parse("20cm", Dimension::Length), Ok(0.2));
-        assert_eq!(parse("0.5", Dimension::Length), Ok(0.5));
+        assert_eq!(
+            parse("0.5", Dimension::Length),
+            Err(UnitError::MissingUnit("0.5".into()))
+        );
         let d = parse("20 deg", Dimension::Angle).unwrap_or(f64::NAN);
         assert!((d - 20.0 * std::f64::consts::PI / 180.0).abs() < 1e-15);
         assert_eq!(parse("10 mm/s", Dimension::Speed), Ok(0.01));
@@ -236,6 +247,27 @@ mod tests {
         assert_eq!(parse("3 N*m", Dimension::Torque), Ok(3.0));
         assert_eq!(parse("2 ms", Dimension::Time), Ok(0.002));
         assert_eq!(parse("200 J/m^2", Dimension::Toughness), Ok(200.0));
+    }
+
+    proptest::proptest! {
+        /// Any finite value written with a unit reads back as value x factor.
+        #[test]
+        fn round_trips_any_value(x in -1e6f64..1e6) {
+            let mm = parse(&format!("{x} mm"), Dimension::Length);
+            proptest::prop_assert!(mm.is_ok_and(|v| (v - x * 1e-3).abs() <= 1e-15 * x.abs().max(1.0)));
+            let deg = parse(&format!("{x:e}deg"), Dimension::Angle);
+            proptest::prop_assert!(deg.is_ok_and(|v| (v - x.to_radians()).abs() <= 1e-12 * x.abs().max(1.0)));
+        }
+    }
+
+    #[test]
+    fn schema_pattern_names_every_unit() {
+        for d in Dimension::ALL {
+            let p = d.pattern();
+            for u in d.unit_names() {
+                assert!(p.contains(&regex_escape(u)), "{p} lacks {u}");
+            }
+        }
     }
 
     #[test]

@@ -112,7 +112,8 @@ fn plain_scalar(text: &str) -> Json {
     Json::String(t.to_string())
 }
 
-fn to_json(n: &Node) -> Json {
+/// The JSON reading of a located YAML tree (YAML 1.2 core schema for plain scalars).
+pub fn to_json(n: &Node) -> Json {
     match &n.value {
         Value::Scalar { text, quoted: true } => Json::String(text.clone()),
         Value::Scalar { text, .. } => plain_scalar(text),
@@ -150,6 +151,32 @@ impl<'a> Checker<'a> {
             message,
             help,
         });
+    }
+
+    fn report_not_allowed(
+        &mut self,
+        path: &str,
+        line: usize,
+        col: usize,
+        value: &Json,
+        allowed: &[&Json],
+    ) {
+        let names: Vec<String> = allowed.iter().map(|a| a.to_string()).collect();
+        let hint = match value {
+            Json::String(s) => {
+                let strs: Vec<&str> = allowed.iter().filter_map(|a| a.as_str()).collect();
+                closest(s, &strs).map(|c| format!("did you mean `{c}`? "))
+            }
+            _ => None,
+        }
+        .unwrap_or_default();
+        self.report(
+            path,
+            line,
+            col,
+            format!("{value} is not allowed here"),
+            Some(format!("{hint}allowed: {}", names.join(", "))),
+        );
     }
 
     fn resolve(&self, schema: &'a Json) -> &'a Json {
@@ -231,6 +258,16 @@ impl<'a> Checker<'a> {
             .or_else(|| schema.get("oneOf"))
             .and_then(Json::as_array)
         {
+            let consts: Vec<&Json> = branches
+                .iter()
+                .filter_map(|b| self.resolve(b).get("const"))
+                .collect();
+            if !consts.is_empty() && consts.len() == branches.len() {
+                if !consts.contains(&value) {
+                    self.report_not_allowed(path, line, col, value, &consts);
+                }
+                return;
+            }
             let mut first_errors = None;
             for b in branches {
                 let mut sub = Checker::new(self.root);
@@ -255,22 +292,8 @@ impl<'a> Checker<'a> {
         }
         if let Some(allowed) = schema.get("enum").and_then(Json::as_array) {
             if !allowed.contains(value) {
-                let names: Vec<String> = allowed.iter().map(|a| a.to_string()).collect();
-                let hint = match value {
-                    Json::String(s) => {
-                        let strs: Vec<&str> = allowed.iter().filter_map(Json::as_str).collect();
-                        closest(s, &strs).map(|c| format!("did you mean `{c}`? "))
-                    }
-                    _ => None,
-                }
-                .unwrap_or_default();
-                self.report(
-                    path,
-                    line,
-                    col,
-                    format!("{value} is not allowed here"),
-                    Some(format!("{hint}allowed: {}", names.join(", "))),
-                );
+                let allowed: Vec<&Json> = allowed.iter().collect();
+                self.report_not_allowed(path, line, col, value, &allowed);
                 return;
             }
         }
@@ -316,6 +339,24 @@ impl<'a> Checker<'a> {
                     help,
                 );
                 return;
+            }
+        }
+        let int_max = match schema.get("format").and_then(Json::as_str) {
+            Some("uint8") => Some(f64::from(u8::MAX)),
+            Some("uint16") => Some(f64::from(u16::MAX)),
+            Some("uint32") => Some(f64::from(u32::MAX)),
+            Some("int32") => Some(f64::from(i32::MAX)),
+            _ => None,
+        };
+        if let (Some(max), Some(x)) = (int_max, value.as_f64()) {
+            if x > max {
+                self.report(
+                    path,
+                    line,
+                    col,
+                    format!("{x} is too large (at most {max})"),
+                    None,
+                );
             }
         }
         if let (Some(min), Some(x)) = (schema.get("minimum").and_then(Json::as_f64), value.as_f64())
@@ -438,5 +479,36 @@ impl<'a> Checker<'a> {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn edit_distance_and_suggestions() {
+        // Classic closed values.
+        assert_eq!(levenshtein("kitten", "sitting"), 3);
+        assert_eq!(levenshtein("", "abc"), 3);
+        assert_eq!(levenshtein("flaw", "lawn"), 2);
+        let allowed = ["cutting_angle", "curve", "calibration", "force"];
+        assert_eq!(closest("cuting_angle", &allowed), Some("cutting_angle"));
+        assert_eq!(closest("Force", &allowed), Some("force"));
+        assert_eq!(closest("zzzzzzzz", &allowed), None);
+    }
+
+    #[test]
+    fn plain_scalars_follow_the_yaml_core_schema() {
+        assert_eq!(plain_scalar("12"), Json::from(12));
+        assert_eq!(plain_scalar("-1.5e-3"), Json::from(-1.5e-3));
+        assert_eq!(plain_scalar("~"), Json::Null);
+        assert_eq!(plain_scalar("true"), Json::Bool(true));
+        assert_eq!(plain_scalar("200 mm"), Json::from("200 mm"));
+        // NaN and infinities never become numbers.
+        for t in [".nan", ".inf", "-.inf", "inf", "NaN", "1e400"] {
+            assert!(!plain_scalar(t).is_number(), "{t}");
+        }
+        assert!(is_non_finite_literal("-.Inf") && !is_non_finite_literal("info"));
     }
 }

@@ -117,7 +117,7 @@ impl ValidationReport {
             "diagnostics": self.diagnostics.iter().map(Diagnostic::to_json).collect::<Vec<_>>(),
         })
     }
-    /// Text rendering, one block per diagnostic, and a summary line.
+    /// Text rendering, one block per diagnostic (the CLI prints the summary on stderr).
     pub fn render_text(&self) -> String {
         let mut out = String::new();
         for d in &self.diagnostics {
@@ -239,6 +239,17 @@ fn diag(
     }
 }
 
+/// Read at most `MAX_BYTES + 1` bytes (so a device or a growing file cannot hang the loader; the
+/// parser refuses anything over the limit).
+pub(crate) fn read_bounded(path: &Path) -> Result<Vec<u8>, std::io::Error> {
+    use std::io::Read;
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)?
+        .take(yaml::MAX_BYTES as u64 + 1)
+        .read_to_end(&mut bytes)?;
+    Ok(bytes)
+}
+
 /// Read, check and deserialize one file of `kind`; returns the raw value and its located tree.
 pub(crate) fn read_file<T: DeserializeOwned>(
     path: &Path,
@@ -261,7 +272,7 @@ pub(crate) fn read_file<T: DeserializeOwned>(
             Some("plan and calibration files are small text files".into()),
         )]));
     }
-    let bytes = std::fs::read(path).map_err(|e| {
+    let bytes = read_bounded(path).map_err(|e| {
         FileError::Unreadable(diag(path, 1, 1, "", format!("cannot read file: {e}"), None))
     })?;
     let tree = yaml::parse(&bytes).map_err(|e| {
@@ -302,11 +313,38 @@ pub fn load(path: &Path) -> Result<Plan, Vec<Diagnostic>> {
     }
 }
 
+/// `plan::validate` of ARCHITECTURE.md: the same as [`validate_paths`].
+pub fn validate(paths: &[PathBuf]) -> ValidationReport {
+    validate_paths(paths)
+}
+
+/// The kind of a file from its yaml-language-server modeline (`$schema=.../<kind>.schema.json`
+/// on the first line); plan when there is none.
+pub fn kind_of(path: &Path) -> SchemaKind {
+    let mut head = [0u8; 256];
+    let n = std::fs::File::open(path)
+        .and_then(|mut f| std::io::Read::read(&mut f, &mut head))
+        .unwrap_or(0);
+    let text = String::from_utf8_lossy(head.get(..n).unwrap_or_default());
+    let first = text.lines().next().unwrap_or_default();
+    if !first.contains("yaml-language-server") {
+        return SchemaKind::Plan;
+    }
+    SchemaKind::ALL
+        .into_iter()
+        .find(|k| first.contains(&format!("/{}.schema.json", k.name())))
+        .unwrap_or(SchemaKind::Plan)
+}
+
 /// Validate plan files (and their calibrations); every problem of every file in one report.
+/// A calibration file given directly (recognised by its modeline) is validated as such.
 pub fn validate_paths(paths: &[PathBuf]) -> ValidationReport {
     let mut report = ValidationReport::default();
     for p in paths {
-        let o = semantic::load_plan(p);
+        let o = match kind_of(p) {
+            SchemaKind::Plan => semantic::load_plan(p),
+            kind => semantic::validate_calibration(p, kind),
+        };
         if o.unreadable {
             report.unreadable.push(p.clone());
         }

@@ -327,6 +327,14 @@ pub fn parse(bytes: &[u8]) -> Result<Node, YamlError> {
             return Err(err);
         }
         let (l, c) = pos(e.marker());
+        if e.info().contains("anchor") {
+            return Err(YamlError::at(
+                l,
+                c,
+                "YAML aliases (`*name`) are not allowed",
+                Some("write the value out in full"),
+            ));
+        }
         return Err(YamlError::at(
             l,
             c,
