@@ -26,7 +26,6 @@ use super::{ControlError, ControlTerms, QpTerms, SafetyEvent, TickInput, TickOut
 use crate::cell::{CutterCommand, Joints, PullerCommand};
 use crate::kinematics::{jacobian_in, Chain};
 use crate::plan::model::{CellCalibration, Plan, PullSpec, TrackingSpec, DOF};
-use crate::qp::{JointLimits, QpInput, QpSettings, VelocityQp};
 use crate::trajectory::Curve;
 
 /// Time over which the pulling wrench f_p is ramped in from the start (s).
@@ -44,7 +43,7 @@ struct VisionState {
 pub struct CutterController {
     dt: f64,
     chain: Chain<DOF>,
-    qp: VelocityQp,
+    qp: interim::StepSolver,
     q_preferred: Joints,
     X_OW: Isometry3<f64>,
     X_WO: Isometry3<f64>,
@@ -90,10 +89,7 @@ impl CutterController {
         }
         let chain = Chain::<DOF>::new(robot, cell.X_WB_cutter, cell.X_FT_cutter)
             .map_err(|e| ControlError::Kinematics(e.to_string()))?;
-        let limits = JointLimits::from_model(robot, &plan.limits)
-            .map_err(|e| ControlError::Qp(e.to_string()))?;
-        let qp = VelocityQp::new(limits, QpSettings::default())
-            .map_err(|e| ControlError::Qp(e.to_string()))?;
+        let qp = interim::StepSolver::new(plan).map_err(ControlError::Qp)?;
         if robot.q_preferred.len() != DOF {
             return Err(ControlError::Plan("q_preferred must have 7 entries".into()));
         }
@@ -331,7 +327,7 @@ impl CutterController {
         terms.vision = self.vision_terms(t, fresh, phase);
 
         // 6. QP
-        let sol = self.qp.solve(&QpInput {
+        let sol = self.qp.solve(&interim::QpInput {
             J: J_O,
             V_star,
             weights: Vector6::repeat(1.0),
@@ -343,7 +339,7 @@ impl CutterController {
         let (nominal, qp_violation) = match sol {
             Ok(s) => {
                 terms.qp = QpTerms {
-                    status: format!("{:?}", s.status),
+                    status: s.status.to_string(),
                     iterations: s.iterations as u32,
                     active: s
                         .active
@@ -376,7 +372,10 @@ impl CutterController {
         };
 
         // 7. supervisor
-        let vision_age = if phase.cutting() {
+        // Vision is required while dots can lie ahead on the curve: within the last lookahead
+        // distance of the end there are none, and the last correction is held without a fault.
+        let dots_ahead = sp.s_m + self.vision.lookahead_max() < self.machine.curve().length();
+        let vision_age = if phase.cutting() && dots_ahead {
             let since = match (self.vision_state.t_valid, self.t_cut_start) {
                 (Some(a), Some(b)) => a.max(b),
                 (Some(a), None) => a,
@@ -552,5 +551,432 @@ impl CutterController {
             v.cut_points_O = c.cut_points_O.clone();
         }
         v
+    }
+}
+
+/// Interim joint-velocity step used until the kinematics engineer's `qp::VelocityQp` lands on
+/// `kin`: damped least squares J^T (J J^T + lambda^2 I)^-1 V*, clamped joint by joint into the
+/// same hard box the QP enforces (scaled speed, position over the step with margin, acceleration
+/// from the previous command). The supervisor checks its output like the QP's.
+mod interim {
+    #![allow(non_snake_case)]
+    use nalgebra::{Matrix6, SMatrix, Vector6};
+
+    use crate::cell::Joints;
+    use crate::plan::model::{Plan, DOF};
+
+    const LAMBDA2: f64 = 1e-4;
+    /// Gain of the preferred-posture task (1/s).
+    const K_NULL: f64 = 0.5;
+
+    pub struct QpInput {
+        pub J: SMatrix<f64, 6, DOF>,
+        pub V_star: Vector6<f64>,
+        pub weights: Vector6<f64>,
+        pub q: Joints,
+        pub qdot_prev: Joints,
+        pub q_preferred: Joints,
+        pub dt: f64,
+    }
+
+    #[derive(Debug)]
+    pub struct Solution {
+        pub qdot: Joints,
+        pub status: &'static str,
+        pub active: [Option<&'static str>; DOF],
+        pub manipulability: f64,
+        pub condition_number: f64,
+        pub speed_scale: f64,
+        pub iterations: usize,
+    }
+
+    pub struct StepSolver {
+        q_min: Joints,
+        q_max: Joints,
+        qd_max: Joints,
+        qdd_max: Joints,
+        margin: f64,
+    }
+
+    fn joints(v: &[f64]) -> Result<Joints, String> {
+        if v.len() != DOF {
+            return Err(format!(
+                "limit vector has {} entries, {DOF} expected",
+                v.len()
+            ));
+        }
+        Ok(Joints::from_iterator(v.iter().copied()))
+    }
+
+    impl StepSolver {
+        pub fn new(plan: &Plan) -> Result<Self, String> {
+            let r = &plan.calibration.cutter;
+            Ok(Self {
+                q_min: joints(&r.q_min)?,
+                q_max: joints(&r.q_max)?,
+                qd_max: joints(&r.qd_max)? * plan.limits.velocity_scale,
+                qdd_max: joints(&r.qdd_max)?,
+                margin: plan.limits.joint_margin_rad,
+            })
+        }
+
+        pub fn solve(&mut self, i: &QpInput) -> Result<Solution, String> {
+            if !(i.J.iter().all(|v| v.is_finite())
+                && i.V_star.iter().all(|v| v.is_finite())
+                && i.q.iter().all(|v| v.is_finite())
+                && i.qdot_prev.iter().all(|v| v.is_finite())
+                && i.dt.is_finite()
+                && i.dt > 0.0)
+            {
+                return Err("non-finite input".into());
+            }
+            let V = i.V_star.component_mul(&i.weights);
+            let JJt: Matrix6<f64> = i.J * i.J.transpose();
+            let manipulability = JJt.determinant().max(0.0).sqrt();
+            let sv = i.J.singular_values();
+            let (smax, smin) = (sv.max(), sv.min());
+            let condition_number = if smin > 0.0 {
+                smax / smin
+            } else {
+                f64::INFINITY
+            };
+            let chol = (JJt + Matrix6::identity() * LAMBDA2)
+                .cholesky()
+                .ok_or("J J^T + lambda^2 I not positive definite")?;
+            let mut qdot = i.J.transpose() * chol.solve(&V);
+            // Secondary task in the (damped) null space: drift toward the preferred posture.
+            let N = SMatrix::<f64, DOF, DOF>::identity() - i.J.transpose() * chol.solve(&i.J);
+            let pull = (i.q_preferred - i.q) * K_NULL;
+            qdot += N * pull;
+            let mut active = [None; DOF];
+            for j in 0..DOF {
+                let bounds = [
+                    (-self.qd_max[j], self.qd_max[j], "velocity"),
+                    (
+                        (self.q_min[j] + self.margin - i.q[j]).min(0.0) / i.dt,
+                        (self.q_max[j] - self.margin - i.q[j]).max(0.0) / i.dt,
+                        "position",
+                    ),
+                    (
+                        i.qdot_prev[j] - self.qdd_max[j] * i.dt,
+                        i.qdot_prev[j] + self.qdd_max[j] * i.dt,
+                        "acceleration",
+                    ),
+                ];
+                let mut lo = f64::NEG_INFINITY;
+                let mut hi = f64::INFINITY;
+                let (mut lo_name, mut hi_name) = ("", "");
+                for (l, h, name) in bounds {
+                    if l > lo {
+                        lo = l;
+                        lo_name = name;
+                    }
+                    if h < hi {
+                        hi = h;
+                        hi_name = name;
+                    }
+                }
+                if lo > hi {
+                    return Err(format!("empty box for joint {}", j + 1));
+                }
+                if qdot[j] < lo {
+                    qdot[j] = lo;
+                    active[j] = Some(lo_name);
+                } else if qdot[j] > hi {
+                    qdot[j] = hi;
+                    active[j] = Some(hi_name);
+                }
+            }
+            if !qdot.iter().all(|v| v.is_finite()) {
+                return Err("non-finite solution".into());
+            }
+            Ok(Solution {
+                qdot,
+                status: if active.iter().any(|a| a.is_some()) {
+                    "clamped"
+                } else {
+                    "unconstrained"
+                },
+                active,
+                manipulability,
+                condition_number,
+                speed_scale: 1.0,
+                iterations: 0,
+            })
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cell::{JointState, WrenchSample};
+    use crate::control::vision::project;
+    use crate::control::{fixture, VisionObservation};
+    use crate::kinematics::pose_error;
+    use crate::trajectory::desired_frame;
+    use nalgebra::Point3;
+    use proptest::prelude::*;
+
+    fn short_plan() -> Plan {
+        let mut plan = fixture::plan();
+        plan.curve.x_start_m = 0.03;
+        plan.curve.x_end_m = 0.09;
+        plan.passages.feed_m_s = 0.02;
+        plan.passages.interpolation =
+            crate::plan::model::Interpolation::ConstantFeed { ramp_s: 0.1 };
+        plan.passages.depths_m = vec![0.01];
+        plan.passages.max_passages = 3;
+        plan
+    }
+
+    /// Damped least-squares IK on the cutter's chain (test helper).
+    fn ik(plan: &Plan, X_OT: &Isometry3<f64>) -> Joints {
+        let cell = &plan.calibration.cell;
+        let chain = Chain::<DOF>::new(&plan.calibration.cutter, cell.X_WB_cutter, cell.X_FT_cutter)
+            .expect("chain");
+        let target = plan.object.X_WO * X_OT;
+        let mut q = Joints::from_row_slice(&[0.0, 0.7, 0.0, -1.3, 0.0, 1.1, 0.0]);
+        for _ in 0..300 {
+            let (X, J) = chain.fk_jacobian(&q);
+            let e = pose_error(&X, &target);
+            let JJt = J * J.transpose() + nalgebra::Matrix6::identity() * 1e-6;
+            let dq = J.transpose() * JJt.cholesky().expect("spd").solve(&e);
+            q += dq * 0.5;
+            q = q.map(|v| v.sin().atan2(v.cos()));
+        }
+        let r = &plan.calibration.cutter;
+        for j in 0..DOF {
+            assert!(
+                q[j] > r.q_min[j] + 0.1 && q[j] < r.q_max[j] - 0.1,
+                "IK joint {} = {}",
+                j + 1,
+                q[j]
+            );
+        }
+        let (X, _) = chain.fk_jacobian(&q);
+        assert!(pose_error(&X, &target).norm() < 1e-8, "IK did not converge");
+        q
+    }
+
+    fn state(t: f64, q: Joints) -> JointState {
+        JointState {
+            t_s: t,
+            q,
+            qdot: Joints::zeros(),
+        }
+    }
+
+    /// Dots of the real cut line y = C(x) + d, at the marker offset, seen by the camera at q.
+    fn dots(c: &CutterController, plan: &Plan, q: &Joints, d: f64) -> Vec<[f64; 2]> {
+        let X_OC = c.X_OW * c.chain.flange(q) * c.X_FC;
+        let curve = c.curve();
+        let cam = &plan.calibration.camera;
+        let mut out = Vec::new();
+        let mut x = plan.curve.x_start_m - 0.02;
+        while x < plan.curve.x_end_m + 0.03 {
+            let p = Vector3::new(x, curve.y(x) + d, plan.object.size.z)
+                + curve.left_normal(x) * plan.object.markers.offset_m;
+            let p_C = X_OC.inverse_transform_point(&Point3::from(p)).coords;
+            if let Some([u, v]) = project(cam, &p_C) {
+                if u >= 0.0 && v >= 0.0 && u < cam.width as f64 && v < cam.height as f64 {
+                    out.push([u, v]);
+                }
+            }
+            x += plan.object.markers.spacing_m / (1.0 + curve.slope(x).powi(2)).sqrt();
+        }
+        out
+    }
+
+    #[test]
+    fn closed_loop_cut_follows_the_seen_line_and_separates() {
+        let plan = short_plan();
+        let mut c = CutterController::new(&plan).expect("controller");
+        let h = plan.object.size.z;
+        // start 3 cm above the approach point, oriented as the desired frame
+        let X0 = desired_frame(
+            c.curve(),
+            plan.curve.x_start_m,
+            h + 0.05,
+            plan.cutting_angle_rad,
+        );
+        let mut q = ik(&plan, &X0);
+        let dt = plan.calibration.cell.control_period_s;
+        let bias = plan.calibration.force_sensor.bias;
+        let d = 0.003;
+        let mut finished = None;
+        let mut cut_samples = Vec::new();
+        let mut dp_y_seen = Vec::new();
+        for k in 0..20_000 {
+            let t = k as f64 * dt;
+            let vision = (k % 33 == 0).then(|| VisionObservation {
+                t_s: t,
+                points_px: dots(&c, &plan, &q, d),
+            });
+            let out = c.tick(&TickInput {
+                t_s: t,
+                cutter: state(t, q),
+                puller: state(t, Joints::zeros()),
+                wrench: Some(WrenchSample {
+                    t_s: t,
+                    wrench_S: bias,
+                }),
+                vision,
+            });
+            assert!(out.safety.is_none(), "safety at t = {t}: {:?}", out.safety);
+            if out.terms.phase == "cut" {
+                cut_samples.push((out.terms.s_m, out.terms.p_OT));
+                if out.terms.vision.valid {
+                    dp_y_seen.push(out.terms.vision.dp_y_m);
+                }
+            }
+            q = out.cutter.q_cmd;
+            if let Some(f) = out.finished {
+                finished = Some(f);
+                break;
+            }
+        }
+        let f = finished.expect("finished within 20 s");
+        assert!(f.separated, "{f:?}");
+        assert!(cut_samples.len() > 2500, "{} cut ticks", cut_samples.len());
+        // eq. 18: dp_y = p_y^d - p_y^v = -d on every fresh image
+        assert!(dp_y_seen.len() > 50);
+        for v in &dp_y_seen {
+            assert!((v + d).abs() < 2e-4, "dp_y = {v}");
+        }
+        // the blade converged onto the real line (planned + d) at the passage depth
+        let curve = c.curve();
+        for (s, p) in &cut_samples {
+            if *s > 0.045 {
+                let y_true = curve.y(p[0]) + d;
+                assert!(
+                    (p[1] - y_true).abs() < 5e-4,
+                    "s = {s}: y error {}",
+                    p[1] - y_true
+                );
+                assert!((p[2] - (h - 0.01)).abs() < 1e-3, "z = {}", p[2]);
+            }
+        }
+    }
+
+    #[test]
+    fn resisting_material_makes_the_blade_slice_up_and_retract() {
+        let plan = short_plan();
+        let mut c = CutterController::new(&plan).expect("controller");
+        let h = plan.object.size.z;
+        let X0 = desired_frame(
+            c.curve(),
+            plan.curve.x_start_m,
+            h + 0.03,
+            plan.cutting_angle_rad,
+        );
+        let mut q = ik(&plan, &X0);
+        let dt = plan.calibration.cell.control_period_s;
+        let bias = plan.calibration.force_sensor.bias;
+        let X_ST = (plan.calibration.cell.X_FT_cutter.inverse()
+            * plan.calibration.force_sensor.X_FS)
+            .inverse();
+        let mut sliced = false;
+        let mut events = Vec::new();
+        for k in 0..8_000 {
+            let t = k as f64 * dt;
+            let X_OT = c.tool_in_object(&q);
+            // resistive force: -15 N along x_T while the blade is in the material during a cut
+            let f_x = if X_OT.translation.z < h && c.machine.phase().cutting() {
+                -15.0
+            } else {
+                0.0
+            };
+            let w_T = Vector6::new(f_x, 0.0, 0.0, 0.0, 0.0, 0.0);
+            let w_S = super::super::force::wrench_in_frame(&X_ST, &w_T) + bias;
+            let out = c.tick(&TickInput {
+                t_s: t,
+                cutter: state(t, q),
+                puller: state(t, Joints::zeros()),
+                wrench: Some(WrenchSample {
+                    t_s: t,
+                    wrench_S: w_S,
+                }),
+                vision: (k % 33 == 0).then(|| VisionObservation {
+                    t_s: t,
+                    points_px: dots(&c, &plan, &q, 0.0),
+                }),
+            });
+            if out.terms.phase == "slice" {
+                sliced = true;
+                // eq. 16 on the filtered force
+                let expect = (plan.force.k_z * out.terms.resistive_force_n)
+                    .min(0.0)
+                    .max(-plan.force.max_slice_speed_m_s);
+                assert!((out.terms.zdot_slice_m_s - expect).abs() < 1e-12);
+            }
+            events.extend(out.events);
+            q = out.cutter.q_cmd;
+            if out.finished.is_some() {
+                break;
+            }
+        }
+        assert!(sliced);
+        assert!(
+            events
+                .iter()
+                .any(|e| e.reason.contains("rose above the top")),
+            "{events:?}"
+        );
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        /// Whatever the inputs (NaN, stale, huge forces, jumps), a command that leaves is either a
+        /// Stop (the runner stops the arms) or within every command limit of the supervisor.
+        #[test]
+        fn no_tick_emits_a_limit_violating_command(
+            seq in proptest::collection::vec((
+                proptest::collection::vec(-0.05f64..0.05, 7),
+                -80.0f64..80.0,
+                0.0f64..0.03,
+                proptest::bool::weighted(0.05),
+                proptest::bool::weighted(0.1),
+            ), 1..40)
+        ) {
+            let plan = short_plan();
+            let mut c = CutterController::new(&plan).expect("controller");
+            let X0 = desired_frame(c.curve(), plan.curve.x_start_m, plan.object.size.z + 0.03, plan.cutting_angle_rad);
+            let mut q = ik(&plan, &X0);
+            let dt = plan.calibration.cell.control_period_s;
+            let bias = plan.calibration.force_sensor.bias;
+            let mut qdot_prev = Joints::zeros();
+            for (k, (dq, f, age, nan, no_wrench)) in seq.iter().enumerate() {
+                let t = k as f64 * dt;
+                let mut qm = q + Joints::from_iterator(dq.iter().copied()) * 0.1;
+                if *nan { qm[3] = f64::NAN; }
+                let input = TickInput {
+                    t_s: t,
+                    cutter: state(t, qm),
+                    puller: state(t - age, Joints::zeros()),
+                    wrench: (!no_wrench).then_some(WrenchSample { t_s: t - age, wrench_S: bias + Vector6::new(*f, 0.0, 0.0, 0.0, 0.0, 0.0) }),
+                    vision: None,
+                };
+                let out = c.tick(&input);
+                if out.safety.as_ref().is_some_and(|s| s.reaction == Reaction::Stop) {
+                    prop_assert!(out.finished.is_some());
+                    break;
+                }
+                let ci = CheckInput {
+                    t_s: t,
+                    cutter: &input.cutter,
+                    puller: &input.puller,
+                    command: &out.cutter,
+                    qdot_prev: &qdot_prev,
+                    wrench: input.wrench.as_ref(),
+                    vision_age_s: None,
+                };
+                let bad: Vec<_> = c.supervisor().violations(&ci).into_iter().filter(|v| v.code.is_command_limit()).collect();
+                prop_assert!(bad.is_empty(), "tick {}: {:?}", k, bad);
+                if out.finished.is_some() { break; }
+                qdot_prev = out.cutter.qdot_cmd;
+                q = out.cutter.q_cmd;
+            }
+        }
     }
 }

@@ -6,7 +6,7 @@
 //! control period.
 #![allow(non_snake_case)]
 
-//KIN pub mod cutter;
+pub mod cutter;
 pub mod force;
 pub mod law;
 pub mod passage;
@@ -18,7 +18,7 @@ use serde::Serialize;
 
 use crate::cell::{CutterCommand, JointState, PullerCommand, WrenchSample};
 
-//KIN pub use cutter::CutterController;
+pub use cutter::CutterController;
 pub use passage::{Event, EventKind, Finish, Phase};
 pub use supervisor::{Reaction, Supervisor, Violation, ViolationCode};
 

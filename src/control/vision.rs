@@ -167,6 +167,11 @@ impl VisionGeometry {
         }
     }
 
+    /// Largest lookahead distance (m).
+    pub fn lookahead_max(&self) -> f64 {
+        self.look_max
+    }
+
     /// Eqs. 17-19 for one image: `points_px` (all detected dots, distorted pixels), the camera pose
     /// X_OC at the exposure, and the arc length `s_tool` of the tool point along C.
     pub fn correction(
