@@ -9,7 +9,8 @@
 //!    the deviation is held when too few dots are seen, and integrated into the path offset;
 //! 4. passage machine: desired pose X_OT^d (eqs. 9-15, slicing lift along z_T) and V_ff;
 //! 5. Fig. 3's law: V* = V_ff + K dX(X_OT, X*), X* = vision offset applied to X_OT^d;
-//! 6. QP: qdot (hard joint bounds), q_cmd = q + qdot dt (FRI joint position mode);
+//! 6. QP (`qp::VelocityQp`, hard joint bounds): qdot, q_cmd = q + qdot dt (FRI joint position
+//!    mode);
 //! 7. supervisor: every limit re-checked; the reaction (hold / retract / stop) replaces the
 //!    command when needed, and the replacement is checked again.
 #![allow(non_snake_case)]
@@ -26,6 +27,7 @@ use super::{ControlError, ControlTerms, QpTerms, SafetyEvent, TickInput, TickOut
 use crate::cell::{CutterCommand, Joints, PullerCommand};
 use crate::kinematics::{jacobian_in, Chain};
 use crate::plan::model::{CellCalibration, Plan, PullSpec, TrackingSpec, DOF};
+use crate::qp::{Bound, JointLimits, QpInput, QpSettings, VelocityQp};
 use crate::trajectory::Curve;
 
 /// Time over which the pulling wrench f_p is ramped in from the start (s).
@@ -43,7 +45,7 @@ struct VisionState {
 pub struct CutterController {
     dt: f64,
     chain: Chain<DOF>,
-    qp: interim::StepSolver,
+    qp: VelocityQp,
     q_preferred: Joints,
     X_OW: Isometry3<f64>,
     X_WO: Isometry3<f64>,
@@ -65,6 +67,19 @@ pub struct CutterController {
     holding: bool,
     t_cut_start: Option<f64>,
     stopped: Option<Finish>,
+}
+
+/// Name of an active QP bound as recorded ("velocity_upper", ...).
+fn bound_name(b: Bound) -> String {
+    match b {
+        Bound::VelocityLower => "velocity_lower",
+        Bound::VelocityUpper => "velocity_upper",
+        Bound::PositionLower => "position_lower",
+        Bound::PositionUpper => "position_upper",
+        Bound::AccelerationLower => "acceleration_lower",
+        Bound::AccelerationUpper => "acceleration_upper",
+    }
+    .to_string()
 }
 
 fn finite_joints(j: &Joints) -> bool {
@@ -89,7 +104,10 @@ impl CutterController {
         }
         let chain = Chain::<DOF>::new(robot, cell.X_WB_cutter, cell.X_FT_cutter)
             .map_err(|e| ControlError::Kinematics(e.to_string()))?;
-        let qp = interim::StepSolver::new(plan).map_err(ControlError::Qp)?;
+        let limits = JointLimits::from_model(robot, &plan.limits)
+            .map_err(|e| ControlError::Qp(e.to_string()))?;
+        let qp = VelocityQp::new(limits, QpSettings::default())
+            .map_err(|e| ControlError::Qp(e.to_string()))?;
         if robot.q_preferred.len() != DOF {
             return Err(ControlError::Plan("q_preferred must have 7 entries".into()));
         }
@@ -327,7 +345,7 @@ impl CutterController {
         terms.vision = self.vision_terms(t, fresh, phase);
 
         // 6. QP
-        let sol = self.qp.solve(&interim::QpInput {
+        let sol = self.qp.solve(&QpInput {
             J: J_O,
             V_star,
             weights: Vector6::repeat(1.0),
@@ -339,13 +357,9 @@ impl CutterController {
         let (nominal, qp_violation) = match sol {
             Ok(s) => {
                 terms.qp = QpTerms {
-                    status: s.status.to_string(),
-                    iterations: s.iterations as u32,
-                    active: s
-                        .active
-                        .iter()
-                        .map(|a| a.map(|b| format!("{b:?}")))
-                        .collect(),
+                    status: format!("{:?}", s.status),
+                    iterations: s.iterations,
+                    active: s.active.iter().map(|a| a.map(bound_name)).collect(),
                     manipulability: s.manipulability,
                     condition_number: s.condition_number,
                     speed_scale: s.speed_scale,
@@ -551,159 +565,6 @@ impl CutterController {
             v.cut_points_O = c.cut_points_O.clone();
         }
         v
-    }
-}
-
-/// Interim joint-velocity step used until the kinematics engineer's `qp::VelocityQp` lands on
-/// `kin`: damped least squares J^T (J J^T + lambda^2 I)^-1 V*, clamped joint by joint into the
-/// same hard box the QP enforces (scaled speed, position over the step with margin, acceleration
-/// from the previous command). The supervisor checks its output like the QP's.
-mod interim {
-    #![allow(non_snake_case)]
-    use nalgebra::{Matrix6, SMatrix, Vector6};
-
-    use crate::cell::Joints;
-    use crate::plan::model::{Plan, DOF};
-
-    const LAMBDA2: f64 = 1e-4;
-    /// Gain of the preferred-posture task (1/s).
-    const K_NULL: f64 = 0.5;
-
-    pub struct QpInput {
-        pub J: SMatrix<f64, 6, DOF>,
-        pub V_star: Vector6<f64>,
-        pub weights: Vector6<f64>,
-        pub q: Joints,
-        pub qdot_prev: Joints,
-        pub q_preferred: Joints,
-        pub dt: f64,
-    }
-
-    #[derive(Debug)]
-    pub struct Solution {
-        pub qdot: Joints,
-        pub status: &'static str,
-        pub active: [Option<&'static str>; DOF],
-        pub manipulability: f64,
-        pub condition_number: f64,
-        pub speed_scale: f64,
-        pub iterations: usize,
-    }
-
-    pub struct StepSolver {
-        q_min: Joints,
-        q_max: Joints,
-        qd_max: Joints,
-        qdd_max: Joints,
-        margin: f64,
-    }
-
-    fn joints(v: &[f64]) -> Result<Joints, String> {
-        if v.len() != DOF {
-            return Err(format!(
-                "limit vector has {} entries, {DOF} expected",
-                v.len()
-            ));
-        }
-        Ok(Joints::from_iterator(v.iter().copied()))
-    }
-
-    impl StepSolver {
-        pub fn new(plan: &Plan) -> Result<Self, String> {
-            let r = &plan.calibration.cutter;
-            Ok(Self {
-                q_min: joints(&r.q_min)?,
-                q_max: joints(&r.q_max)?,
-                qd_max: joints(&r.qd_max)? * plan.limits.velocity_scale,
-                qdd_max: joints(&r.qdd_max)?,
-                margin: plan.limits.joint_margin_rad,
-            })
-        }
-
-        pub fn solve(&mut self, i: &QpInput) -> Result<Solution, String> {
-            if !(i.J.iter().all(|v| v.is_finite())
-                && i.V_star.iter().all(|v| v.is_finite())
-                && i.q.iter().all(|v| v.is_finite())
-                && i.qdot_prev.iter().all(|v| v.is_finite())
-                && i.dt.is_finite()
-                && i.dt > 0.0)
-            {
-                return Err("non-finite input".into());
-            }
-            let V = i.V_star.component_mul(&i.weights);
-            let JJt: Matrix6<f64> = i.J * i.J.transpose();
-            let manipulability = JJt.determinant().max(0.0).sqrt();
-            let sv = i.J.singular_values();
-            let (smax, smin) = (sv.max(), sv.min());
-            let condition_number = if smin > 0.0 {
-                smax / smin
-            } else {
-                f64::INFINITY
-            };
-            let chol = (JJt + Matrix6::identity() * LAMBDA2)
-                .cholesky()
-                .ok_or("J J^T + lambda^2 I not positive definite")?;
-            let mut qdot = i.J.transpose() * chol.solve(&V);
-            // Secondary task in the (damped) null space: drift toward the preferred posture.
-            let N = SMatrix::<f64, DOF, DOF>::identity() - i.J.transpose() * chol.solve(&i.J);
-            let pull = (i.q_preferred - i.q) * K_NULL;
-            qdot += N * pull;
-            let mut active = [None; DOF];
-            for j in 0..DOF {
-                let bounds = [
-                    (-self.qd_max[j], self.qd_max[j], "velocity"),
-                    (
-                        (self.q_min[j] + self.margin - i.q[j]).min(0.0) / i.dt,
-                        (self.q_max[j] - self.margin - i.q[j]).max(0.0) / i.dt,
-                        "position",
-                    ),
-                    (
-                        i.qdot_prev[j] - self.qdd_max[j] * i.dt,
-                        i.qdot_prev[j] + self.qdd_max[j] * i.dt,
-                        "acceleration",
-                    ),
-                ];
-                let mut lo = f64::NEG_INFINITY;
-                let mut hi = f64::INFINITY;
-                let (mut lo_name, mut hi_name) = ("", "");
-                for (l, h, name) in bounds {
-                    if l > lo {
-                        lo = l;
-                        lo_name = name;
-                    }
-                    if h < hi {
-                        hi = h;
-                        hi_name = name;
-                    }
-                }
-                if lo > hi {
-                    return Err(format!("empty box for joint {}", j + 1));
-                }
-                if qdot[j] < lo {
-                    qdot[j] = lo;
-                    active[j] = Some(lo_name);
-                } else if qdot[j] > hi {
-                    qdot[j] = hi;
-                    active[j] = Some(hi_name);
-                }
-            }
-            if !qdot.iter().all(|v| v.is_finite()) {
-                return Err("non-finite solution".into());
-            }
-            Ok(Solution {
-                qdot,
-                status: if active.iter().any(|a| a.is_some()) {
-                    "clamped"
-                } else {
-                    "unconstrained"
-                },
-                active,
-                manipulability,
-                condition_number,
-                speed_scale: 1.0,
-                iterations: 0,
-            })
-        }
     }
 }
 
