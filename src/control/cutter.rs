@@ -62,6 +62,8 @@ pub struct CutterController {
     machine: PassageMachine,
     supervisor: Supervisor,
     qdot_prev: Joints,
+    /// The previous command's velocity as it was before the current tick (runner re-check).
+    qdot_before_tick: Joints,
     last_cmd: Option<CutterCommand>,
     started: Option<f64>,
     holding: bool,
@@ -151,6 +153,7 @@ impl CutterController {
             machine,
             supervisor,
             qdot_prev: Joints::zeros(),
+            qdot_before_tick: Joints::zeros(),
             last_cmd: None,
             started: None,
             holding: false,
@@ -187,9 +190,34 @@ impl CutterController {
         self.machine.start(t_s, &X_OT0)
     }
 
-    /// The velocity previously commanded (for the runner's re-check).
+    /// The velocity of the last command that left [`CutterController::tick`].
     pub fn qdot_prev(&self) -> &Joints {
         &self.qdot_prev
+    }
+
+    /// The runner's independent re-check of the command of the last tick, just before it leaves:
+    /// every command limit (finite, joint position, velocity, acceleration, workspace) with the
+    /// supervisor's own kinematics. Sensor-state faults were already reacted to by the tick.
+    /// A `Stop` output is not meant to be sent (the runner calls `Cell::stop`).
+    pub fn recheck(&self, input: &TickInput, out: &TickOutput) -> Result<(), Violation> {
+        let ci = CheckInput {
+            t_s: input.t_s,
+            cutter: &input.cutter,
+            puller: &input.puller,
+            command: &out.cutter,
+            qdot_prev: &self.qdot_before_tick,
+            wrench: input.wrench.as_ref(),
+            vision_age_s: None,
+        };
+        match self
+            .supervisor
+            .violations(&ci)
+            .into_iter()
+            .find(|v| v.code.is_command_limit())
+        {
+            None => Ok(()),
+            Some(v) => Err(v),
+        }
     }
 
     fn puller(&self, t_s: f64) -> PullerCommand {
@@ -205,6 +233,7 @@ impl CutterController {
         let t = input.t_s;
         let q = input.cutter.q;
         let mut events = Vec::new();
+        self.qdot_before_tick = self.qdot_prev;
         if self.started.is_none() && finite_joints(&q) && t.is_finite() {
             events.extend(self.start(t, &q));
         }
@@ -414,7 +443,7 @@ impl CutterController {
         };
         if let Some(v) = qp_violation {
             violations.insert(0, v);
-            violations.sort_by(|a, b| b.reaction.cmp(&a.reaction));
+            violations.sort_by_key(|v| std::cmp::Reverse(v.reaction));
         }
         // Already leaving the material: the retract itself is the reaction to retract-class faults.
         if phase == Phase::Retract {
@@ -436,13 +465,11 @@ impl CutterController {
             return self.stop_output(t, worst, puller, terms, events);
         }
         let hold = self.supervisor.hold_command(&q, &self.qdot_prev);
-        if worst.reaction == Reaction::Retract
-            && self.machine.abort(t, &X_OT, &worst.reason, &mut events)
-        {
-            self.holding = false;
-        } else {
-            self.holding = true;
-        }
+        // Retract: the passage is abandoned and the machine leaves the material from the next
+        // tick on; otherwise (hold, or a retract outside the material) the passage clock stops.
+        let retracting = worst.reaction == Reaction::Retract
+            && self.machine.abort(t, &X_OT, &worst.reason, &mut events);
+        self.holding = !retracting;
         events.push(Event {
             t_s: t,
             kind: EventKind::Safety,
@@ -834,6 +861,7 @@ mod tests {
                 };
                 let bad: Vec<_> = c.supervisor().violations(&ci).into_iter().filter(|v| v.code.is_command_limit()).collect();
                 prop_assert!(bad.is_empty(), "tick {}: {:?}", k, bad);
+                prop_assert_eq!(c.recheck(&input, &out), Ok(()));
                 if out.finished.is_some() { break; }
                 qdot_prev = out.cutter.qdot_cmd;
                 q = out.cutter.q_cmd;

@@ -319,7 +319,7 @@ impl Supervisor {
                 ));
             }
         }
-        out.sort_by(|a, b| b.reaction.cmp(&a.reaction));
+        out.sort_by_key(|v| std::cmp::Reverse(v.reaction));
         out
     }
 
