@@ -695,6 +695,7 @@ mod tests {
         let mut finished = None;
         let mut cut_samples = Vec::new();
         let mut dp_y_seen = Vec::new();
+        let mut lost_at = Vec::new();
         for k in 0..20_000 {
             let t = k as f64 * dt;
             let vision = (k % 33 == 0).then(|| VisionObservation {
@@ -718,6 +719,11 @@ mod tests {
                     dp_y_seen.push(out.terms.vision.dp_y_m);
                 }
             }
+            for e in &out.events {
+                if e.kind == EventKind::VisionLost {
+                    lost_at.push(out.terms.s_m);
+                }
+            }
             q = out.cutter.q_cmd;
             if let Some(f) = out.finished {
                 finished = Some(f);
@@ -725,6 +731,10 @@ mod tests {
             }
         }
         let f = finished.expect("finished within 20 s");
+        // Near the curve end fewer than 3 dots lie ahead: the correction is held (flagged by an
+        // event), without a safety reaction.
+        assert_eq!(lost_at.len(), 1, "{lost_at:?}");
+        assert!(lost_at[0] > c.curve().length() - 0.04);
         assert!(f.separated, "{f:?}");
         assert!(cut_samples.len() > 2500, "{} cut ticks", cut_samples.len());
         // eq. 18: dp_y = p_y^d - p_y^v = -d on every fresh image
@@ -811,6 +821,52 @@ mod tests {
                 .any(|e| e.reason.contains("rose above the top")),
             "{events:?}"
         );
+    }
+
+    #[test]
+    fn no_vision_during_the_cut_retracts_each_passage_and_ends_unseparated() {
+        let plan = short_plan();
+        let mut c = CutterController::new(&plan).expect("controller");
+        let h = plan.object.size.z;
+        let X0 = desired_frame(
+            c.curve(),
+            plan.curve.x_start_m,
+            h + 0.03,
+            plan.cutting_angle_rad,
+        );
+        let mut q = ik(&plan, &X0);
+        let dt = plan.calibration.cell.control_period_s;
+        let bias = plan.calibration.force_sensor.bias;
+        let mut stale = Vec::new();
+        let mut finish = None;
+        for k in 0..30_000 {
+            let t = k as f64 * dt;
+            let out = c.tick(&TickInput {
+                t_s: t,
+                cutter: state(t, q),
+                puller: state(t, Joints::zeros()),
+                wrench: Some(WrenchSample {
+                    t_s: t,
+                    wrench_S: bias,
+                }),
+                vision: None,
+            });
+            if let Some(s) = &out.safety {
+                assert_eq!(s.code, ViolationCode::StaleVision);
+                assert_eq!(s.reaction, Reaction::Retract);
+                stale.push(out.terms.t_s);
+            }
+            q = out.cutter.q_cmd;
+            if out.finished.is_some() {
+                finish = out.finished;
+                break;
+            }
+        }
+        let f = finish.expect("finished");
+        assert!(!f.separated);
+        assert!(f.reason.contains("maximum of 3"), "{f:?}");
+        // one stale-vision retract per passage, each max_age after its cut began
+        assert_eq!(stale.len(), 3, "{stale:?}");
     }
 
     proptest! {
