@@ -5,7 +5,8 @@
 //! One [`CutterController::tick`] per control period dt (plan's cell period):
 //! 1. force: debias, wrench to T, low-pass, zdot_T = min(0, k_z f_x) (eq. 16);
 //! 2. kinematics: X_OT = X_OW X_WT(q), J_O = blkdiag(R_OW, R_OW) J_W(q) (eq. 1);
-//! 3. vision (while cutting, on a new image): eqs. 17-19 with the camera at X_OW X_WF(q) X_FC;
+//! 3. vision (while cutting, on a new image): eqs. 17-19 with the camera at X_OW X_WF(q) X_FC,
+//!    q the measured joints closest to the exposure time (last 512 ticks kept);
 //!    the deviation is held when too few dots are seen, and integrated into the path offset;
 //! 4. passage machine: desired pose X_OT^d (eqs. 9-15, slicing lift along z_T) and V_ff;
 //! 5. Fig. 3's law: V* = V_ff + K dX(X_OT, X*), X* = vision offset applied to X_OT^d;
@@ -29,6 +30,9 @@ use crate::kinematics::{jacobian_in, Chain};
 use crate::plan::model::{CellCalibration, Plan, PullSpec, TrackingSpec, DOF};
 use crate::qp::{Bound, JointLimits, QpInput, QpSettings, VelocityQp};
 use crate::trajectory::Curve;
+
+/// Joint history kept to place the camera at an image's exposure time (ticks).
+pub const JOINT_HISTORY: usize = 512;
 
 /// Time over which the pulling wrench f_p is ramped in from the start (s).
 pub const PULL_RAMP_S: f64 = 1.0;
@@ -62,6 +66,8 @@ pub struct CutterController {
     machine: PassageMachine,
     supervisor: Supervisor,
     qdot_prev: Joints,
+    /// Recent measured cutter joints (time, q), oldest first.
+    history: std::collections::VecDeque<(f64, Joints)>,
     /// The previous command's velocity as it was before the current tick (runner re-check).
     qdot_before_tick: Joints,
     last_cmd: Option<CutterCommand>,
@@ -153,6 +159,7 @@ impl CutterController {
             machine,
             supervisor,
             qdot_prev: Joints::zeros(),
+            history: std::collections::VecDeque::with_capacity(JOINT_HISTORY),
             qdot_before_tick: Joints::zeros(),
             last_cmd: None,
             started: None,
@@ -186,6 +193,7 @@ impl CutterController {
         self.stopped = None;
         self.offset = VisionOffset::default();
         self.vision_state = VisionState::default();
+        self.history.clear();
         let X_OT0 = self.tool_in_object(q0);
         self.machine.start(t_s, &X_OT0)
     }
@@ -287,12 +295,18 @@ impl CutterController {
         let J_O = jacobian_in(&self.X_OW.rotation, &J_W);
         terms.p_OT = arr3(&X_OT.translation.vector);
 
-        // 3. vision (eqs. 17-19)
+        // 3. vision (eqs. 17-19), with the camera and the tool where they were at the exposure
+        if self.history.len() >= JOINT_HISTORY {
+            self.history.pop_front();
+        }
+        self.history.push_back((input.cutter.t_s, q));
         let cutting = self.machine.phase().cutting();
         let mut fresh = false;
         if let (true, Some(obs)) = (cutting, &input.vision) {
-            let X_OC = self.X_OW * self.chain.flange(&q) * self.X_FC;
-            let s_tool = self.machine.curve().arc_length(X_OT.translation.x);
+            let q_exp = self.joints_at(obs.t_s).unwrap_or(q);
+            let X_OC = self.X_OW * self.chain.flange(&q_exp) * self.X_FC;
+            let x_exp = self.tool_in_object(&q_exp).translation.x;
+            let s_tool = self.machine.curve().arc_length(x_exp);
             match self.vision.correction(
                 self.machine.curve(),
                 obs.t_s,
@@ -509,6 +523,17 @@ impl CutterController {
         }
     }
 
+    /// The measured joints closest in time to `t_s` (None before any, or for a NaN time).
+    fn joints_at(&self, t_s: f64) -> Option<Joints> {
+        if !t_s.is_finite() {
+            return None;
+        }
+        self.history
+            .iter()
+            .min_by(|a, b| (a.0 - t_s).abs().total_cmp(&(b.0 - t_s).abs()))
+            .map(|h| h.1)
+    }
+
     fn commit(&mut self, cmd: CutterCommand) {
         self.qdot_prev = cmd.qdot_cmd;
         self.last_cmd = Some(cmd);
@@ -696,12 +721,25 @@ mod tests {
         let mut cut_samples = Vec::new();
         let mut dp_y_seen = Vec::new();
         let mut lost_at = Vec::new();
+        // Images arrive 25 ms after their exposure (processing latency): the controller must place
+        // the camera where it was at the exposure.
+        let mut pending: std::collections::VecDeque<(usize, VisionObservation)> =
+            Default::default();
         for k in 0..20_000 {
             let t = k as f64 * dt;
-            let vision = (k % 33 == 0).then(|| VisionObservation {
-                t_s: t,
-                points_px: dots(&c, &plan, &q, d),
-            });
+            if k % 33 == 0 {
+                pending.push_back((
+                    k + 25,
+                    VisionObservation {
+                        t_s: t,
+                        points_px: dots(&c, &plan, &q, d),
+                    },
+                ));
+            }
+            let vision = match pending.front() {
+                Some((due, _)) if *due == k => pending.pop_front().map(|p| p.1),
+                _ => None,
+            };
             let out = c.tick(&TickInput {
                 t_s: t,
                 cutter: state(t, q),
