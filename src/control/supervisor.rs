@@ -155,6 +155,25 @@ impl Supervisor {
             return Err(format!("control period {dt} s is not > 0"));
         }
         let b = plan.calibration.force_sensor.bias;
+        // A NaN limit would make every comparison pass: reject it here.
+        for (what, v) in [
+            ("limits.max_force_n", plan.limits.max_force_n),
+            ("limits.max_sensor_age_s", plan.limits.max_sensor_age_s),
+            ("vision.max_age_s", plan.vision.max_age_s),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("{what} = {v} must be finite and > 0"));
+            }
+        }
+        let (lo, hi) = (plan.limits.workspace_min_O, plan.limits.workspace_max_O);
+        if !(0..3).all(|k| lo[k].is_finite() && hi[k].is_finite() && lo[k] < hi[k]) {
+            return Err(format!(
+                "workspace box {lo:?} .. {hi:?} must be finite with min < max"
+            ));
+        }
+        if b.iter().any(|v| !v.is_finite()) {
+            return Err("force sensor bias must be finite".into());
+        }
         Ok(Self {
             chain,
             X_OW: plan.object.X_WO.inverse(),
@@ -561,6 +580,19 @@ mod tests {
             .map(|c| c.1),
             Some(Reaction::Stop)
         );
+    }
+
+    #[test]
+    fn nan_limits_are_rejected_at_construction() {
+        let mut plan = plan_with_box();
+        plan.limits.max_force_n = f64::NAN;
+        assert!(Supervisor::new(&plan).is_err());
+        let mut plan = plan_with_box();
+        plan.limits.workspace_max_O.x = plan.limits.workspace_min_O.x;
+        assert!(Supervisor::new(&plan).is_err());
+        let mut plan = plan_with_box();
+        plan.vision.max_age_s = -1.0;
+        assert!(Supervisor::new(&plan).is_err());
     }
 
     #[test]
