@@ -5,11 +5,13 @@
 //! One [`CutterController::tick`] per control period dt (plan's cell period):
 //! 1. force: debias, wrench to T, low-pass, zdot_T = min(0, k_z f_x) (eq. 16);
 //! 2. kinematics: X_OT = X_OW X_WT(q), J_O = blkdiag(R_OW, R_OW) J_W(q) (eq. 1);
-//! 3. vision (while cutting, on a new image): eqs. 17-19 with the camera at X_OW X_WF(q) X_FC;
+//! 3. vision (while cutting, on a new image): eqs. 17-19 with the camera at X_OW X_WF(q) X_FC,
+//!    q the measured joints closest to the exposure time (last 512 ticks kept);
 //!    the deviation is held when too few dots are seen, and integrated into the path offset;
 //! 4. passage machine: desired pose X_OT^d (eqs. 9-15, slicing lift along z_T) and V_ff;
 //! 5. Fig. 3's law: V* = V_ff + K dX(X_OT, X*), X* = vision offset applied to X_OT^d;
-//! 6. QP: qdot (hard joint bounds), q_cmd = q + qdot dt (FRI joint position mode);
+//! 6. QP (`qp::VelocityQp`, hard joint bounds): qdot, q_cmd = q + qdot dt (FRI joint position
+//!    mode);
 //! 7. supervisor: every limit re-checked; the reaction (hold / retract / stop) replaces the
 //!    command when needed, and the replacement is checked again.
 #![allow(non_snake_case)]
@@ -26,8 +28,11 @@ use super::{ControlError, ControlTerms, QpTerms, SafetyEvent, TickInput, TickOut
 use crate::cell::{CutterCommand, Joints, PullerCommand};
 use crate::kinematics::{jacobian_in, Chain};
 use crate::plan::model::{CellCalibration, Plan, PullSpec, TrackingSpec, DOF};
-use crate::qp::{JointLimits, QpInput, QpSettings, VelocityQp};
+use crate::qp::{Bound, JointLimits, QpInput, QpSettings, VelocityQp};
 use crate::trajectory::Curve;
+
+/// Joint history kept to place the camera at an image's exposure time (ticks).
+pub const JOINT_HISTORY: usize = 512;
 
 /// Time over which the pulling wrench f_p is ramped in from the start (s).
 pub const PULL_RAMP_S: f64 = 1.0;
@@ -61,11 +66,28 @@ pub struct CutterController {
     machine: PassageMachine,
     supervisor: Supervisor,
     qdot_prev: Joints,
+    /// Recent measured cutter joints (time, q), oldest first.
+    history: std::collections::VecDeque<(f64, Joints)>,
+    /// The previous command's velocity as it was before the current tick (runner re-check).
+    qdot_before_tick: Joints,
     last_cmd: Option<CutterCommand>,
     started: Option<f64>,
     holding: bool,
     t_cut_start: Option<f64>,
     stopped: Option<Finish>,
+}
+
+/// Name of an active QP bound as recorded ("velocity_upper", ...).
+fn bound_name(b: Bound) -> String {
+    match b {
+        Bound::VelocityLower => "velocity_lower",
+        Bound::VelocityUpper => "velocity_upper",
+        Bound::PositionLower => "position_lower",
+        Bound::PositionUpper => "position_upper",
+        Bound::AccelerationLower => "acceleration_lower",
+        Bound::AccelerationUpper => "acceleration_upper",
+    }
+    .to_string()
 }
 
 fn finite_joints(j: &Joints) -> bool {
@@ -137,6 +159,8 @@ impl CutterController {
             machine,
             supervisor,
             qdot_prev: Joints::zeros(),
+            history: std::collections::VecDeque::with_capacity(JOINT_HISTORY),
+            qdot_before_tick: Joints::zeros(),
             last_cmd: None,
             started: None,
             holding: false,
@@ -169,13 +193,39 @@ impl CutterController {
         self.stopped = None;
         self.offset = VisionOffset::default();
         self.vision_state = VisionState::default();
+        self.history.clear();
         let X_OT0 = self.tool_in_object(q0);
         self.machine.start(t_s, &X_OT0)
     }
 
-    /// The velocity previously commanded (for the runner's re-check).
+    /// The velocity of the last command that left [`CutterController::tick`].
     pub fn qdot_prev(&self) -> &Joints {
         &self.qdot_prev
+    }
+
+    /// The runner's independent re-check of the command of the last tick, just before it leaves:
+    /// every command limit (finite, joint position, velocity, acceleration, workspace) with the
+    /// supervisor's own kinematics. Sensor-state faults were already reacted to by the tick.
+    /// A `Stop` output is not meant to be sent (the runner calls `Cell::stop`).
+    pub fn recheck(&self, input: &TickInput, out: &TickOutput) -> Result<(), Violation> {
+        let ci = CheckInput {
+            t_s: input.t_s,
+            cutter: &input.cutter,
+            puller: &input.puller,
+            command: &out.cutter,
+            qdot_prev: &self.qdot_before_tick,
+            wrench: input.wrench.as_ref(),
+            vision_age_s: None,
+        };
+        match self
+            .supervisor
+            .violations(&ci)
+            .into_iter()
+            .find(|v| v.code.is_command_limit())
+        {
+            None => Ok(()),
+            Some(v) => Err(v),
+        }
     }
 
     fn puller(&self, t_s: f64) -> PullerCommand {
@@ -191,6 +241,7 @@ impl CutterController {
         let t = input.t_s;
         let q = input.cutter.q;
         let mut events = Vec::new();
+        self.qdot_before_tick = self.qdot_prev;
         if self.started.is_none() && finite_joints(&q) && t.is_finite() {
             events.extend(self.start(t, &q));
         }
@@ -244,12 +295,18 @@ impl CutterController {
         let J_O = jacobian_in(&self.X_OW.rotation, &J_W);
         terms.p_OT = arr3(&X_OT.translation.vector);
 
-        // 3. vision (eqs. 17-19)
+        // 3. vision (eqs. 17-19), with the camera and the tool where they were at the exposure
+        if self.history.len() >= JOINT_HISTORY {
+            self.history.pop_front();
+        }
+        self.history.push_back((input.cutter.t_s, q));
         let cutting = self.machine.phase().cutting();
         let mut fresh = false;
         if let (true, Some(obs)) = (cutting, &input.vision) {
-            let X_OC = self.X_OW * self.chain.flange(&q) * self.X_FC;
-            let s_tool = self.machine.curve().arc_length(X_OT.translation.x);
+            let q_exp = self.joints_at(obs.t_s).unwrap_or(q);
+            let X_OC = self.X_OW * self.chain.flange(&q_exp) * self.X_FC;
+            let x_exp = self.tool_in_object(&q_exp).translation.x;
+            let s_tool = self.machine.curve().arc_length(x_exp);
             match self.vision.correction(
                 self.machine.curve(),
                 obs.t_s,
@@ -344,12 +401,8 @@ impl CutterController {
             Ok(s) => {
                 terms.qp = QpTerms {
                     status: format!("{:?}", s.status),
-                    iterations: s.iterations as u32,
-                    active: s
-                        .active
-                        .iter()
-                        .map(|a| a.map(|b| format!("{b:?}")))
-                        .collect(),
+                    iterations: s.iterations,
+                    active: s.active.iter().map(|a| a.map(bound_name)).collect(),
                     manipulability: s.manipulability,
                     condition_number: s.condition_number,
                     speed_scale: s.speed_scale,
@@ -376,7 +429,10 @@ impl CutterController {
         };
 
         // 7. supervisor
-        let vision_age = if phase.cutting() {
+        // Vision is required while dots can lie ahead on the curve: within the last lookahead
+        // distance of the end there are none, and the last correction is held without a fault.
+        let dots_ahead = sp.s_m + self.vision.lookahead_max() < self.machine.curve().length();
+        let vision_age = if phase.cutting() && dots_ahead {
             let since = match (self.vision_state.t_valid, self.t_cut_start) {
                 (Some(a), Some(b)) => a.max(b),
                 (Some(a), None) => a,
@@ -401,7 +457,7 @@ impl CutterController {
         };
         if let Some(v) = qp_violation {
             violations.insert(0, v);
-            violations.sort_by(|a, b| b.reaction.cmp(&a.reaction));
+            violations.sort_by_key(|v| std::cmp::Reverse(v.reaction));
         }
         // Already leaving the material: the retract itself is the reaction to retract-class faults.
         if phase == Phase::Retract {
@@ -423,13 +479,11 @@ impl CutterController {
             return self.stop_output(t, worst, puller, terms, events);
         }
         let hold = self.supervisor.hold_command(&q, &self.qdot_prev);
-        if worst.reaction == Reaction::Retract
-            && self.machine.abort(t, &X_OT, &worst.reason, &mut events)
-        {
-            self.holding = false;
-        } else {
-            self.holding = true;
-        }
+        // Retract: the passage is abandoned and the machine leaves the material from the next
+        // tick on; otherwise (hold, or a retract outside the material) the passage clock stops.
+        let retracting = worst.reaction == Reaction::Retract
+            && self.machine.abort(t, &X_OT, &worst.reason, &mut events);
+        self.holding = !retracting;
         events.push(Event {
             t_s: t,
             kind: EventKind::Safety,
@@ -467,6 +521,17 @@ impl CutterController {
             }),
             finished: None,
         }
+    }
+
+    /// The measured joints closest in time to `t_s` (None before any, or for a NaN time).
+    fn joints_at(&self, t_s: f64) -> Option<Joints> {
+        if !t_s.is_finite() {
+            return None;
+        }
+        self.history
+            .iter()
+            .min_by(|a, b| (a.0 - t_s).abs().total_cmp(&(b.0 - t_s).abs()))
+            .map(|h| h.1)
     }
 
     fn commit(&mut self, cmd: CutterCommand) {
@@ -552,5 +617,349 @@ impl CutterController {
             v.cut_points_O = c.cut_points_O.clone();
         }
         v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cell::{JointState, WrenchSample};
+    use crate::control::vision::project;
+    use crate::control::{fixture, VisionObservation};
+    use crate::kinematics::pose_error;
+    use crate::trajectory::desired_frame;
+    use nalgebra::Point3;
+    use proptest::prelude::*;
+
+    fn short_plan() -> Plan {
+        let mut plan = fixture::plan();
+        plan.curve.x_start_m = 0.03;
+        plan.curve.x_end_m = 0.09;
+        plan.passages.feed_m_s = 0.02;
+        plan.passages.interpolation =
+            crate::plan::model::Interpolation::ConstantFeed { ramp_s: 0.1 };
+        plan.passages.depths_m = vec![0.01];
+        plan.passages.max_passages = 3;
+        plan
+    }
+
+    /// Damped least-squares IK on the cutter's chain (test helper).
+    fn ik(plan: &Plan, X_OT: &Isometry3<f64>) -> Joints {
+        let cell = &plan.calibration.cell;
+        let chain = Chain::<DOF>::new(&plan.calibration.cutter, cell.X_WB_cutter, cell.X_FT_cutter)
+            .expect("chain");
+        let target = plan.object.X_WO * X_OT;
+        let mut q = Joints::from_row_slice(&[0.0, 0.7, 0.0, -1.3, 0.0, 1.1, 0.0]);
+        for _ in 0..300 {
+            let (X, J) = chain.fk_jacobian(&q);
+            let e = pose_error(&X, &target);
+            let JJt = J * J.transpose() + nalgebra::Matrix6::identity() * 1e-6;
+            let dq = J.transpose() * JJt.cholesky().expect("spd").solve(&e);
+            q += dq * 0.5;
+            q = q.map(|v| v.sin().atan2(v.cos()));
+        }
+        let r = &plan.calibration.cutter;
+        for j in 0..DOF {
+            assert!(
+                q[j] > r.q_min[j] + 0.1 && q[j] < r.q_max[j] - 0.1,
+                "IK joint {} = {}",
+                j + 1,
+                q[j]
+            );
+        }
+        let (X, _) = chain.fk_jacobian(&q);
+        assert!(pose_error(&X, &target).norm() < 1e-8, "IK did not converge");
+        q
+    }
+
+    fn state(t: f64, q: Joints) -> JointState {
+        JointState {
+            t_s: t,
+            q,
+            qdot: Joints::zeros(),
+        }
+    }
+
+    /// Dots of the real cut line y = C(x) + d, at the marker offset, seen by the camera at q.
+    fn dots(c: &CutterController, plan: &Plan, q: &Joints, d: f64) -> Vec<[f64; 2]> {
+        let X_OC = c.X_OW * c.chain.flange(q) * c.X_FC;
+        let curve = c.curve();
+        let cam = &plan.calibration.camera;
+        let mut out = Vec::new();
+        let mut x = plan.curve.x_start_m - 0.02;
+        while x < plan.curve.x_end_m + 0.03 {
+            let p = Vector3::new(x, curve.y(x) + d, plan.object.size.z)
+                + curve.left_normal(x) * plan.object.markers.offset_m;
+            let p_C = X_OC.inverse_transform_point(&Point3::from(p)).coords;
+            if let Some([u, v]) = project(cam, &p_C) {
+                if u >= 0.0 && v >= 0.0 && u < cam.width as f64 && v < cam.height as f64 {
+                    out.push([u, v]);
+                }
+            }
+            x += plan.object.markers.spacing_m / (1.0 + curve.slope(x).powi(2)).sqrt();
+        }
+        out
+    }
+
+    #[test]
+    fn closed_loop_cut_follows_the_seen_line_and_separates() {
+        let plan = short_plan();
+        let mut c = CutterController::new(&plan).expect("controller");
+        let h = plan.object.size.z;
+        // start 3 cm above the approach point, oriented as the desired frame
+        let X0 = desired_frame(
+            c.curve(),
+            plan.curve.x_start_m,
+            h + 0.05,
+            plan.cutting_angle_rad,
+        );
+        let mut q = ik(&plan, &X0);
+        let dt = plan.calibration.cell.control_period_s;
+        let bias = plan.calibration.force_sensor.bias;
+        let d = 0.003;
+        let mut finished = None;
+        let mut cut_samples = Vec::new();
+        let mut dp_y_seen = Vec::new();
+        let mut lost_at = Vec::new();
+        // Images arrive 25 ms after their exposure (processing latency): the controller must place
+        // the camera where it was at the exposure.
+        let mut pending: std::collections::VecDeque<(usize, VisionObservation)> =
+            Default::default();
+        for k in 0..20_000 {
+            let t = k as f64 * dt;
+            if k % 33 == 0 {
+                pending.push_back((
+                    k + 25,
+                    VisionObservation {
+                        t_s: t,
+                        points_px: dots(&c, &plan, &q, d),
+                    },
+                ));
+            }
+            let vision = match pending.front() {
+                Some((due, _)) if *due == k => pending.pop_front().map(|p| p.1),
+                _ => None,
+            };
+            let out = c.tick(&TickInput {
+                t_s: t,
+                cutter: state(t, q),
+                puller: state(t, Joints::zeros()),
+                wrench: Some(WrenchSample {
+                    t_s: t,
+                    wrench_S: bias,
+                }),
+                vision,
+            });
+            assert!(out.safety.is_none(), "safety at t = {t}: {:?}", out.safety);
+            if out.terms.phase == "cut" {
+                cut_samples.push((out.terms.s_m, out.terms.p_OT));
+                if out.terms.vision.valid {
+                    dp_y_seen.push(out.terms.vision.dp_y_m);
+                }
+            }
+            for e in &out.events {
+                if e.kind == EventKind::VisionLost {
+                    lost_at.push(out.terms.s_m);
+                }
+            }
+            q = out.cutter.q_cmd;
+            if let Some(f) = out.finished {
+                finished = Some(f);
+                break;
+            }
+        }
+        let f = finished.expect("finished within 20 s");
+        // Near the curve end fewer than 3 dots lie ahead: the correction is held (flagged by an
+        // event), without a safety reaction.
+        assert_eq!(lost_at.len(), 1, "{lost_at:?}");
+        assert!(lost_at[0] > c.curve().length() - 0.04);
+        assert!(f.separated, "{f:?}");
+        assert!(cut_samples.len() > 2500, "{} cut ticks", cut_samples.len());
+        // eq. 18: dp_y = p_y^d - p_y^v = -d on every fresh image
+        assert!(dp_y_seen.len() > 50);
+        for v in &dp_y_seen {
+            assert!((v + d).abs() < 2e-4, "dp_y = {v}");
+        }
+        // the blade converged onto the real line (planned + d) at the passage depth
+        let curve = c.curve();
+        for (s, p) in &cut_samples {
+            if *s > 0.045 {
+                let y_true = curve.y(p[0]) + d;
+                assert!(
+                    (p[1] - y_true).abs() < 5e-4,
+                    "s = {s}: y error {}",
+                    p[1] - y_true
+                );
+                assert!((p[2] - (h - 0.01)).abs() < 1e-3, "z = {}", p[2]);
+            }
+        }
+    }
+
+    #[test]
+    fn resisting_material_makes_the_blade_slice_up_and_retract() {
+        let plan = short_plan();
+        let mut c = CutterController::new(&plan).expect("controller");
+        let h = plan.object.size.z;
+        let X0 = desired_frame(
+            c.curve(),
+            plan.curve.x_start_m,
+            h + 0.03,
+            plan.cutting_angle_rad,
+        );
+        let mut q = ik(&plan, &X0);
+        let dt = plan.calibration.cell.control_period_s;
+        let bias = plan.calibration.force_sensor.bias;
+        let X_ST = (plan.calibration.cell.X_FT_cutter.inverse()
+            * plan.calibration.force_sensor.X_FS)
+            .inverse();
+        let mut sliced = false;
+        let mut events = Vec::new();
+        for k in 0..8_000 {
+            let t = k as f64 * dt;
+            let X_OT = c.tool_in_object(&q);
+            // resistive force: -15 N along x_T while the blade is in the material during a cut
+            let f_x = if X_OT.translation.z < h && c.machine.phase().cutting() {
+                -15.0
+            } else {
+                0.0
+            };
+            let w_T = Vector6::new(f_x, 0.0, 0.0, 0.0, 0.0, 0.0);
+            let w_S = super::super::force::wrench_in_frame(&X_ST, &w_T) + bias;
+            let out = c.tick(&TickInput {
+                t_s: t,
+                cutter: state(t, q),
+                puller: state(t, Joints::zeros()),
+                wrench: Some(WrenchSample {
+                    t_s: t,
+                    wrench_S: w_S,
+                }),
+                vision: (k % 33 == 0).then(|| VisionObservation {
+                    t_s: t,
+                    points_px: dots(&c, &plan, &q, 0.0),
+                }),
+            });
+            if out.terms.phase == "slice" {
+                sliced = true;
+                // eq. 16 on the filtered force
+                let expect = (plan.force.k_z * out.terms.resistive_force_n)
+                    .min(0.0)
+                    .max(-plan.force.max_slice_speed_m_s);
+                assert!((out.terms.zdot_slice_m_s - expect).abs() < 1e-12);
+            }
+            events.extend(out.events);
+            q = out.cutter.q_cmd;
+            if out.finished.is_some() {
+                break;
+            }
+        }
+        assert!(sliced);
+        assert!(
+            events
+                .iter()
+                .any(|e| e.reason.contains("rose above the top")),
+            "{events:?}"
+        );
+    }
+
+    #[test]
+    fn no_vision_during_the_cut_retracts_each_passage_and_ends_unseparated() {
+        let plan = short_plan();
+        let mut c = CutterController::new(&plan).expect("controller");
+        let h = plan.object.size.z;
+        let X0 = desired_frame(
+            c.curve(),
+            plan.curve.x_start_m,
+            h + 0.03,
+            plan.cutting_angle_rad,
+        );
+        let mut q = ik(&plan, &X0);
+        let dt = plan.calibration.cell.control_period_s;
+        let bias = plan.calibration.force_sensor.bias;
+        let mut stale = Vec::new();
+        let mut finish = None;
+        for k in 0..30_000 {
+            let t = k as f64 * dt;
+            let out = c.tick(&TickInput {
+                t_s: t,
+                cutter: state(t, q),
+                puller: state(t, Joints::zeros()),
+                wrench: Some(WrenchSample {
+                    t_s: t,
+                    wrench_S: bias,
+                }),
+                vision: None,
+            });
+            if let Some(s) = &out.safety {
+                assert_eq!(s.code, ViolationCode::StaleVision);
+                assert_eq!(s.reaction, Reaction::Retract);
+                stale.push(out.terms.t_s);
+            }
+            q = out.cutter.q_cmd;
+            if out.finished.is_some() {
+                finish = out.finished;
+                break;
+            }
+        }
+        let f = finish.expect("finished");
+        assert!(!f.separated);
+        assert!(f.reason.contains("maximum of 3"), "{f:?}");
+        // one stale-vision retract per passage, each max_age after its cut began
+        assert_eq!(stale.len(), 3, "{stale:?}");
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        /// Whatever the inputs (NaN, stale, huge forces, jumps), a command that leaves is either a
+        /// Stop (the runner stops the arms) or within every command limit of the supervisor.
+        #[test]
+        fn no_tick_emits_a_limit_violating_command(
+            seq in proptest::collection::vec((
+                proptest::collection::vec(-0.05f64..0.05, 7),
+                -80.0f64..80.0,
+                0.0f64..0.03,
+                proptest::bool::weighted(0.05),
+                proptest::bool::weighted(0.1),
+            ), 1..40)
+        ) {
+            let plan = short_plan();
+            let mut c = CutterController::new(&plan).expect("controller");
+            let X0 = desired_frame(c.curve(), plan.curve.x_start_m, plan.object.size.z + 0.03, plan.cutting_angle_rad);
+            let mut q = ik(&plan, &X0);
+            let dt = plan.calibration.cell.control_period_s;
+            let bias = plan.calibration.force_sensor.bias;
+            let mut qdot_prev = Joints::zeros();
+            for (k, (dq, f, age, nan, no_wrench)) in seq.iter().enumerate() {
+                let t = k as f64 * dt;
+                let mut qm = q + Joints::from_iterator(dq.iter().copied()) * 0.1;
+                if *nan { qm[3] = f64::NAN; }
+                let input = TickInput {
+                    t_s: t,
+                    cutter: state(t, qm),
+                    puller: state(t - age, Joints::zeros()),
+                    wrench: (!no_wrench).then_some(WrenchSample { t_s: t - age, wrench_S: bias + Vector6::new(*f, 0.0, 0.0, 0.0, 0.0, 0.0) }),
+                    vision: None,
+                };
+                let out = c.tick(&input);
+                if out.safety.as_ref().is_some_and(|s| s.reaction == Reaction::Stop) {
+                    prop_assert!(out.finished.is_some());
+                    break;
+                }
+                let ci = CheckInput {
+                    t_s: t,
+                    cutter: &input.cutter,
+                    puller: &input.puller,
+                    command: &out.cutter,
+                    qdot_prev: &qdot_prev,
+                    wrench: input.wrench.as_ref(),
+                    vision_age_s: None,
+                };
+                let bad: Vec<_> = c.supervisor().violations(&ci).into_iter().filter(|v| v.code.is_command_limit()).collect();
+                prop_assert!(bad.is_empty(), "tick {}: {:?}", k, bad);
+                prop_assert_eq!(c.recheck(&input, &out), Ok(()));
+                if out.finished.is_some() { break; }
+                qdot_prev = out.cutter.qdot_cmd;
+                q = out.cutter.q_cmd;
+            }
+        }
     }
 }
