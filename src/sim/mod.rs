@@ -19,12 +19,12 @@
 #![allow(non_snake_case)]
 
 pub mod arm;
-// pub mod cell;
+pub mod cell;
 pub mod deformation;
 pub mod material;
 pub mod sensor;
 
-// pub use cell::{CameraProducer, SimCell, SimTruth};
+pub use cell::{CameraProducer, SimCell, SimTruth};
 pub use material::ContactState;
 
 /// What the dry-run simulates and how finely. Every field has a documented default.

@@ -1,0 +1,532 @@
+//! [`SimCell`]: the simulated cell behind the `crate::cell::Cell` interface.
+//!
+//! Each `command` advances the cell by one control period:
+//! 1. the cutter's joints move through their first-order lag towards `q_cmd` ([`super::arm`]);
+//! 2. the puller applies its impedance command at the grasp and yields the pull ratio;
+//! 3. the block's lateral deformation follows the pull and the separated fraction
+//!    ([`super::deformation`]), giving the real material frame M in W;
+//! 4. the blade pose X_MT = X_WM^-1 X_WT(q) and its velocity relative to M (finite difference over
+//!    the period, in T) drive the material ([`super::material`]);
+//! 5. the force sensor samples the contact wrench when due ([`super::sensor`]);
+//! 6. the camera producer (if set and enabled) renders a frame when due, from
+//!    [`SimCell::camera_pose_W`] and [`SimCell::dots_W`].
+//!
+//! `measure` returns the state after the last command (the first one at t = 0 with a sensor sample
+//! taken at construction). The puller's joints are held at `q0_puller` (Cartesian-only model).
+#![allow(non_snake_case)]
+
+use nalgebra::{Isometry3, Point3, Vector3};
+
+use super::arm::{LaggedArm, Puller};
+use super::deformation::Deformation;
+use super::material::{ContactState, Material};
+use super::sensor::ForceSensor;
+use super::{invalid, non_negative, positive, SimError, SimOptions};
+use crate::cell::{
+    CameraFrame, Cell, CellError, CutterCommand, GrayImage, JointState, Joints, Measurements,
+    PullerCommand,
+};
+use crate::kinematics::Chain;
+use crate::plan::model::{Plan, DOF};
+
+/// Renders a camera image from the camera pose in W and the dot centres in W.
+pub type CameraProducer = Box<dyn FnMut(&Isometry3<f64>, &[Point3<f64>]) -> GrayImage + Send>;
+
+/// Ground truth of a simulated run, for the dry-run summary.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimTruth {
+    /// Cell time (s).
+    pub t_s: f64,
+    /// Every row above the bottom tolerance is cut through to the end of the curve.
+    pub separated: bool,
+    /// Global-deformation defects (one per contact episode whose indentation exceeded the tolerance).
+    pub global_deformation_events: usize,
+    /// RMS lateral offset of the cut from the planned curve in the material (mm).
+    pub cut_deviation_rms_mm: f64,
+    /// Largest lateral offset of the cut from the planned curve in the material (mm).
+    pub cut_deviation_max_mm: f64,
+    /// Largest resistive force -f_x in T, noiseless (N).
+    pub peak_resistive_force_n: f64,
+    /// Largest face friction force (N).
+    pub peak_friction_force_n: f64,
+    /// Deepest full-height front: arc length cut through the whole height (m).
+    pub reached_s_m: f64,
+    /// Current lateral shift of the block by the pull (m).
+    pub deformation_shift_m: f64,
+    /// Current pull ratio |f_p applied along the nominal pull| / |f_p nominal|.
+    pub pull_ratio: f64,
+    /// Current contact.
+    pub contact: ContactState,
+}
+
+/// The simulated cell.
+pub struct SimCell {
+    opts: SimOptions,
+    dt: f64,
+    t_s: f64,
+    cutter_chain: Chain<DOF>,
+    cutter: LaggedArm,
+    puller: Puller,
+    X_OG: Isometry3<f64>,
+    X_FC: Isometry3<f64>,
+    material: Material,
+    deformation: Deformation,
+    sensor: ForceSensor,
+    camera: Option<CameraProducer>,
+    camera_period_s: f64,
+    next_frame_t: f64,
+    pending_frame: Option<CameraFrame>,
+    p_MT_prev: Vector3<f64>,
+    pull_ratio: f64,
+}
+
+fn finite_joints(q: &Joints) -> bool {
+    q.iter().all(|v| v.is_finite())
+}
+
+impl SimCell {
+    /// Builds the simulated cell for `plan` with the arms at rest at `q0_cutter`, `q0_puller`.
+    pub fn new(
+        plan: &Plan,
+        opts: SimOptions,
+        q0_cutter: Joints,
+        q0_puller: Joints,
+    ) -> Result<SimCell, SimError> {
+        if !finite_joints(&q0_cutter) || !finite_joints(&q0_puller) {
+            return Err(invalid("q0", "initial joints must be finite"));
+        }
+        let cal = &plan.calibration;
+        let dt = positive("cell.control_period_s", cal.cell.control_period_s)?;
+        let lag = non_negative("cell.joint_lag_s", cal.cell.joint_lag_s)?;
+        let camera_rate = positive("vision.camera_rate_hz", plan.vision.camera_rate_hz)?;
+        let cutter_chain =
+            Chain::<DOF>::new(&cal.cutter, cal.cell.X_WB_cutter, cal.cell.X_FT_cutter).map_err(
+                |e| SimError::Kinematics {
+                    arm: "cutter",
+                    message: e.to_string(),
+                },
+            )?;
+        let material = Material::new(plan, opts.blade_length_m, opts.grid_ds_m, opts.grid_dz_m)?;
+        let deformation = Deformation::new(plan, material.curve(), opts.deformation_lag_s)?;
+        let sensor = ForceSensor::new(
+            &cal.force_sensor,
+            &cal.cell.X_FT_cutter,
+            opts.seed,
+            opts.torque_noise_lever_m,
+        )?;
+        let f_nom_O = Vector3::new(
+            plan.pull.wrench_O[0],
+            plan.pull.wrench_O[1],
+            plan.pull.wrench_O[2],
+        );
+        let puller = Puller::new(
+            cal.cell.X_WB_puller,
+            q0_puller,
+            plan.object.X_WO.rotation * f_nom_O,
+            opts.pull,
+        );
+        let mut cell = SimCell {
+            dt,
+            t_s: 0.0,
+            cutter: LaggedArm::new(q0_cutter, lag),
+            puller,
+            X_OG: plan.pull.X_OG,
+            X_FC: cal.camera.X_FC,
+            material,
+            deformation,
+            sensor,
+            camera: None,
+            camera_period_s: 1.0 / camera_rate,
+            next_frame_t: 0.0,
+            pending_frame: None,
+            p_MT_prev: Vector3::zeros(),
+            pull_ratio: 0.0,
+            cutter_chain,
+            opts,
+        };
+        let X_MT = cell.X_MT();
+        if !X_MT.translation.vector.iter().all(|v| v.is_finite()) {
+            return Err(invalid("q0_cutter", "tool pose is not finite"));
+        }
+        cell.p_MT_prev = X_MT.translation.vector;
+        let contact = cell.material.step(&X_MT, &Vector3::zeros(), 0.0);
+        if cell.opts.force_sensor {
+            cell.sensor.tick(0.0, &contact.wrench_T);
+        }
+        Ok(cell)
+    }
+
+    /// Plugs in the camera renderer, called at `vision.camera_rate_hz` when `SimOptions::camera`.
+    pub fn set_camera(&mut self, producer: CameraProducer) {
+        self.camera = Some(producer);
+    }
+
+    /// Pose of the real tool frame T in the real material frame M.
+    fn X_MT(&self) -> Isometry3<f64> {
+        self.deformation.X_WM().inverse() * self.cutter_chain.fk(&self.cutter.q())
+    }
+
+    /// Pose of the camera C in W (`X_WF(q) X_FC`).
+    pub fn camera_pose_W(&self) -> Isometry3<f64> {
+        self.cutter_chain.flange(&self.cutter.q()) * self.X_FC
+    }
+
+    /// Centres of the marker dots in W, where the real (placed, deformed) block carries them.
+    pub fn dots_W(&self) -> Vec<Point3<f64>> {
+        self.deformation.dots_W()
+    }
+
+    /// Pose of the real material frame M in W (truth, for plots).
+    pub fn X_WM(&self) -> Isometry3<f64> {
+        self.deformation.X_WM()
+    }
+
+    /// Cell time (s).
+    pub fn t_s(&self) -> f64 {
+        self.t_s
+    }
+
+    /// The ground truth for the run summary.
+    pub fn truth(&self) -> SimTruth {
+        let (rms, max) = self.material.deviation();
+        SimTruth {
+            t_s: self.t_s,
+            separated: self.material.separated(self.opts.bottom_tolerance_m),
+            global_deformation_events: self.material.deformation_events(),
+            cut_deviation_rms_mm: rms * 1e3,
+            cut_deviation_max_mm: max * 1e3,
+            peak_resistive_force_n: self.material.peak_resistive_force(),
+            peak_friction_force_n: self.material.peak_friction_force(),
+            reached_s_m: self.material.reached_s(self.opts.bottom_tolerance_m),
+            deformation_shift_m: self.deformation.shift(),
+            pull_ratio: self.pull_ratio,
+            contact: self.material.contact(),
+        }
+    }
+
+    /// The material (crack fronts, toughness), read-only.
+    pub fn material(&self) -> &Material {
+        &self.material
+    }
+}
+
+fn command_error(message: String) -> CellError {
+    CellError::Device {
+        device: "sim",
+        message,
+    }
+}
+
+impl Cell for SimCell {
+    fn measure(&mut self) -> Result<Measurements, CellError> {
+        Ok(Measurements {
+            t_s: self.t_s,
+            cutter: JointState {
+                t_s: self.t_s,
+                q: self.cutter.q(),
+                qdot: self.cutter.qdot(),
+            },
+            puller: JointState {
+                t_s: self.t_s,
+                q: self.puller.q(),
+                qdot: Joints::zeros(),
+            },
+            wrench: if self.opts.force_sensor {
+                self.sensor.latest()
+            } else {
+                None
+            },
+            frame: self.pending_frame.take(),
+        })
+    }
+
+    fn command(&mut self, cutter: &CutterCommand, puller: &PullerCommand) -> Result<(), CellError> {
+        if !finite_joints(&cutter.q_cmd) {
+            return Err(command_error("non-finite cutter joint command".into()));
+        }
+        let puller_finite = puller.X_BG.translation.vector.iter().all(|v| v.is_finite())
+            && puller.X_BG.rotation.coords.iter().all(|v| v.is_finite())
+            && puller.stiffness.iter().all(|v| v.is_finite())
+            && puller.wrench_B.iter().all(|v| v.is_finite());
+        if !puller_finite {
+            return Err(command_error("non-finite puller command".into()));
+        }
+        self.cutter.step(&cutter.q_cmd, self.dt);
+        self.t_s += self.dt;
+        let X_WG = self.deformation.X_WP() * self.X_OG;
+        self.pull_ratio = self.puller.step(puller, &X_WG);
+        self.deformation
+            .update(self.pull_ratio, self.material.separated_fraction(), self.dt);
+        let X_MT = self.X_MT();
+        let p_MT = X_MT.translation.vector;
+        if !p_MT.iter().all(|v| v.is_finite()) {
+            return Err(command_error("tool pose became non-finite".into()));
+        }
+        let v_T = X_MT.rotation.inverse() * ((p_MT - self.p_MT_prev) / self.dt);
+        self.p_MT_prev = p_MT;
+        let contact = self.material.step(&X_MT, &v_T, self.pull_ratio);
+        if self.opts.force_sensor {
+            self.sensor.tick(self.t_s, &contact.wrench_T);
+        }
+        if self.opts.camera && self.t_s + 1e-12 >= self.next_frame_t {
+            let pose = self.camera_pose_W();
+            let dots = self.deformation.dots_W();
+            if let Some(producer) = self.camera.as_mut() {
+                self.pending_frame = Some(CameraFrame {
+                    t_s: self.t_s,
+                    image: producer(&pose, &dots),
+                });
+            }
+            while self.next_frame_t <= self.t_s + 1e-12 {
+                self.next_frame_t += self.camera_period_s;
+            }
+        }
+        Ok(())
+    }
+
+    fn stop(&mut self) -> Result<(), CellError> {
+        self.cutter.hold();
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cell::Cell;
+    use crate::sim::tests::test_plan;
+    use nalgebra::{Matrix3, Rotation3, Translation3, UnitQuaternion, Vector6};
+
+    /// A plan whose block is placed so that the cutter's tool at q0 sits at (x0, 0.1, h - depth)
+    /// in O with the frame of eqs. 11-15 (theta = 0), and the cutter q0.
+    fn plan_around_tool(x0: f64, depth: f64) -> (Plan, Joints) {
+        let mut plan = test_plan();
+        let q0 = Joints::from_column_slice(&[0.0, 0.6, 0.0, -1.4, 0.0, 0.9, 0.0]);
+        let chain = Chain::<DOF>::new(
+            &plan.calibration.cutter,
+            plan.calibration.cell.X_WB_cutter,
+            plan.calibration.cell.X_FT_cutter,
+        )
+        .unwrap();
+        let R_OT = Rotation3::from_matrix_unchecked(Matrix3::new(
+            1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0,
+        ));
+        let X_OT = Isometry3::from_parts(
+            Translation3::new(x0, 0.1, plan.object.size.z - depth),
+            UnitQuaternion::from_rotation_matrix(&R_OT),
+        );
+        plan.object.X_WO = chain.fk(&q0) * X_OT.inverse();
+        (plan, q0)
+    }
+
+    /// Drives the tool along x_T at v (and along z_T at vz) by resolved-rate joint commands.
+    fn drive(cell: &mut SimCell, plan: &Plan, v: f64, vz: f64, ticks: usize) -> Vec<Measurements> {
+        let chain = Chain::<DOF>::new(
+            &plan.calibration.cutter,
+            plan.calibration.cell.X_WB_cutter,
+            plan.calibration.cell.X_FT_cutter,
+        )
+        .unwrap();
+        let dt = plan.calibration.cell.control_period_s;
+        let mut q_cmd = cell.measure().unwrap().cutter.q;
+        let puller = PullerCommand {
+            X_BG: plan.calibration.cell.X_WB_puller.inverse() * plan.object.X_WO * plan.pull.X_OG,
+            stiffness: plan.pull.stiffness,
+            damping: Vector6::from_element(0.7),
+            wrench_B: {
+                let R_BO = plan.calibration.cell.X_WB_puller.rotation.inverse()
+                    * plan.object.X_WO.rotation;
+                let f = R_BO
+                    * Vector3::new(
+                        plan.pull.wrench_O[0],
+                        plan.pull.wrench_O[1],
+                        plan.pull.wrench_O[2],
+                    );
+                Vector6::new(f.x, f.y, f.z, 0.0, 0.0, 0.0)
+            },
+        };
+        let mut out = Vec::with_capacity(ticks);
+        for _ in 0..ticks {
+            let (X_WT, J) = chain.fk_jacobian(&q_cmd);
+            let v_W = X_WT.rotation * Vector3::new(v, 0.0, vz);
+            let V = Vector6::new(v_W.x, v_W.y, v_W.z, 0.0, 0.0, 0.0);
+            let qdot = J.pseudo_inverse(1e-9).unwrap() * V;
+            q_cmd += qdot * dt;
+            cell.command(
+                &CutterCommand {
+                    q_cmd,
+                    qdot_cmd: qdot,
+                },
+                &puller,
+            )
+            .unwrap();
+            out.push(cell.measure().unwrap());
+        }
+        out
+    }
+
+    #[test]
+    fn cutting_through_the_joints_gives_the_press_slice_force_at_the_sensor() {
+        let (plan, q0) = plan_around_tool(0.0, 0.030);
+        let opts = SimOptions {
+            pull: false,
+            ..SimOptions::default()
+        };
+        let mut cell = SimCell::new(&plan, opts, q0, Joints::zeros()).unwrap();
+        // 2 s at 10 mm/s with a slice of 5 mm/s (xi = 0.5), rising from 30 mm to 20 mm deep:
+        // steady F_x = R w / 1.25 + friction.
+        let ms = drive(&mut cell, &plan, 0.01, -0.005, 2000);
+        let truth = cell.truth();
+        let R = plan.object.material.toughness_n_per_m;
+        let mat = &plan.object.material;
+        let w = truth.contact.w_m;
+        assert!(
+            (truth.contact.xi - 0.5).abs() < 0.02,
+            "xi {}",
+            truth.contact.xi
+        );
+        let press = R * w / 1.25;
+        assert!(
+            (truth.contact.f_press_n - press).abs() < 0.05 * press,
+            "{truth:?} press {press}"
+        );
+        // Friction over the edge in contact (no pull), along -v in the blade plane.
+        let fric = 2.0 * mat.contact_length_m * mat.friction_shear_pa * truth.contact.contact_m;
+        assert!((truth.contact.f_friction_n - fric).abs() < 0.02 * fric + 1e-6);
+        // The sensor's reading, brought back to T without bias, averages to the truth.
+        let X_FT = plan.calibration.cell.X_FT_cutter;
+        let X_TS = X_FT.inverse() * plan.calibration.force_sensor.X_FS;
+        let last: Vec<_> = ms[1900..].iter().filter_map(|m| m.wrench).collect();
+        let mean_fx_T: f64 = last
+            .iter()
+            .map(|s| {
+                let f_S = Vector3::new(s.wrench_S[0], s.wrench_S[1], s.wrench_S[2])
+                    - Vector3::new(0.2, -0.1, 0.3);
+                (X_TS.rotation * f_S).x
+            })
+            .sum::<f64>()
+            / last.len() as f64;
+        assert!(
+            (mean_fx_T - truth.contact.wrench_T.x).abs() < 0.05 * truth.contact.wrench_T.x.abs(),
+            "sensor {mean_fx_T} vs truth {}",
+            truth.contact.wrench_T.x
+        );
+        assert!(
+            truth.contact.wrench_T.x < 0.0,
+            "material resists the feed: f_x < 0"
+        );
+        assert!((w - 0.020).abs() < 1.5e-3, "w {w}");
+        // The front reached about 20 mm - R/(1.25 k) in the engaged rows.
+        let d_c = R / (1.25 * mat.stiffness_n_per_m2);
+        let top_row = cell.material().fronts().len() - 1;
+        assert!((cell.material().fronts()[top_row] - (0.02 - d_c)).abs() < 2e-4);
+        assert!(!truth.separated);
+    }
+
+    #[test]
+    fn same_seed_same_run_and_other_seed_other_noise() {
+        let (plan, q0) = plan_around_tool(0.0, 0.010);
+        let run = |seed: u64| {
+            let opts = SimOptions {
+                seed,
+                ..SimOptions::default()
+            };
+            let mut cell = SimCell::new(&plan, opts, q0, Joints::zeros()).unwrap();
+            let ms = drive(&mut cell, &plan, 0.01, 0.0, 500);
+            (ms, cell.truth())
+        };
+        let (a, ta) = run(3);
+        let (b, tb) = run(3);
+        let (c, _) = run(4);
+        assert_eq!(a, b);
+        assert_eq!(ta, tb);
+        assert_ne!(
+            a.last().unwrap().wrench.unwrap().wrench_S,
+            c.last().unwrap().wrench.unwrap().wrench_S
+        );
+    }
+
+    #[test]
+    fn pull_shifts_the_dots_and_camera_frames_arrive_at_the_camera_rate() {
+        let (mut plan, q0) = plan_around_tool(-0.02, -0.02);
+        plan.object.material.pull_deformation_m = 0.004;
+        let mut cell = SimCell::new(&plan, SimOptions::default(), q0, Joints::zeros()).unwrap();
+        let dots0 = cell.dots_W();
+        let calls = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let c2 = calls.clone();
+        cell.set_camera(Box::new(move |_pose, dots| {
+            c2.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+            GrayImage {
+                width: 1,
+                height: 1,
+                data: vec![dots.len().min(255) as u8],
+            }
+        }));
+        let ms = drive(&mut cell, &plan, 0.0, 0.0, 2000);
+        let frames = ms[..1990].iter().filter(|m| m.frame.is_some()).count();
+        // 30 Hz: frames at t = 1 ms (first tick), then every 1/30 s: 1 + 59 before t = 1.99 s.
+        assert_eq!(frames, 60);
+        let all_frames = ms.iter().filter(|m| m.frame.is_some()).count();
+        assert_eq!(calls.load(std::sync::atomic::Ordering::SeqCst), all_frames);
+        // Full nominal pull for 2 s (10 lag constants), nothing cut: 4 mm along y of O.
+        let truth = cell.truth();
+        assert!(
+            (truth.pull_ratio - 1.0).abs() < 1e-9,
+            "ratio {}",
+            truth.pull_ratio
+        );
+        let y_O = plan.object.X_WO.rotation * Vector3::y();
+        let shift = (cell.dots_W()[5] - dots0[5]).dot(&y_O);
+        assert!((shift - 0.004).abs() < 1e-6, "shift {shift}");
+        // The camera sits at X_WF X_FC.
+        let X_WF = Chain::<DOF>::new(
+            &plan.calibration.cutter,
+            plan.calibration.cell.X_WB_cutter,
+            plan.calibration.cell.X_FT_cutter,
+        )
+        .unwrap()
+        .flange(&cell.measure().unwrap().cutter.q);
+        let d = (X_WF * plan.calibration.camera.X_FC).translation.vector
+            - cell.camera_pose_W().translation.vector;
+        assert!(d.norm() < 1e-12);
+    }
+
+    #[test]
+    fn rejects_non_finite_commands_and_bad_plans() {
+        let (plan, q0) = plan_around_tool(0.0, 0.01);
+        let mut cell = SimCell::new(&plan, SimOptions::default(), q0, Joints::zeros()).unwrap();
+        let mut q = q0;
+        q[2] = f64::NAN;
+        let puller = PullerCommand {
+            X_BG: Isometry3::identity(),
+            stiffness: Vector6::zeros(),
+            damping: Vector6::zeros(),
+            wrench_B: Vector6::zeros(),
+        };
+        let r = cell.command(
+            &CutterCommand {
+                q_cmd: q,
+                qdot_cmd: Joints::zeros(),
+            },
+            &puller,
+        );
+        assert!(r.is_err());
+        assert_eq!(
+            cell.measure().unwrap().cutter.q,
+            q0,
+            "a rejected command does not move"
+        );
+        let mut bad = plan.clone();
+        bad.object.material.stiffness_n_per_m2 = f64::NAN;
+        assert!(SimCell::new(&bad, SimOptions::default(), q0, Joints::zeros()).is_err());
+        let mut bad = plan.clone();
+        bad.object.size.z = 1e9;
+        assert!(SimCell::new(&bad, SimOptions::default(), q0, Joints::zeros()).is_err());
+        let mut bad = plan;
+        bad.calibration.cutter.joints.pop();
+        assert!(matches!(
+            SimCell::new(&bad, SimOptions::default(), q0, Joints::zeros()),
+            Err(SimError::Kinematics { .. })
+        ));
+    }
+}
