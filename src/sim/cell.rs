@@ -106,7 +106,13 @@ impl SimCell {
                     message: e.to_string(),
                 },
             )?;
-        let material = Material::new(plan, opts.blade_length_m, opts.grid_ds_m, opts.grid_dz_m)?;
+        let material = Material::new(
+            plan,
+            opts.blade_length_m,
+            opts.deformation_min_engaged_m,
+            opts.grid_ds_m,
+            opts.grid_dz_m,
+        )?;
         let deformation = Deformation::new(plan, material.curve(), opts.deformation_lag_s)?;
         let sensor = ForceSensor::new(
             &cal.force_sensor,
@@ -489,6 +495,23 @@ mod tests {
         let d = (X_WF * plan.calibration.camera.X_FC).translation.vector
             - cell.camera_pose_W().translation.vector;
         assert!(d.norm() < 1e-12);
+    }
+
+    #[test]
+    fn a_misplaced_block_shows_as_deviation_of_a_blade_on_the_planned_curve() {
+        let (mut plan, q0) = plan_around_tool(0.0, 0.010);
+        plan.object.material.placement_error.dy_m = 0.003;
+        let opts = SimOptions {
+            pull: false,
+            ..SimOptions::default()
+        };
+        let mut cell = SimCell::new(&plan, opts, q0, Joints::zeros()).unwrap();
+        // The blade follows y = 0.1 in O; the real block sits 3 mm further along +y, so in M the
+        // blade cuts 3 mm on the -y (right) side of the curve.
+        drive(&mut cell, &plan, 0.01, -0.005, 2000);
+        let t = cell.truth();
+        assert!((t.cut_deviation_rms_mm - 3.0).abs() < 1e-3, "{t:?}");
+        assert!((t.cut_deviation_max_mm - 3.0).abs() < 1e-3);
     }
 
     #[test]

@@ -23,9 +23,13 @@
 //!   w_c the edge length in contact with material (engaged rows plus rows where the edge lies in the
 //!   cut already made), L_eff = L (1 - r min(1, |f_p|/|f_p,nominal|)). Below [`V_FRICTION`] the
 //!   friction is scaled down linearly (regularised Coulomb).
-//! - Global deformation (eq. 2's U, Reyssat 2012): an event is counted once per contact episode,
-//!   the first time the largest indentation exceeds `material.deformation_tolerance_m`; the episode
-//!   ends when the edge leaves uncut material (w = 0).
+//! - Global deformation (eq. 2's U, Reyssat 2012): the block deforms as a whole when the edge
+//!   pushes a sizeable part of it, so the measure is the indentation averaged over the engaged
+//!   edge but over no less than `min_engaged` (`SimOptions::deformation_min_engaged_m`, 5 mm):
+//!   delta_g = sum(delta dz) / max(w, min_engaged). A thin ligament (the last rows as the blade
+//!   slices out through the top) only deforms locally. An event is counted once per contact
+//!   episode, the first time delta_g exceeds `material.deformation_tolerance_m`; the episode ends
+//!   when the edge leaves uncut material (w = 0).
 //! - Cut deviation: each cell a row's front passes is recorded with the current lateral offset of
 //!   the edge from the planned curve; RMS and max over all cut cells.
 //! - Contact wrench on the tool in T: f_x = -F_press + friction_x, f_z = -sign(v_z) xi F_press +
@@ -229,6 +233,8 @@ pub struct ContactState {
     pub contact_m: f64,
     /// Largest indentation over the engaged rows (m).
     pub delta_max_m: f64,
+    /// Global indentation measure delta_g compared with the deformation tolerance (m).
+    pub delta_global_m: f64,
     /// Press/slice ratio xi used (eq. 5).
     pub xi: f64,
     /// Elastic/fracture resistance along -x_T (N).
@@ -256,6 +262,8 @@ pub struct MaterialParams {
     pub deformation_tolerance: f64,
     /// Blade edge length (m).
     pub blade_length: f64,
+    /// Least engaged length the global indentation is averaged over (m).
+    pub min_engaged: f64,
 }
 
 /// The cut surface and the contact law.
@@ -284,7 +292,13 @@ pub struct Material {
 
 impl Material {
     /// Builds the cut surface for the plan's object, curve and material block.
-    pub fn new(plan: &Plan, blade_length: f64, ds: f64, dz: f64) -> Result<Self, SimError> {
+    pub fn new(
+        plan: &Plan,
+        blade_length: f64,
+        min_engaged: f64,
+        ds: f64,
+        dz: f64,
+    ) -> Result<Self, SimError> {
         let m = &plan.object.material;
         let params = MaterialParams {
             stiffness: positive("material.stiffness_n_per_m2", m.stiffness_n_per_m2)?,
@@ -300,6 +314,7 @@ impl Material {
                 m.deformation_tolerance_m,
             )?,
             blade_length: positive("blade_length_m", blade_length)?,
+            min_engaged: positive("deformation_min_engaged_m", min_engaged)?,
         };
         let size = plan.object.size;
         for (i, v) in size.iter().enumerate() {
@@ -409,6 +424,7 @@ impl Material {
         let mut w = 0.0;
         let mut contact = 0.0;
         let mut delta_max: f64 = 0.0;
+        let mut delta_area = 0.0;
         let mut f_press = 0.0;
         let mut m_y = 0.0;
         let mut x_guess = f64::NAN;
@@ -462,6 +478,7 @@ impl Material {
                 w += self.dz;
                 contact += self.dz;
                 delta_max = delta_max.max(delta);
+                delta_area += delta * self.dz;
             } else {
                 if s_edge < *front - RESET_GAP_M {
                     *sharp = false;
@@ -489,10 +506,12 @@ impl Material {
         };
         let fz_slice = if v_T.z > 0.0 { -f_slice } else { f_slice };
         let wrench_T = Vector6::new(-f_press + fric_x, 0.0, fz_slice + fric_z, 0.0, m_y, 0.0);
+        let delta_global = delta_area / w.max(p.min_engaged);
         let state = ContactState {
             w_m: w,
             contact_m: contact,
             delta_max_m: delta_max,
+            delta_global_m: delta_global,
             xi,
             f_press_n: f_press,
             f_slice_n: f_slice,
@@ -500,7 +519,7 @@ impl Material {
             wrench_T,
         };
         // Global deformation episodes (counted on the rising edge).
-        if delta_max > p.deformation_tolerance && !self.deforming {
+        if delta_global > p.deformation_tolerance && !self.deforming {
             self.deformation_events += 1;
             self.deforming = true;
         }
@@ -593,7 +612,7 @@ pub(crate) mod tests {
     }
 
     pub(crate) fn test_material(plan: &Plan) -> Material {
-        match Material::new(plan, 0.06, 0.5e-3, 1e-3) {
+        match Material::new(plan, 0.12, 0.005, 0.5e-3, 1e-3) {
             Ok(m) => m,
             Err(e) => panic!("material: {e}"),
         }
@@ -775,6 +794,42 @@ pub(crate) mod tests {
         assert!((f_at(0.04) - R * depth).abs() < 0.02 * R * depth);
         assert!((f_at(0.09) - 600.0 * depth).abs() < 0.02 * 600.0 * depth);
         assert!((f_at(0.13) - R * depth).abs() < 0.02 * R * depth);
+    }
+
+    /// Closed loop of eq. 16 on the true force: zdot_T = min(0, k_z f_x), tip rising out of the
+    /// material as it slices; returns the material after `ticks`.
+    fn closed_loop(plan: &Plan, k_z: f64, ticks: usize) -> Material {
+        let mut m = test_material(plan);
+        let (v, dt, h) = (0.01, 1e-3, m.size.z);
+        let (mut x, mut z_tip) = (0.0, h - 0.010);
+        let mut f_x = 0.0;
+        for _ in 0..ticks {
+            let vz_T: f64 = (k_z * f_x).min(0.0);
+            x += v * dt;
+            z_tip -= vz_T * dt; // z_T = -z_M
+            let c = m.step(&blade_pose(x, 0.1, z_tip), &Vector3::new(v, 0.0, vz_T), 0.0);
+            f_x = c.wrench_T.x;
+        }
+        m
+    }
+
+    #[test]
+    fn slicing_in_response_to_the_force_halves_the_peak_and_avoids_global_deformation() {
+        let plan = crate::sim::tests::test_plan();
+        let pressing = closed_loop(&plan, 0.0, 3000);
+        let slicing = closed_loop(&plan, 0.02, 3000);
+        let R = plan.object.material.toughness_n_per_m;
+        // Pressing: the rupture needs F = R w (10 mm engaged) and the indentation R/k = 10 mm
+        // exceeds the 6 mm tolerance.
+        assert!(pressing.peak_resistive_force() >= R * 0.010);
+        assert_eq!(pressing.deformation_events(), 1);
+        assert_eq!(slicing.deformation_events(), 0);
+        assert!(
+            slicing.peak_resistive_force() <= 0.5 * pressing.peak_resistive_force(),
+            "{} vs {}",
+            slicing.peak_resistive_force(),
+            pressing.peak_resistive_force()
+        );
     }
 
     #[test]

@@ -39,8 +39,12 @@ pub struct SimOptions {
     pub pull: bool,
     /// Whether camera frames are produced (needs a producer set with [`SimCell::set_camera`]).
     pub camera: bool,
-    /// Length of the straight blade edge from the tip T along -z_T (m). Default 60 mm.
+    /// Length of the straight blade edge from the tip T along -z_T (m). Default 120 mm, so that
+    /// a blade tilted by a 20 deg cutting angle still spans a 100 mm block at the last passage.
     pub blade_length_m: f64,
+    /// Least engaged edge length over which the global-deformation indentation is averaged (m).
+    /// Default 5 mm (see `material`).
+    pub deformation_min_engaged_m: f64,
     /// Arc-length cell size of the cut-surface grid (m). Default 0.5 mm.
     pub grid_ds_m: f64,
     /// Height row size of the cut-surface grid (m). Default 1 mm.
@@ -60,7 +64,8 @@ impl Default for SimOptions {
             force_sensor: true,
             pull: true,
             camera: true,
-            blade_length_m: 0.060,
+            blade_length_m: 0.120,
+            deformation_min_engaged_m: 0.005,
             grid_ds_m: 0.5e-3,
             grid_dz_m: 1.0e-3,
             bottom_tolerance_m: 1.0e-3,
