@@ -19,6 +19,7 @@
 #![allow(non_snake_case)]
 
 pub mod arm;
+pub mod camera;
 pub mod cell;
 pub mod deformation;
 pub mod material;
