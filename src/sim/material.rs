@@ -6,16 +6,18 @@
 //!   z in [0, h] (rows of `dz`). Row j (centre z_j) has a crack front `s_front[j]`: material with
 //!   s < s_front is cut.
 //! - The blade is a straight edge from the tip T along -z_T of length `blade_length`. Each row it
-//!   crosses inside the block footprint gives an edge point q_j, projected onto C: s_edge(z_j) and
-//!   the lateral offset n(z_j) along the left normal (-y', 1)/N.
-//! - Engaged rows (s_edge > s_front, front < D) carry the indentation delta = min(s_edge, D) - s_front
-//!   and the elastic (Mahvash-Hayward 2001) force k delta dz; w = sum of dz over engaged rows.
+//!   crosses inside the block footprint (plus [`FOOTPRINT_MARGIN_M`]) gives an edge point q_j,
+//!   projected onto C: s_edge(z_j) and the lateral offset n(z_j) along the left normal (-y', 1)/N.
+//! - Engaged rows (s_edge > s_front, front < D) carry the indentation
+//!   delta = min(s_edge, D) - s_front and the elastic (Mahvash-Hayward 2001) force k delta dz; w = sum of dz over engaged rows.
 //! - Rupture (paper eqs. 3-5, Atkins 2004): a row ruptures when k delta reaches R/(1+xi^2), with
 //!   xi = |v_z|/v_x of the blade relative to M in T while v_x > 0 (xi = 0 otherwise, capped at
 //!   [`XI_MAX`]). The first rupture of a row in an engagement ("initiation", blunt crack) makes its
 //!   front jump to the edge and the force drop; while the row stays engaged the crack then
 //!   propagates continuously, keeping the critical indentation, so that steady cutting gives
-//!   F_x = R w/(1+xi^2) and F_z = xi F_x (the frictionless closed form). A row whose edge falls back
+//!   F_x = R w/(1+xi^2) and F_z = xi F_x (the frictionless closed form). When the edge reaches the
+//!   end of the curve (s_edge >= D) a rupture tears the remaining ligament: the row's front goes to
+//!   D (otherwise the last R/k of every row could never be cut). A row whose edge falls back
 //!   more than [`RESET_GAP_M`] behind its front becomes blunt again.
 //! - Toughness R(s) is `material.toughness_n_per_m` except in `material.regions` (x in O mapped to
 //!   s through the planned curve; later regions override earlier ones); a row uses R at its front.
@@ -49,6 +51,9 @@ pub const V_FEED_MIN: f64 = 1.0e-5;
 pub const V_FRICTION: f64 = 1.0e-3;
 /// Distance the edge must fall back behind a row's front before that row is blunt again (m).
 pub const RESET_GAP_M: f64 = 1.0e-3;
+/// How far outside the block's footprint an edge point still counts (so that an edge leaving
+/// through an end face tears the last ligament) (m).
+pub const FOOTPRINT_MARGIN_M: f64 = 2.0e-3;
 /// Largest grid the simulator accepts (cells), so that no plan can exhaust memory.
 pub const MAX_GRID_CELLS: usize = 20_000_000;
 
@@ -438,7 +443,8 @@ impl Material {
                 continue;
             }
             let q = tip + e_M * u;
-            if q.x < 0.0 || q.x > self.size.x || q.y < 0.0 || q.y > self.size.y {
+            let g = FOOTPRINT_MARGIN_M;
+            if q.x < -g || q.x > self.size.x + g || q.y < -g || q.y > self.size.y + g {
                 *sharp = false;
                 continue;
             }
@@ -454,7 +460,9 @@ impl Material {
                 let i = ((*front / self.ds) as usize).min(self.toughness.len().saturating_sub(1));
                 let threshold = self.toughness.get(i).copied().unwrap_or(0.0) * slice_factor;
                 if p.stiffness * delta >= threshold {
-                    let new_front = if *sharp {
+                    // At the end of the cut (edge at or beyond D) the ligament left ahead of
+                    // the edge has nothing behind it and tears through.
+                    let new_front = if *sharp && s_edge < D {
                         (edge - threshold / p.stiffness).max(*front)
                     } else {
                         edge
@@ -830,6 +838,22 @@ pub(crate) mod tests {
             slicing.peak_resistive_force(),
             pressing.peak_resistive_force()
         );
+    }
+
+    #[test]
+    fn the_last_ligament_tears_when_the_edge_reaches_the_end_and_the_block_separates() {
+        let plan = crate::sim::tests::test_plan();
+        let mut m = test_material(&plan);
+        let h = m.size.z;
+        let D = m.curve().length();
+        // Full-height blade (tip at the bottom), pressing along the whole curve, stopping at D.
+        drive(&mut m, 0.1, h, 0.0, D - 0.001, 0.01, -0.01, 0.0);
+        let d_c = plan.object.material.toughness_n_per_m / (2.0 * m.params.stiffness);
+        assert!(!m.separated(1e-3));
+        assert!((m.reached_s(1e-3) - (D - 0.001 - d_c)).abs() < 1e-4);
+        drive(&mut m, 0.1, h, D - 0.001, D + 0.0005, 0.01, -0.01, 0.0);
+        assert!(m.separated(1e-3), "reached {}", m.reached_s(1e-3));
+        assert!((m.separated_fraction() - 1.0).abs() < 1e-12);
     }
 
     #[test]
