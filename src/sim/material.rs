@@ -6,16 +6,18 @@
 //!   z in [0, h] (rows of `dz`). Row j (centre z_j) has a crack front `s_front[j]`: material with
 //!   s < s_front is cut.
 //! - The blade is a straight edge from the tip T along -z_T of length `blade_length`. Each row it
-//!   crosses inside the block footprint gives an edge point q_j, projected onto C: s_edge(z_j) and
-//!   the lateral offset n(z_j) along the left normal (-y', 1)/N.
-//! - Engaged rows (s_edge > s_front, front < D) carry the indentation delta = min(s_edge, D) - s_front
-//!   and the elastic (Mahvash-Hayward 2001) force k delta dz; w = sum of dz over engaged rows.
+//!   crosses inside the block footprint (plus [`FOOTPRINT_MARGIN_M`]) gives an edge point q_j,
+//!   projected onto C: s_edge(z_j) and the lateral offset n(z_j) along the left normal (-y', 1)/N.
+//! - Engaged rows (s_edge > s_front, front < D) carry the indentation
+//!   delta = min(s_edge, D) - s_front and the elastic (Mahvash-Hayward 2001) force k delta dz; w = sum of dz over engaged rows.
 //! - Rupture (paper eqs. 3-5, Atkins 2004): a row ruptures when k delta reaches R/(1+xi^2), with
 //!   xi = |v_z|/v_x of the blade relative to M in T while v_x > 0 (xi = 0 otherwise, capped at
 //!   [`XI_MAX`]). The first rupture of a row in an engagement ("initiation", blunt crack) makes its
 //!   front jump to the edge and the force drop; while the row stays engaged the crack then
 //!   propagates continuously, keeping the critical indentation, so that steady cutting gives
-//!   F_x = R w/(1+xi^2) and F_z = xi F_x (the frictionless closed form). A row whose edge falls back
+//!   F_x = R w/(1+xi^2) and F_z = xi F_x (the frictionless closed form). When the edge reaches the
+//!   end of the curve (s_edge >= D) a rupture tears the remaining ligament: the row's front goes to
+//!   D (otherwise the last R/k of every row could never be cut). A row whose edge falls back
 //!   more than [`RESET_GAP_M`] behind its front becomes blunt again.
 //! - Toughness R(s) is `material.toughness_n_per_m` except in `material.regions` (x in O mapped to
 //!   s through the planned curve; later regions override earlier ones); a row uses R at its front.
@@ -23,9 +25,13 @@
 //!   w_c the edge length in contact with material (engaged rows plus rows where the edge lies in the
 //!   cut already made), L_eff = L (1 - r min(1, |f_p|/|f_p,nominal|)). Below [`V_FRICTION`] the
 //!   friction is scaled down linearly (regularised Coulomb).
-//! - Global deformation (eq. 2's U, Reyssat 2012): an event is counted once per contact episode,
-//!   the first time the largest indentation exceeds `material.deformation_tolerance_m`; the episode
-//!   ends when the edge leaves uncut material (w = 0).
+//! - Global deformation (eq. 2's U, Reyssat 2012): the block deforms as a whole when the edge
+//!   pushes a sizeable part of it, so the measure is the indentation averaged over the engaged
+//!   edge but over no less than `min_engaged` (`SimOptions::deformation_min_engaged_m`, 5 mm):
+//!   delta_g = sum(delta dz) / max(w, min_engaged). A thin ligament (the last rows as the blade
+//!   slices out through the top) only deforms locally. An event is counted once per contact
+//!   episode, the first time delta_g exceeds `material.deformation_tolerance_m`; the episode ends
+//!   when the edge leaves uncut material (w = 0).
 //! - Cut deviation: each cell a row's front passes is recorded with the current lateral offset of
 //!   the edge from the planned curve; RMS and max over all cut cells.
 //! - Contact wrench on the tool in T: f_x = -F_press + friction_x, f_z = -sign(v_z) xi F_press +
@@ -45,6 +51,9 @@ pub const V_FEED_MIN: f64 = 1.0e-5;
 pub const V_FRICTION: f64 = 1.0e-3;
 /// Distance the edge must fall back behind a row's front before that row is blunt again (m).
 pub const RESET_GAP_M: f64 = 1.0e-3;
+/// How far outside the block's footprint an edge point still counts (so that an edge leaving
+/// through an end face tears the last ligament) (m).
+pub const FOOTPRINT_MARGIN_M: f64 = 2.0e-3;
 /// Largest grid the simulator accepts (cells), so that no plan can exhaust memory.
 pub const MAX_GRID_CELLS: usize = 20_000_000;
 
@@ -229,6 +238,8 @@ pub struct ContactState {
     pub contact_m: f64,
     /// Largest indentation over the engaged rows (m).
     pub delta_max_m: f64,
+    /// Global indentation measure delta_g compared with the deformation tolerance (m).
+    pub delta_global_m: f64,
     /// Press/slice ratio xi used (eq. 5).
     pub xi: f64,
     /// Elastic/fracture resistance along -x_T (N).
@@ -256,6 +267,8 @@ pub struct MaterialParams {
     pub deformation_tolerance: f64,
     /// Blade edge length (m).
     pub blade_length: f64,
+    /// Least engaged length the global indentation is averaged over (m).
+    pub min_engaged: f64,
 }
 
 /// The cut surface and the contact law.
@@ -284,7 +297,13 @@ pub struct Material {
 
 impl Material {
     /// Builds the cut surface for the plan's object, curve and material block.
-    pub fn new(plan: &Plan, blade_length: f64, ds: f64, dz: f64) -> Result<Self, SimError> {
+    pub fn new(
+        plan: &Plan,
+        blade_length: f64,
+        min_engaged: f64,
+        ds: f64,
+        dz: f64,
+    ) -> Result<Self, SimError> {
         let m = &plan.object.material;
         let params = MaterialParams {
             stiffness: positive("material.stiffness_n_per_m2", m.stiffness_n_per_m2)?,
@@ -300,6 +319,7 @@ impl Material {
                 m.deformation_tolerance_m,
             )?,
             blade_length: positive("blade_length_m", blade_length)?,
+            min_engaged: positive("deformation_min_engaged_m", min_engaged)?,
         };
         let size = plan.object.size;
         for (i, v) in size.iter().enumerate() {
@@ -409,6 +429,7 @@ impl Material {
         let mut w = 0.0;
         let mut contact = 0.0;
         let mut delta_max: f64 = 0.0;
+        let mut delta_area = 0.0;
         let mut f_press = 0.0;
         let mut m_y = 0.0;
         let mut x_guess = f64::NAN;
@@ -422,7 +443,8 @@ impl Material {
                 continue;
             }
             let q = tip + e_M * u;
-            if q.x < 0.0 || q.x > self.size.x || q.y < 0.0 || q.y > self.size.y {
+            let g = FOOTPRINT_MARGIN_M;
+            if q.x < -g || q.x > self.size.x + g || q.y < -g || q.y > self.size.y + g {
                 *sharp = false;
                 continue;
             }
@@ -438,7 +460,9 @@ impl Material {
                 let i = ((*front / self.ds) as usize).min(self.toughness.len().saturating_sub(1));
                 let threshold = self.toughness.get(i).copied().unwrap_or(0.0) * slice_factor;
                 if p.stiffness * delta >= threshold {
-                    let new_front = if *sharp {
+                    // At the end of the cut (edge at or beyond D) the ligament left ahead of
+                    // the edge has nothing behind it and tears through.
+                    let new_front = if *sharp && s_edge < D {
                         (edge - threshold / p.stiffness).max(*front)
                     } else {
                         edge
@@ -462,6 +486,7 @@ impl Material {
                 w += self.dz;
                 contact += self.dz;
                 delta_max = delta_max.max(delta);
+                delta_area += delta * self.dz;
             } else {
                 if s_edge < *front - RESET_GAP_M {
                     *sharp = false;
@@ -489,10 +514,12 @@ impl Material {
         };
         let fz_slice = if v_T.z > 0.0 { -f_slice } else { f_slice };
         let wrench_T = Vector6::new(-f_press + fric_x, 0.0, fz_slice + fric_z, 0.0, m_y, 0.0);
+        let delta_global = delta_area / w.max(p.min_engaged);
         let state = ContactState {
             w_m: w,
             contact_m: contact,
             delta_max_m: delta_max,
+            delta_global_m: delta_global,
             xi,
             f_press_n: f_press,
             f_slice_n: f_slice,
@@ -500,7 +527,7 @@ impl Material {
             wrench_T,
         };
         // Global deformation episodes (counted on the rising edge).
-        if delta_max > p.deformation_tolerance && !self.deforming {
+        if delta_global > p.deformation_tolerance && !self.deforming {
             self.deformation_events += 1;
             self.deforming = true;
         }
@@ -593,7 +620,7 @@ pub(crate) mod tests {
     }
 
     pub(crate) fn test_material(plan: &Plan) -> Material {
-        match Material::new(plan, 0.06, 0.5e-3, 1e-3) {
+        match Material::new(plan, 0.12, 0.005, 0.5e-3, 1e-3) {
             Ok(m) => m,
             Err(e) => panic!("material: {e}"),
         }
@@ -775,6 +802,58 @@ pub(crate) mod tests {
         assert!((f_at(0.04) - R * depth).abs() < 0.02 * R * depth);
         assert!((f_at(0.09) - 600.0 * depth).abs() < 0.02 * 600.0 * depth);
         assert!((f_at(0.13) - R * depth).abs() < 0.02 * R * depth);
+    }
+
+    /// Closed loop of eq. 16 on the true force: zdot_T = min(0, k_z f_x), tip rising out of the
+    /// material as it slices; returns the material after `ticks`.
+    fn closed_loop(plan: &Plan, k_z: f64, ticks: usize) -> Material {
+        let mut m = test_material(plan);
+        let (v, dt, h) = (0.01, 1e-3, m.size.z);
+        let (mut x, mut z_tip) = (0.0, h - 0.010);
+        let mut f_x = 0.0;
+        for _ in 0..ticks {
+            let vz_T: f64 = (k_z * f_x).min(0.0);
+            x += v * dt;
+            z_tip -= vz_T * dt; // z_T = -z_M
+            let c = m.step(&blade_pose(x, 0.1, z_tip), &Vector3::new(v, 0.0, vz_T), 0.0);
+            f_x = c.wrench_T.x;
+        }
+        m
+    }
+
+    #[test]
+    fn slicing_in_response_to_the_force_halves_the_peak_and_avoids_global_deformation() {
+        let plan = crate::sim::tests::test_plan();
+        let pressing = closed_loop(&plan, 0.0, 3000);
+        let slicing = closed_loop(&plan, 0.02, 3000);
+        let R = plan.object.material.toughness_n_per_m;
+        // Pressing: the rupture needs F = R w (10 mm engaged) and the indentation R/k = 10 mm
+        // exceeds the 6 mm tolerance.
+        assert!(pressing.peak_resistive_force() >= R * 0.010);
+        assert_eq!(pressing.deformation_events(), 1);
+        assert_eq!(slicing.deformation_events(), 0);
+        assert!(
+            slicing.peak_resistive_force() <= 0.5 * pressing.peak_resistive_force(),
+            "{} vs {}",
+            slicing.peak_resistive_force(),
+            pressing.peak_resistive_force()
+        );
+    }
+
+    #[test]
+    fn the_last_ligament_tears_when_the_edge_reaches_the_end_and_the_block_separates() {
+        let plan = crate::sim::tests::test_plan();
+        let mut m = test_material(&plan);
+        let h = m.size.z;
+        let D = m.curve().length();
+        // Full-height blade (tip at the bottom), pressing along the whole curve, stopping at D.
+        drive(&mut m, 0.1, h, 0.0, D - 0.001, 0.01, -0.01, 0.0);
+        let d_c = plan.object.material.toughness_n_per_m / (2.0 * m.params.stiffness);
+        assert!(!m.separated(1e-3));
+        assert!((m.reached_s(1e-3) - (D - 0.001 - d_c)).abs() < 1e-4);
+        drive(&mut m, 0.1, h, D - 0.001, D + 0.0005, 0.01, -0.01, 0.0);
+        assert!(m.separated(1e-3), "reached {}", m.reached_s(1e-3));
+        assert!((m.separated_fraction() - 1.0).abs() < 1e-12);
     }
 
     #[test]
