@@ -149,9 +149,9 @@ pub fn read_run(path: &Path) -> Result<RunData, ReportError> {
     let stream =
         mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
             .map_err(|e| ReportError::NotMcap {
-                path: path.to_path_buf(),
-                message: e.to_string(),
-            })?;
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
     let mut last_vision: Vec<[f64; 3]> = Vec::new();
     for msg in stream {
         let msg = match msg {
@@ -199,9 +199,10 @@ pub fn read_run(path: &Path) -> Result<RunData, ReportError> {
         }
     }
     // Metadata records sit between chunks: scan records until the first that cannot be read.
-    if let Ok(reader) =
-        mcap::read::LinearReader::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
-    {
+    if let Ok(reader) = mcap::read::LinearReader::new_with_options(
+        &bytes,
+        mcap::read::Options::IgnoreEndMagic.into(),
+    ) {
         for rec in reader {
             match rec {
                 Ok(mcap::records::Record::Metadata(m)) => {
@@ -251,7 +252,11 @@ pub fn fig5_svg(run: &RunData) -> String {
         style: Style::Solid,
         width: 2.5,
     }];
-    let mut vision: Vec<[f64; 2]> = run.vision_O.iter().map(|p| [p[0] * MM, p[1] * MM]).collect();
+    let mut vision: Vec<[f64; 2]> = run
+        .vision_O
+        .iter()
+        .map(|p| [p[0] * MM, p[1] * MM])
+        .collect();
     vision.sort_by(|a, b| a[0].total_cmp(&b[0]));
     series.push(Series {
         name: "vision-extracted curve".into(),
@@ -415,8 +420,16 @@ pub fn index_html(run: &RunData, source: &Path) -> String {
     for (t, n) in &run.counts {
         let _ = writeln!(o, "<tr><td>{}</td><td>{n}</td></tr>", e(t));
     }
-    if let Some(d) = run.metadata.get("softcut.drops").and_then(|d| d.get("total")) {
-        let _ = writeln!(o, "<tr><td>dropped by the recorder</td><td>{}</td></tr>", e(d));
+    if let Some(d) = run
+        .metadata
+        .get("softcut.drops")
+        .and_then(|d| d.get("total"))
+    {
+        let _ = writeln!(
+            o,
+            "<tr><td>dropped by the recorder</td><td>{}</td></tr>",
+            e(d)
+        );
     }
     o.push_str("</table>\n");
     for (file, caption) in [

@@ -108,7 +108,11 @@ fn range(series: &[Series], axis: usize) -> (f64, f64) {
         return (0.0, 1.0);
     }
     if hi - lo < 1e-12 {
-        let d = if lo.abs() > 1e-12 { lo.abs() * 0.1 } else { 1.0 };
+        let d = if lo.abs() > 1e-12 {
+            lo.abs() * 0.1
+        } else {
+            1.0
+        };
         return (lo - d, hi + d);
     }
     let pad = (hi - lo) * 0.05;
@@ -200,7 +204,11 @@ fn render_panel(o: &mut String, panel: &Panel, y0: f64) {
     let drawn: Vec<&Series> = panel
         .series
         .iter()
-        .filter(|s| s.points.iter().any(|p| p[0].is_finite() && p[1].is_finite()))
+        .filter(|s| {
+            s.points
+                .iter()
+                .any(|p| p[0].is_finite() && p[1].is_finite())
+        })
         .collect();
     if drawn.is_empty() {
         let _ = writeln!(
