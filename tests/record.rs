@@ -568,12 +568,8 @@ fn truncated_file_yields_every_flushed_chunk_and_reports() {
         .expect("finished");
     let mut chunks = summary.chunk_indexes.clone();
     chunks.sort_by_key(|c| c.chunk_start_offset);
-    // One chunk of channels, then one per passage (flush_chunk), then the drops message.
-    assert!(
-        chunks.len() >= 1 + PASSAGES as usize,
-        "{} chunks",
-        chunks.len()
-    );
+    // One chunk of channels, then one per passage (flush_chunk), then one for the drops message.
+    assert_eq!(chunks.len(), PASSAGES as usize + 2);
     // Cut in the middle of the third chunk (passage 1): chunks 0 and 1 (channels, passage 0) are whole.
     let cut_chunk = &chunks[2];
     let cut_at = (cut_chunk.chunk_start_offset + cut_chunk.chunk_length / 2) as usize;

@@ -262,8 +262,8 @@ pub fn fig5_svg(run: &RunData) -> String {
         name: "vision-extracted curve".into(),
         points: decimate(&vision, MAX_POINTS),
         color: "#D55E00",
-        style: Style::Dashed,
-        width: 2.0,
+        style: Style::Markers,
+        width: 1.0,
     });
     for (k, p) in run.passages().iter().enumerate() {
         let path: Vec<[f64; 2]> = run

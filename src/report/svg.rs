@@ -9,6 +9,8 @@ pub enum Style {
     Solid,
     Dashed,
     Dotted,
+    /// A dot at every point, no connecting line (scattered measurements).
+    Markers,
 }
 
 /// One data series (already in the plot's display units).
@@ -33,6 +35,14 @@ pub struct Panel {
 pub const PALETTE: [&str; 8] = [
     "#0072B2", "#E69F00", "#009E73", "#CC79A7", "#56B4E9", "#D55E00", "#F0E442", "#000000",
 ];
+
+/// Colours available to [`Style::Markers`] series (others fall back to the first).
+pub const MARKER_COLORS: [&str; 2] = ["#D55E00", "#0072B2"];
+
+fn marker_attrs(color: &str) -> String {
+    let k = MARKER_COLORS.iter().position(|c| *c == color).unwrap_or(0);
+    format!(r#" marker-start="url(#dot{k})" marker-mid="url(#dot{k})" marker-end="url(#dot{k})""#)
+}
 
 const WIDTH: f64 = 960.0;
 const PANEL_H: f64 = 380.0;
@@ -130,6 +140,15 @@ pub fn render(title: &str, subtitle: &str, panels: &[Panel]) -> String {
         r#"<svg xmlns="http://www.w3.org/2000/svg" width="{WIDTH}" height="{height}" viewBox="0 0 {WIDTH} {height}" font-family="sans-serif" font-size="13">"#
     );
     let _ = writeln!(o, "<title>{}</title>", esc(title));
+    // One dot marker per colour used by marker series (markers inherit no stroke colour in SVG 1.1).
+    let _ = writeln!(o, "<defs>");
+    for (k, c) in MARKER_COLORS.iter().enumerate() {
+        let _ = writeln!(
+            o,
+            r#"<marker id="dot{k}" viewBox="0 0 6 6" refX="3" refY="3" markerWidth="6" markerHeight="6" markerUnits="userSpaceOnUse"><circle cx="3" cy="3" r="2.2" fill="{c}"/></marker>"#
+        );
+    }
+    let _ = writeln!(o, "</defs>");
     let _ = writeln!(
         o,
         r#"<rect x="0" y="0" width="{WIDTH}" height="{height}" fill="white"/>"#
@@ -226,17 +245,17 @@ fn render_panel(o: &mut String, panel: &Panel, y0: f64) {
         {
             let _ = write!(pts, "{:.2},{:.2} ", sx(p[0]), sy(p[1]));
         }
-        let dash = match s.style {
-            Style::Solid => "",
-            Style::Dashed => r#" stroke-dasharray="8 5""#,
-            Style::Dotted => r#" stroke-dasharray="2 4""#,
+        let (stroke, extra) = match s.style {
+            Style::Solid => (s.color, String::new()),
+            Style::Dashed => (s.color, r#" stroke-dasharray="8 5""#.to_string()),
+            Style::Dotted => (s.color, r#" stroke-dasharray="2 4""#.to_string()),
+            Style::Markers => ("none", marker_attrs(s.color)),
         };
         let _ = writeln!(
             o,
-            r#"<polyline data-series="{}" points="{}" fill="none" stroke="{}" stroke-width="{}"{dash}><title>{}</title></polyline>"#,
+            r#"<polyline data-series="{}" points="{}" fill="none" stroke="{stroke}" stroke-width="{}"{extra}><title>{}</title></polyline>"#,
             esc(&s.name),
             pts.trim_end(),
-            s.color,
             s.width,
             esc(&s.name)
         );
@@ -249,6 +268,18 @@ fn render_panel(o: &mut String, panel: &Panel, y0: f64) {
             Style::Solid => "",
             Style::Dashed => r#" stroke-dasharray="8 5""#,
             Style::Dotted => r#" stroke-dasharray="2 4""#,
+            Style::Markers => {
+                let _ = writeln!(
+                    o,
+                    r#"<circle cx="{:.2}" cy="{y:.2}" r="3" fill="{}"/><text x="{:.2}" y="{:.2}">{}</text>"#,
+                    RIGHT + 30.0,
+                    s.color,
+                    RIGHT + 52.0,
+                    y + 4.0,
+                    esc(&s.name)
+                );
+                continue;
+            }
         };
         let _ = writeln!(
             o,
@@ -263,4 +294,66 @@ fn render_panel(o: &mut String, panel: &Panel, y0: f64) {
         );
     }
     let _ = writeln!(o, "</g>\n</g>");
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ticks_are_one_two_five_steps_covering_the_range() {
+        assert_eq!(
+            nice_ticks(0.0, 10.0, 5),
+            vec![0.0, 2.0, 4.0, 6.0, 8.0, 10.0]
+        );
+        // raw step 0.25 -> 0.5; ticks inside [-0.3, 0.7].
+        assert_eq!(nice_ticks(-0.3, 0.7, 4), vec![0.0, 0.5]);
+        // raw step 17.5 -> 20.
+        assert_eq!(nice_ticks(13.0, 83.0, 4), vec![20.0, 40.0, 60.0, 80.0]);
+        assert!(nice_ticks(1.0, 1.0, 5).is_empty());
+        assert!(nice_ticks(f64::NAN, 1.0, 5).is_empty());
+        assert_eq!(fmt_tick(0.30000000000000004), "0.3");
+        assert_eq!(fmt_tick(-0.0), "0");
+    }
+
+    #[test]
+    fn text_is_escaped_for_xml() {
+        assert_eq!(esc("a<b & \"c\"\u{1}"), "a&lt;b &amp; &quot;c&quot;");
+    }
+
+    #[test]
+    fn non_finite_points_are_skipped_and_empty_panels_say_so() {
+        let panel = Panel {
+            x_label: "x (m)".into(),
+            y_label: "y (m)".into(),
+            series: vec![Series {
+                name: "s".into(),
+                points: vec![[0.0, 0.0], [f64::NAN, 1.0], [1.0, 1.0]],
+                color: "#000000",
+                style: Style::Solid,
+                width: 1.0,
+            }],
+        };
+        let svg = render("t", "", &[panel]);
+        let line = svg
+            .lines()
+            .find(|l| l.starts_with("<polyline"))
+            .unwrap_or_default();
+        // Two finite points: corners of the padded plot area (5 % padding on each side).
+        let w = RIGHT - LEFT;
+        let x0 = LEFT + w * 0.05 / 1.1;
+        let x1 = LEFT + w * 1.05 / 1.1;
+        assert!(line.contains(&format!("points=\"{x0:.2},")), "{line}");
+        assert!(line.contains(&format!(" {x1:.2},")), "{line}");
+        let empty = render(
+            "t",
+            "",
+            &[Panel {
+                x_label: "x".into(),
+                y_label: "y".into(),
+                series: vec![],
+            }],
+        );
+        assert!(empty.contains("no data recorded"));
+    }
 }
