@@ -764,3 +764,96 @@ fn report_errors_name_the_file() {
         Err(softcut::record::RecordError::Capacity(0))
     ));
 }
+
+#[test]
+fn foxglove_layout_names_only_recorded_topics_and_frames() {
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("foxglove/softcut-layout.json"),
+    )
+    .expect("layout");
+    let layout: Value = serde_json::from_str(&text).expect("layout is JSON");
+    let cfg = &layout["configById"];
+    let mut topics: Vec<String> = Vec::new();
+    let mut plot_paths: Vec<String> = Vec::new();
+    let mut frames_named: Vec<String> = Vec::new();
+    for (id, panel) in cfg.as_object().expect("configById") {
+        if let Some(t) = panel["topics"].as_object() {
+            topics.extend(t.keys().cloned());
+        }
+        if let Some(t) = panel["transforms"].as_object() {
+            frames_named.extend(
+                t.keys()
+                    .filter_map(|k| k.strip_prefix("frame:").map(str::to_string)),
+            );
+        }
+        if let Some(f) = panel["followTf"].as_str() {
+            frames_named.push(f.to_string());
+        }
+        let im = &panel["imageMode"];
+        for k in ["imageTopic", "calibrationTopic"] {
+            if let Some(t) = im[k].as_str() {
+                topics.push(t.to_string());
+            }
+        }
+        if let Some(a) = im["annotations"].as_object() {
+            topics.extend(a.keys().cloned());
+        }
+        if let Some(t) = panel["topicToRender"].as_str() {
+            topics.push(t.to_string());
+        }
+        if let Some(paths) = panel["paths"].as_array() {
+            assert!(id.starts_with("Plot!"));
+            plot_paths.extend(
+                paths
+                    .iter()
+                    .filter_map(|p| p["value"].as_str().map(str::to_string)),
+            );
+        }
+    }
+    assert!(
+        topics.len() >= 7 && plot_paths.len() == 4,
+        "{topics:?} {plot_paths:?}"
+    );
+    for t in &topics {
+        assert!(
+            Topic::from_name(t).is_some(),
+            "layout names unknown topic {t}"
+        );
+    }
+    for f in &frames_named {
+        assert!(
+            softcut::record::frames::ALL.contains(&f.as_str()),
+            "unknown frame {f}"
+        );
+    }
+    // Every plotted field resolves to a number in a message of the synthetic run.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("run.mcap");
+    let rec = Recorder::create(&path, meta(), vec![], 100_000).expect("create");
+    write_run(&rec);
+    rec.finish(&json!({})).expect("finish");
+    let bytes = std::fs::read(&path).expect("read");
+    let (_, msgs, _) = read_counts(&bytes);
+    for p in &plot_paths {
+        let (topic, field) = p.split_at(p.find('.').expect("topic.field"));
+        let msg = msgs
+            .iter()
+            .find(|m| m.channel.topic == topic)
+            .expect("topic recorded");
+        let mut v: Value = serde_json::from_slice(&msg.data).expect("json");
+        for part in field.trim_start_matches('.').split('.') {
+            let (name, index) = match part.split_once('[') {
+                Some((n, i)) => (
+                    n,
+                    Some(i.trim_end_matches(']').parse::<usize>().expect("index")),
+                ),
+                None => (part, None),
+            };
+            v = v[name].clone();
+            if let Some(i) = index {
+                v = v[i].clone();
+            }
+        }
+        assert!(v.is_number(), "{p} is not a number in the recording");
+    }
+}

@@ -27,6 +27,34 @@ use std::thread::JoinHandle;
 
 use serde_json::Value;
 
+/// Frame names published on `/tf` (and used by the Foxglove layout in foxglove/).
+pub mod frames {
+    /// W, the cell.
+    pub const WORLD: &str = "world";
+    /// O, the object.
+    pub const OBJECT: &str = "object";
+    /// B1, the cutter's base.
+    pub const CUTTER_BASE: &str = "cutter_base";
+    /// B2, the puller's base.
+    pub const PULLER_BASE: &str = "puller_base";
+    /// T of the cutter (the blade's cutting point).
+    pub const CUTTER_TOOL: &str = "cutter_tool";
+    /// T of the puller.
+    pub const PULLER_TOOL: &str = "puller_tool";
+    /// C, the camera (OpenCV axes).
+    pub const CAMERA: &str = "camera";
+    /// Every frame above.
+    pub const ALL: [&str; 7] = [
+        WORLD,
+        OBJECT,
+        CUTTER_BASE,
+        PULLER_BASE,
+        CUTTER_TOOL,
+        PULLER_TOOL,
+        CAMERA,
+    ];
+}
+
 /// Number of [`Topic`]s.
 pub const TOPIC_COUNT: usize = 14;
 
