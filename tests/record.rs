@@ -857,3 +857,36 @@ fn foxglove_layout_names_only_recorded_topics_and_frames() {
         assert!(v.is_number(), "{p} is not a number in the recording");
     }
 }
+
+#[test]
+fn reading_any_prefix_or_corruption_of_a_recording_never_panics() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("run.mcap");
+    let rec = Recorder::create(&path, meta(), attachments(), 100_000).expect("create");
+    write_run(&rec);
+    rec.finish(&run_summary()).expect("finish");
+    let bytes = std::fs::read(&path).expect("read");
+    let cut = dir.path().join("cut.mcap");
+    let mut last_terms = 0;
+    for len in (0..bytes.len()).step_by(211) {
+        std::fs::write(&cut, &bytes[..len]).expect("write");
+        match softcut::report::read_run(&cut) {
+            Ok(run) => {
+                assert!(run.truncated, "a prefix of {len} bytes is truncated");
+                // Longer prefixes never yield fewer samples.
+                assert!(run.terms.len() >= last_terms);
+                last_terms = run.terms.len();
+            }
+            Err(e) => assert!(e.to_string().contains("cut.mcap")),
+        }
+    }
+    // The longest prefixes lack only the summary section: every passage's chunk is whole.
+    assert_eq!(last_terms, (PASSAGES * TICKS) as usize);
+    // Flipped bytes anywhere: an error or a partial read, never a panic.
+    for (k, pos) in (8..bytes.len()).step_by(977).enumerate() {
+        let mut bad = bytes.clone();
+        bad[pos] ^= 0x5a ^ (k as u8);
+        std::fs::write(&cut, &bad).expect("write");
+        let _ = softcut::report::read_run(&cut);
+    }
+}

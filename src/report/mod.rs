@@ -130,7 +130,14 @@ fn points3(v: Option<&Value>) -> Vec<[f64; 3]> {
         .unwrap_or_default()
 }
 
-/// Reads a recording, finished or cut short.
+/// Largest record the report accepts (one message, or one record inside a chunk). softcut's
+/// records are far smaller; the bound keeps a corrupt length field from asking for a huge buffer.
+const RECORD_LENGTH_LIMIT: usize = 256 << 20;
+
+/// Reads a recording, finished or cut short, in one linear pass over its records (chunks are
+/// decompressed and their CRCs checked). Reading stops at the first record that cannot be read
+/// (a truncated or damaged file): everything before it is kept and `truncated` is set. A file
+/// without its footer is truncated too.
 pub fn read_run(path: &Path) -> Result<RunData, ReportError> {
     let bytes = std::fs::read(path).map_err(|source| ReportError::Read {
         path: path.to_path_buf(),
@@ -142,81 +149,97 @@ pub fn read_run(path: &Path) -> Result<RunData, ReportError> {
             message: "the file does not start with the MCAP magic bytes".into(),
         });
     }
-    let mut run = RunData {
-        truncated: !matches!(mcap::Summary::read(&bytes), Ok(Some(_))),
-        ..RunData::default()
-    };
-    let stream =
-        mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
-            .map_err(|e| ReportError::NotMcap {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })?;
+    let mut run = RunData::default();
+    let mut reader = mcap::sans_io::LinearReader::new_with_options(
+        mcap::sans_io::LinearReaderOptions::default()
+            .with_skip_end_magic(true)
+            .with_validate_chunk_crcs(true)
+            .with_record_length_limit(RECORD_LENGTH_LIMIT),
+    );
+    let mut topics: BTreeMap<u16, String> = BTreeMap::new();
     let mut last_vision: Vec<[f64; 3]> = Vec::new();
-    for msg in stream {
-        let msg = match msg {
-            Ok(m) => m,
+    let mut saw_footer = false;
+    let mut rest: &[u8] = &bytes;
+    while let Some(event) = reader.next_event() {
+        let (opcode, data) = match event {
+            Ok(mcap::sans_io::LinearReadEvent::ReadRequest(need)) => {
+                let n = need.min(rest.len());
+                let (head, tail) = rest.split_at(n);
+                reader.insert(n).copy_from_slice(head);
+                reader.notify_read(n);
+                rest = tail;
+                continue;
+            }
+            Ok(mcap::sans_io::LinearReadEvent::Record { opcode, data }) => (opcode, data),
             Err(_) => {
                 run.truncated = true;
                 break;
             }
         };
-        let topic = msg.channel.topic.as_str();
-        *run.counts.entry(topic.to_string()).or_insert(0) += 1;
-        if topic != "/control/terms" && topic != "/plan/curve" {
-            continue;
-        }
-        let v: Value = match serde_json::from_slice(&msg.data) {
-            Ok(v) => v,
-            Err(_) => {
-                run.unreadable += 1;
-                continue;
+        match mcap::parse_record(opcode, data) {
+            Ok(mcap::records::Record::Channel(c)) => {
+                topics.insert(c.id, c.topic);
             }
-        };
-        if topic == "/plan/curve" {
-            run.curve_O = points3(v.get("points_O"));
-            run.curve_length_m = v.get("length_m").and_then(num);
-            continue;
-        }
-        let (Some(t_s), Some(passage)) = (
-            v.get("t_s").and_then(num),
-            v.get("passage").and_then(|p| p.as_u64()),
-        ) else {
-            run.unreadable += 1;
-            continue;
-        };
-        run.terms.push(TermSample {
-            t_s,
-            passage,
-            s_m: v.get("s_m").and_then(num),
-            p_OT: v.get("p_OT").and_then(point3),
-            resistive_force_n: v.get("resistive_force_n").and_then(num),
-        });
-        let vision = points3(v.get("vision").and_then(|x| x.get("cut_points_O")));
-        if !vision.is_empty() && vision != last_vision {
-            run.vision_O.extend_from_slice(&vision);
-            last_vision = vision;
+            Ok(mcap::records::Record::Message { header, data }) => {
+                if let Some(topic) = topics.get(&header.channel_id) {
+                    take_message(&mut run, topic, &data, &mut last_vision);
+                }
+            }
+            Ok(mcap::records::Record::Metadata(m)) => {
+                run.metadata.insert(m.name, m.metadata);
+            }
+            Ok(mcap::records::Record::Footer(_)) => saw_footer = true,
+            Ok(_) => {}
+            Err(_) => {
+                run.truncated = true;
+                break;
+            }
         }
     }
-    // Metadata records sit between chunks: scan records until the first that cannot be read.
-    if let Ok(reader) = mcap::read::LinearReader::new_with_options(
-        &bytes,
-        mcap::read::Options::IgnoreEndMagic.into(),
-    ) {
-        for rec in reader {
-            match rec {
-                Ok(mcap::records::Record::Metadata(m)) => {
-                    run.metadata.insert(m.name, m.metadata);
-                }
-                Ok(_) => {}
-                Err(_) => {
-                    run.truncated = true;
-                    break;
-                }
-            }
-        }
+    if !saw_footer {
+        run.truncated = true;
     }
     Ok(run)
+}
+
+/// Adds one message to `run`: counts it, and keeps what the figures need from `/plan/curve` and
+/// `/control/terms`.
+fn take_message(run: &mut RunData, topic: &str, data: &[u8], last_vision: &mut Vec<[f64; 3]>) {
+    *run.counts.entry(topic.to_string()).or_insert(0) += 1;
+    if topic != "/control/terms" && topic != "/plan/curve" {
+        return;
+    }
+    let v: Value = match serde_json::from_slice(data) {
+        Ok(v) => v,
+        Err(_) => {
+            run.unreadable += 1;
+            return;
+        }
+    };
+    if topic == "/plan/curve" {
+        run.curve_O = points3(v.get("points_O"));
+        run.curve_length_m = v.get("length_m").and_then(num);
+        return;
+    }
+    let (Some(t_s), Some(passage)) = (
+        v.get("t_s").and_then(num),
+        v.get("passage").and_then(|p| p.as_u64()),
+    ) else {
+        run.unreadable += 1;
+        return;
+    };
+    run.terms.push(TermSample {
+        t_s,
+        passage,
+        s_m: v.get("s_m").and_then(num),
+        p_OT: v.get("p_OT").and_then(point3),
+        resistive_force_n: v.get("resistive_force_n").and_then(num),
+    });
+    let vision = points3(v.get("vision").and_then(|x| x.get("cut_points_O")));
+    if !vision.is_empty() && vision != *last_vision {
+        run.vision_O.extend_from_slice(&vision);
+        *last_vision = vision;
+    }
 }
 
 /// At most `n` points, evenly picked (keeps the first and last).
