@@ -890,3 +890,23 @@ fn reading_any_prefix_or_corruption_of_a_recording_never_panics() {
         let _ = softcut::report::read_run(&cut);
     }
 }
+
+#[test]
+fn a_chunk_left_open_is_closed_after_the_flush_interval() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("run.mcap");
+    let rec = Recorder::create(&path, meta(), vec![], 16).expect("create");
+    rec.send(Record {
+        topic: Topic::Events,
+        t_s: 0.5,
+        payload: fox::log(0.5, LogLevel::Info, "passage", "start"),
+    });
+    // No flush_chunk: while the recorder is still open, the message is on disk once the interval
+    // has passed (as if the process died now).
+    std::thread::sleep(softcut::record::FLUSH_INTERVAL + std::time::Duration::from_millis(1500));
+    let bytes = std::fs::read(&path).expect("read");
+    let (counts, msgs, _) = read_counts(&bytes);
+    assert_eq!(counts.get("/events"), Some(&1));
+    assert_eq!(msgs[0].log_time, 500_000_000);
+    drop(rec);
+}

@@ -4,7 +4,8 @@
 //! `std::sync::mpsc::sync_channel` feeds a writer thread, and a message that does not fit is
 //! dropped and counted per topic. The counts are written at the end as metadata `softcut.drops` and
 //! as one `/softcut/drops` message. [`Recorder::flush_chunk`] closes the current chunk at a passage
-//! boundary, so a recording cut short by a crash still holds every passage flushed before it.
+//! boundary (and the writer closes any chunk open longer than [`FLUSH_INTERVAL`]), so a recording
+//! cut short by a crash still holds every passage flushed before it.
 //! The file is finished by [`Recorder::finish`] or, failing that, when the [`Recorder`] is dropped
 //! (error paths, safety stops, Ctrl-C handled by the runner, and unwinding panics alike).
 //!
@@ -21,9 +22,13 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TrySendError};
+use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::Arc;
 use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// Longest time (wall clock) a chunk with messages stays open between passage boundaries.
+pub const FLUSH_INTERVAL: Duration = Duration::from_secs(5);
 
 use serde_json::Value;
 
@@ -610,8 +615,24 @@ fn writer_loop(
         path,
     };
     let mut first_error: Option<RecordError> = None;
+    let mut last_flush = Instant::now();
+    let mut dirty = false;
     // On a write error, keep draining the queue (senders never block anyway) and report at the end.
-    while let Ok(msg) = rx.recv() {
+    loop {
+        // A chunk open longer than FLUSH_INTERVAL is closed even inside a long passage, so a crash
+        // loses at most that much.
+        if dirty && first_error.is_none() && last_flush.elapsed() >= FLUSH_INTERVAL {
+            if let Err(e) = st.w.flush() {
+                first_error = Some(mcap_err(&st.path, e));
+            }
+            dirty = false;
+            last_flush = Instant::now();
+        }
+        let msg = match rx.recv_timeout(FLUSH_INTERVAL) {
+            Ok(m) => m,
+            Err(RecvTimeoutError::Timeout) => continue,
+            Err(RecvTimeoutError::Disconnected) => break,
+        };
         match msg {
             Msg::Record(r) => {
                 if first_error.is_none() {
@@ -619,11 +640,14 @@ fn writer_loop(
                     if let Err(e) = st.write(r.topic, ns, &r.payload) {
                         first_error = Some(e);
                     }
+                    dirty = true;
                 }
                 if shared.flush_requested.swap(false, Ordering::AcqRel) && first_error.is_none() {
                     if let Err(e) = st.w.flush() {
                         first_error = Some(mcap_err(&st.path, e));
                     }
+                    dirty = false;
+                    last_flush = Instant::now();
                 }
             }
             Msg::Flush => {
@@ -632,6 +656,8 @@ fn writer_loop(
                         first_error = Some(mcap_err(&st.path, e));
                     }
                 }
+                dirty = false;
+                last_flush = Instant::now();
             }
             Msg::Finish { summary, drops } => {
                 if let Some(e) = first_error {
