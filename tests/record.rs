@@ -733,6 +733,8 @@ fn report_figures_are_svg_with_the_runs_series() {
         "fig7-propagation.svg",
         "peak_resistive_force_n",
         "<td>6.0</td>",
+        "Initial cut (Fig. 6): passages 0, 1; propagation (Fig. 7): passages 2.",
+        "plans/test.yaml (application/yaml, 28 bytes)",
         "separated",
         &"ab".repeat(32),
     ] {

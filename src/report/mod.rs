@@ -69,6 +69,8 @@ pub struct RunData {
     pub vision_O: Vec<[f64; 3]>,
     /// Metadata records by name (`softcut.run`, `softcut.summary`, `softcut.drops`).
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    /// Attachments: (name, media type, size in bytes).
+    pub attachments: Vec<(String, String, usize)>,
     /// Messages per topic.
     pub counts: BTreeMap<String, u64>,
     /// The file has no summary section or ended inside a record.
@@ -187,6 +189,10 @@ pub fn read_run(path: &Path) -> Result<RunData, ReportError> {
             }
             Ok(mcap::records::Record::Metadata(m)) => {
                 run.metadata.insert(m.name, m.metadata);
+            }
+            Ok(mcap::records::Record::Attachment { header, data, .. }) => {
+                run.attachments
+                    .push((header.name, header.media_type, data.len()));
             }
             Ok(mcap::records::Record::Footer(_)) => saw_footer = true,
             Ok(_) => {}
@@ -391,8 +397,38 @@ pub fn index_html(run: &RunData, source: &Path) -> String {
         for (k, v) in meta {
             let _ = writeln!(o, "<tr><th>{}</th><td>{}</td></tr>", e(k), e(v));
         }
+        for (name, media, size) in &run.attachments {
+            let _ = writeln!(
+                o,
+                "<tr><th>attached file</th><td>{} ({}, {size} bytes)</td></tr>",
+                e(name),
+                e(media)
+            );
+        }
         o.push_str("</table>\n");
     }
+    let list = |p: &[u64]| {
+        if p.is_empty() {
+            "none".to_string()
+        } else {
+            p.iter()
+                .map(|k| k.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        }
+    };
+    let initial = run.initial_passages();
+    let propagation: Vec<u64> = run
+        .passages()
+        .into_iter()
+        .filter(|p| !initial.contains(p))
+        .collect();
+    let _ = writeln!(
+        o,
+        "<p>Initial cut (Fig. 6): passages {}; propagation (Fig. 7): passages {}. The initial cut ends with the passage of the run's peak resistive force.</p>",
+        list(&initial),
+        list(&propagation)
+    );
     o.push_str("<h2>Summary</h2>\n");
     match run.summary() {
         Some(Value::Object(summary)) => {
@@ -516,4 +552,43 @@ pub fn write(run: &Path, out_dir: &Path) -> Result<ReportFiles, ReportError> {
         })?;
     }
     Ok(files)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(passage: u64, f: Option<f64>) -> TermSample {
+        TermSample {
+            t_s: passage as f64,
+            passage,
+            s_m: Some(0.0),
+            p_OT: None,
+            resistive_force_n: f,
+        }
+    }
+
+    #[test]
+    fn initial_cut_ends_with_the_passage_of_the_peak_force() {
+        let mut run = RunData::default();
+        for (p, f) in [(3, 1.0), (4, 2.5), (5, 4.0), (6, 1.5), (7, 3.9)] {
+            run.terms.push(sample(p, Some(f)));
+            run.terms.push(sample(p, Some(f * 0.5)));
+        }
+        assert_eq!(run.passages(), vec![3, 4, 5, 6, 7]);
+        assert_eq!(run.initial_passages(), vec![3, 4, 5]);
+        // No force recorded: the first passage alone.
+        let mut run = RunData::default();
+        run.terms.push(sample(2, None));
+        run.terms.push(sample(1, None));
+        assert_eq!(run.initial_passages(), vec![1]);
+        assert!(RunData::default().initial_passages().is_empty());
+    }
+
+    #[test]
+    fn decimate_keeps_ends_and_count() {
+        let v: Vec<u32> = (0..101).collect();
+        assert_eq!(decimate(&v, 5), vec![0, 25, 50, 75, 100]);
+        assert_eq!(decimate(&v[..3], 5), vec![0, 1, 2]);
+    }
 }
