@@ -674,3 +674,34 @@ fn writer_loop(
     let drops = shared.snapshot();
     st.finish(None, &drops)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn times_convert_to_nanoseconds_or_are_rejected() {
+        assert_eq!(t_ns(0.0), Some(0));
+        assert_eq!(t_ns(1.5), Some(1_500_000_000));
+        assert_eq!(t_ns(2e-9), Some(2));
+        assert_eq!(t_ns(-1e-3), None);
+        assert_eq!(t_ns(f64::NAN), None);
+        assert_eq!(t_ns(f64::INFINITY), None);
+        assert_eq!(t_ns(1e12), None, "beyond u64 nanoseconds");
+    }
+
+    #[test]
+    fn topics_are_distinct_and_round_trip_by_name() {
+        for (k, t) in Topic::ALL.iter().enumerate() {
+            assert_eq!(t.index(), k);
+            assert_eq!(Topic::from_name(t.name()), Some(*t));
+        }
+        let mut names: Vec<&str> = Topic::ALL.iter().map(|t| t.name()).collect();
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), TOPIC_COUNT);
+        assert_eq!(Topic::from_name("/nope"), None);
+        fn send_sync<T: Send + Sync>() {}
+        send_sync::<Recorder>();
+    }
+}
