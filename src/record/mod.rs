@@ -4,7 +4,8 @@
 //! `std::sync::mpsc::sync_channel` feeds a writer thread, and a message that does not fit is
 //! dropped and counted per topic. The counts are written at the end as metadata `softcut.drops` and
 //! as one `/softcut/drops` message. [`Recorder::flush_chunk`] closes the current chunk at a passage
-//! boundary, so a recording cut short by a crash still holds every passage flushed before it.
+//! boundary (and the writer closes any chunk open longer than [`FLUSH_INTERVAL`]), so a recording
+//! cut short by a crash still holds every passage flushed before it.
 //! The file is finished by [`Recorder::finish`] or, failing that, when the [`Recorder`] is dropped
 //! (error paths, safety stops, Ctrl-C handled by the runner, and unwinding panics alike).
 //!
@@ -21,11 +22,43 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TrySendError};
+use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::Arc;
 use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// Longest time (wall clock) a chunk with messages stays open between passage boundaries.
+pub const FLUSH_INTERVAL: Duration = Duration::from_secs(5);
 
 use serde_json::Value;
+
+/// Frame names published on `/tf` (and used by the Foxglove layout in foxglove/).
+pub mod frames {
+    /// W, the cell.
+    pub const WORLD: &str = "world";
+    /// O, the object.
+    pub const OBJECT: &str = "object";
+    /// B1, the cutter's base.
+    pub const CUTTER_BASE: &str = "cutter_base";
+    /// B2, the puller's base.
+    pub const PULLER_BASE: &str = "puller_base";
+    /// T of the cutter (the blade's cutting point).
+    pub const CUTTER_TOOL: &str = "cutter_tool";
+    /// T of the puller.
+    pub const PULLER_TOOL: &str = "puller_tool";
+    /// C, the camera (OpenCV axes).
+    pub const CAMERA: &str = "camera";
+    /// Every frame above.
+    pub const ALL: [&str; 7] = [
+        WORLD,
+        OBJECT,
+        CUTTER_BASE,
+        PULLER_BASE,
+        CUTTER_TOOL,
+        PULLER_TOOL,
+        CAMERA,
+    ];
+}
 
 /// Number of [`Topic`]s.
 pub const TOPIC_COUNT: usize = 14;
@@ -582,8 +615,24 @@ fn writer_loop(
         path,
     };
     let mut first_error: Option<RecordError> = None;
+    let mut last_flush = Instant::now();
+    let mut dirty = false;
     // On a write error, keep draining the queue (senders never block anyway) and report at the end.
-    while let Ok(msg) = rx.recv() {
+    loop {
+        // A chunk open longer than FLUSH_INTERVAL is closed even inside a long passage, so a crash
+        // loses at most that much.
+        if dirty && first_error.is_none() && last_flush.elapsed() >= FLUSH_INTERVAL {
+            if let Err(e) = st.w.flush() {
+                first_error = Some(mcap_err(&st.path, e));
+            }
+            dirty = false;
+            last_flush = Instant::now();
+        }
+        let msg = match rx.recv_timeout(FLUSH_INTERVAL) {
+            Ok(m) => m,
+            Err(RecvTimeoutError::Timeout) => continue,
+            Err(RecvTimeoutError::Disconnected) => break,
+        };
         match msg {
             Msg::Record(r) => {
                 if first_error.is_none() {
@@ -591,11 +640,14 @@ fn writer_loop(
                     if let Err(e) = st.write(r.topic, ns, &r.payload) {
                         first_error = Some(e);
                     }
+                    dirty = true;
                 }
                 if shared.flush_requested.swap(false, Ordering::AcqRel) && first_error.is_none() {
                     if let Err(e) = st.w.flush() {
                         first_error = Some(mcap_err(&st.path, e));
                     }
+                    dirty = false;
+                    last_flush = Instant::now();
                 }
             }
             Msg::Flush => {
@@ -604,6 +656,8 @@ fn writer_loop(
                         first_error = Some(mcap_err(&st.path, e));
                     }
                 }
+                dirty = false;
+                last_flush = Instant::now();
             }
             Msg::Finish { summary, drops } => {
                 if let Some(e) = first_error {
@@ -619,4 +673,35 @@ fn writer_loop(
     }
     let drops = shared.snapshot();
     st.finish(None, &drops)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn times_convert_to_nanoseconds_or_are_rejected() {
+        assert_eq!(t_ns(0.0), Some(0));
+        assert_eq!(t_ns(1.5), Some(1_500_000_000));
+        assert_eq!(t_ns(2e-9), Some(2));
+        assert_eq!(t_ns(-1e-3), None);
+        assert_eq!(t_ns(f64::NAN), None);
+        assert_eq!(t_ns(f64::INFINITY), None);
+        assert_eq!(t_ns(1e12), None, "beyond u64 nanoseconds");
+    }
+
+    #[test]
+    fn topics_are_distinct_and_round_trip_by_name() {
+        for (k, t) in Topic::ALL.iter().enumerate() {
+            assert_eq!(t.index(), k);
+            assert_eq!(Topic::from_name(t.name()), Some(*t));
+        }
+        let mut names: Vec<&str> = Topic::ALL.iter().map(|t| t.name()).collect();
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), TOPIC_COUNT);
+        assert_eq!(Topic::from_name("/nope"), None);
+        fn send_sync<T: Send + Sync>() {}
+        send_sync::<Recorder>();
+    }
 }

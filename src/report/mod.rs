@@ -69,6 +69,8 @@ pub struct RunData {
     pub vision_O: Vec<[f64; 3]>,
     /// Metadata records by name (`softcut.run`, `softcut.summary`, `softcut.drops`).
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    /// Attachments: (name, media type, size in bytes).
+    pub attachments: Vec<(String, String, usize)>,
     /// Messages per topic.
     pub counts: BTreeMap<String, u64>,
     /// The file has no summary section or ended inside a record.
@@ -130,7 +132,14 @@ fn points3(v: Option<&Value>) -> Vec<[f64; 3]> {
         .unwrap_or_default()
 }
 
-/// Reads a recording, finished or cut short.
+/// Largest record the report accepts (one message, or one record inside a chunk). softcut's
+/// records are far smaller; the bound keeps a corrupt length field from asking for a huge buffer.
+const RECORD_LENGTH_LIMIT: usize = 256 << 20;
+
+/// Reads a recording, finished or cut short, in one linear pass over its records (chunks are
+/// decompressed and their CRCs checked). Reading stops at the first record that cannot be read
+/// (a truncated or damaged file): everything before it is kept and `truncated` is set. A file
+/// without its footer is truncated too.
 pub fn read_run(path: &Path) -> Result<RunData, ReportError> {
     let bytes = std::fs::read(path).map_err(|source| ReportError::Read {
         path: path.to_path_buf(),
@@ -142,81 +151,101 @@ pub fn read_run(path: &Path) -> Result<RunData, ReportError> {
             message: "the file does not start with the MCAP magic bytes".into(),
         });
     }
-    let mut run = RunData {
-        truncated: !matches!(mcap::Summary::read(&bytes), Ok(Some(_))),
-        ..RunData::default()
-    };
-    let stream =
-        mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
-            .map_err(|e| ReportError::NotMcap {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })?;
+    let mut run = RunData::default();
+    let mut reader = mcap::sans_io::LinearReader::new_with_options(
+        mcap::sans_io::LinearReaderOptions::default()
+            .with_skip_end_magic(true)
+            .with_validate_chunk_crcs(true)
+            .with_record_length_limit(RECORD_LENGTH_LIMIT),
+    );
+    let mut topics: BTreeMap<u16, String> = BTreeMap::new();
     let mut last_vision: Vec<[f64; 3]> = Vec::new();
-    for msg in stream {
-        let msg = match msg {
-            Ok(m) => m,
+    let mut saw_footer = false;
+    let mut rest: &[u8] = &bytes;
+    while let Some(event) = reader.next_event() {
+        let (opcode, data) = match event {
+            Ok(mcap::sans_io::LinearReadEvent::ReadRequest(need)) => {
+                let n = need.min(rest.len());
+                let (head, tail) = rest.split_at(n);
+                reader.insert(n).copy_from_slice(head);
+                reader.notify_read(n);
+                rest = tail;
+                continue;
+            }
+            Ok(mcap::sans_io::LinearReadEvent::Record { opcode, data }) => (opcode, data),
             Err(_) => {
                 run.truncated = true;
                 break;
             }
         };
-        let topic = msg.channel.topic.as_str();
-        *run.counts.entry(topic.to_string()).or_insert(0) += 1;
-        if topic != "/control/terms" && topic != "/plan/curve" {
-            continue;
-        }
-        let v: Value = match serde_json::from_slice(&msg.data) {
-            Ok(v) => v,
-            Err(_) => {
-                run.unreadable += 1;
-                continue;
+        match mcap::parse_record(opcode, data) {
+            Ok(mcap::records::Record::Channel(c)) => {
+                topics.insert(c.id, c.topic);
             }
-        };
-        if topic == "/plan/curve" {
-            run.curve_O = points3(v.get("points_O"));
-            run.curve_length_m = v.get("length_m").and_then(num);
-            continue;
-        }
-        let (Some(t_s), Some(passage)) = (
-            v.get("t_s").and_then(num),
-            v.get("passage").and_then(|p| p.as_u64()),
-        ) else {
-            run.unreadable += 1;
-            continue;
-        };
-        run.terms.push(TermSample {
-            t_s,
-            passage,
-            s_m: v.get("s_m").and_then(num),
-            p_OT: v.get("p_OT").and_then(point3),
-            resistive_force_n: v.get("resistive_force_n").and_then(num),
-        });
-        let vision = points3(v.get("vision").and_then(|x| x.get("cut_points_O")));
-        if !vision.is_empty() && vision != last_vision {
-            run.vision_O.extend_from_slice(&vision);
-            last_vision = vision;
+            Ok(mcap::records::Record::Message { header, data }) => {
+                if let Some(topic) = topics.get(&header.channel_id) {
+                    take_message(&mut run, topic, &data, &mut last_vision);
+                }
+            }
+            Ok(mcap::records::Record::Metadata(m)) => {
+                run.metadata.insert(m.name, m.metadata);
+            }
+            Ok(mcap::records::Record::Attachment { header, data, .. }) => {
+                run.attachments
+                    .push((header.name, header.media_type, data.len()));
+            }
+            Ok(mcap::records::Record::Footer(_)) => saw_footer = true,
+            Ok(_) => {}
+            Err(_) => {
+                run.truncated = true;
+                break;
+            }
         }
     }
-    // Metadata records sit between chunks: scan records until the first that cannot be read.
-    if let Ok(reader) = mcap::read::LinearReader::new_with_options(
-        &bytes,
-        mcap::read::Options::IgnoreEndMagic.into(),
-    ) {
-        for rec in reader {
-            match rec {
-                Ok(mcap::records::Record::Metadata(m)) => {
-                    run.metadata.insert(m.name, m.metadata);
-                }
-                Ok(_) => {}
-                Err(_) => {
-                    run.truncated = true;
-                    break;
-                }
-            }
-        }
+    if !saw_footer {
+        run.truncated = true;
     }
     Ok(run)
+}
+
+/// Adds one message to `run`: counts it, and keeps what the figures need from `/plan/curve` and
+/// `/control/terms`.
+fn take_message(run: &mut RunData, topic: &str, data: &[u8], last_vision: &mut Vec<[f64; 3]>) {
+    *run.counts.entry(topic.to_string()).or_insert(0) += 1;
+    if topic != "/control/terms" && topic != "/plan/curve" {
+        return;
+    }
+    let v: Value = match serde_json::from_slice(data) {
+        Ok(v) => v,
+        Err(_) => {
+            run.unreadable += 1;
+            return;
+        }
+    };
+    if topic == "/plan/curve" {
+        run.curve_O = points3(v.get("points_O"));
+        run.curve_length_m = v.get("length_m").and_then(num);
+        return;
+    }
+    let (Some(t_s), Some(passage)) = (
+        v.get("t_s").and_then(num),
+        v.get("passage").and_then(|p| p.as_u64()),
+    ) else {
+        run.unreadable += 1;
+        return;
+    };
+    run.terms.push(TermSample {
+        t_s,
+        passage,
+        s_m: v.get("s_m").and_then(num),
+        p_OT: v.get("p_OT").and_then(point3),
+        resistive_force_n: v.get("resistive_force_n").and_then(num),
+    });
+    let vision = points3(v.get("vision").and_then(|x| x.get("cut_points_O")));
+    if !vision.is_empty() && vision != *last_vision {
+        run.vision_O.extend_from_slice(&vision);
+        *last_vision = vision;
+    }
 }
 
 /// At most `n` points, evenly picked (keeps the first and last).
@@ -262,8 +291,8 @@ pub fn fig5_svg(run: &RunData) -> String {
         name: "vision-extracted curve".into(),
         points: decimate(&vision, MAX_POINTS),
         color: "#D55E00",
-        style: Style::Dashed,
-        width: 2.0,
+        style: Style::Markers,
+        width: 1.0,
     });
     for (k, p) in run.passages().iter().enumerate() {
         let path: Vec<[f64; 2]> = run
@@ -368,8 +397,38 @@ pub fn index_html(run: &RunData, source: &Path) -> String {
         for (k, v) in meta {
             let _ = writeln!(o, "<tr><th>{}</th><td>{}</td></tr>", e(k), e(v));
         }
+        for (name, media, size) in &run.attachments {
+            let _ = writeln!(
+                o,
+                "<tr><th>attached file</th><td>{} ({}, {size} bytes)</td></tr>",
+                e(name),
+                e(media)
+            );
+        }
         o.push_str("</table>\n");
     }
+    let list = |p: &[u64]| {
+        if p.is_empty() {
+            "none".to_string()
+        } else {
+            p.iter()
+                .map(|k| k.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        }
+    };
+    let initial = run.initial_passages();
+    let propagation: Vec<u64> = run
+        .passages()
+        .into_iter()
+        .filter(|p| !initial.contains(p))
+        .collect();
+    let _ = writeln!(
+        o,
+        "<p>Initial cut (Fig. 6): passages {}; propagation (Fig. 7): passages {}. The initial cut ends with the passage of the run's peak resistive force.</p>",
+        list(&initial),
+        list(&propagation)
+    );
     o.push_str("<h2>Summary</h2>\n");
     match run.summary() {
         Some(Value::Object(summary)) => {
@@ -493,4 +552,43 @@ pub fn write(run: &Path, out_dir: &Path) -> Result<ReportFiles, ReportError> {
         })?;
     }
     Ok(files)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(passage: u64, f: Option<f64>) -> TermSample {
+        TermSample {
+            t_s: passage as f64,
+            passage,
+            s_m: Some(0.0),
+            p_OT: None,
+            resistive_force_n: f,
+        }
+    }
+
+    #[test]
+    fn initial_cut_ends_with_the_passage_of_the_peak_force() {
+        let mut run = RunData::default();
+        for (p, f) in [(3, 1.0), (4, 2.5), (5, 4.0), (6, 1.5), (7, 3.9)] {
+            run.terms.push(sample(p, Some(f)));
+            run.terms.push(sample(p, Some(f * 0.5)));
+        }
+        assert_eq!(run.passages(), vec![3, 4, 5, 6, 7]);
+        assert_eq!(run.initial_passages(), vec![3, 4, 5]);
+        // No force recorded: the first passage alone.
+        let mut run = RunData::default();
+        run.terms.push(sample(2, None));
+        run.terms.push(sample(1, None));
+        assert_eq!(run.initial_passages(), vec![1]);
+        assert!(RunData::default().initial_passages().is_empty());
+    }
+
+    #[test]
+    fn decimate_keeps_ends_and_count() {
+        let v: Vec<u32> = (0..101).collect();
+        assert_eq!(decimate(&v, 5), vec![0, 25, 50, 75, 100]);
+        assert_eq!(decimate(&v[..3], 5), vec![0, 1, 2]);
+    }
 }
