@@ -290,10 +290,14 @@ impl DotDetector {
                 "expected dot diameter range must satisfy 1 <= min <= max, got ({dmin}, {dmax})"
             )));
         }
-        if !(params.threshold.is_finite() && params.threshold > 0.0 && params.threshold < 255.0)
-            || !(params.min_axis_ratio.is_finite() && (0.0..=1.0).contains(&params.min_axis_ratio))
-            || !(params.fill_tolerance.is_finite() && params.fill_tolerance > 0.0)
-        {
+        let params_ok = params.threshold.is_finite()
+            && params.threshold > 0.0
+            && params.threshold < 255.0
+            && params.min_axis_ratio.is_finite()
+            && (0.0..=1.0).contains(&params.min_axis_ratio)
+            && params.fill_tolerance.is_finite()
+            && params.fill_tolerance > 0.0;
+        if !params_ok {
             return Err(VisionError::InvalidInput(format!(
                 "detector parameters out of range: {params:?}"
             )));
@@ -664,6 +668,68 @@ mod tests {
             };
             assert!(err < tol, "{method:?}: max error {err} px");
         }
+    }
+
+    /// Area centroid of a closed polygon (shoelace formula).
+    fn polygon_centroid(p: &[[f64; 2]]) -> [f64; 2] {
+        let (mut a, mut cx, mut cy) = (0.0, 0.0, 0.0);
+        for i in 0..p.len() {
+            let (q, r) = (p[i], p[(i + 1) % p.len()]);
+            let c = q[0] * r[1] - r[0] * q[1];
+            a += c;
+            cx += (q[0] + r[0]) * c;
+            cy += (q[1] + r[1]) * c;
+        }
+        [cx / (3.0 * a), cy / (3.0 * a)]
+    }
+
+    #[test]
+    fn centroid_is_the_image_ellipse_centre_and_perspective_bias_is_small() {
+        // Without noise and texture the detector must find the area centroid of the projected
+        // outline (shoelace truth) to a few hundredths of a pixel; that centroid differs from the
+        // projection of the dot's centre only by the perspective bias, which is measured here.
+        let cam = calib([-0.28, 0.09, 0.0, 0.0, 0.0]);
+        let X_WC = camera_pose();
+        let opts = RenderOptions {
+            texture_amplitude: 0.0,
+            noise_sigma: 0.0,
+            ..RenderOptions::default()
+        };
+        let d = 0.008;
+        let mut ren = Renderer::with_options(&cam, 1, opts).unwrap();
+        let img = ren.render(&X_WC, &top(), &dots(), d).unwrap();
+        let mut det = DotDetector::new(&cam, (4.0, 40.0)).unwrap();
+        let found = det.detect(&img).unwrap();
+        let centres = expected(&cam, &X_WC, 15.0);
+        assert!(centres.len() >= 6);
+        let (mut worst_fit, mut worst_bias) = (0.0_f64, 0.0_f64);
+        for p in dots() {
+            let c = project_cv(&cam, &X_WC, &[p])[0];
+            if !centres.iter().any(|e| e == &c) {
+                continue;
+            }
+            let outline: Vec<Point3<f64>> = (0..720)
+                .map(|k| {
+                    let a = std::f64::consts::TAU * k as f64 / 720.0;
+                    p + Vector3::new(a.cos(), a.sin(), 0.0) * (d / 2.0)
+                })
+                .collect();
+            let g = polygon_centroid(&project_cv(&cam, &X_WC, &outline));
+            let f = found
+                .iter()
+                .copied()
+                .min_by(|a, b| {
+                    let da = (a[0] - g[0]).hypot(a[1] - g[1]);
+                    let db = (b[0] - g[0]).hypot(b[1] - g[1]);
+                    da.total_cmp(&db)
+                })
+                .unwrap();
+            worst_fit = worst_fit.max((f[0] - g[0]).hypot(f[1] - g[1]));
+            worst_bias = worst_bias.max((c[0] - g[0]).hypot(c[1] - g[1]));
+        }
+        eprintln!("centroid error {worst_fit:.4} px, perspective bias {worst_bias:.4} px");
+        assert!(worst_fit < 0.05, "centroid error {worst_fit} px");
+        assert!(worst_bias < 0.1, "perspective bias {worst_bias} px");
     }
 
     #[test]
