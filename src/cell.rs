@@ -84,7 +84,10 @@ pub enum CellError {
     #[error("no measurement from {device} for {age_s:.3} s")]
     Timeout { device: &'static str, age_s: f64 },
     #[error("{device} reported a fault: {message}")]
-    Device { device: &'static str, message: String },
+    Device {
+        device: &'static str,
+        message: String,
+    },
     #[error("I/O error talking to {device}: {source}")]
     Io {
         device: &'static str,

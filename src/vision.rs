@@ -909,6 +909,47 @@ mod tests {
     }
 
     #[test]
+    fn arbitrary_images_never_panic_and_give_finite_in_image_points() {
+        use rand::{Rng, SeedableRng};
+        let cam = calib([0.0; 5]);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(99);
+        for method in [DetectionMethod::Components, DetectionMethod::Blob] {
+            let params = DetectorParams {
+                method,
+                ..DetectorParams::default()
+            };
+            let mut det = DotDetector::with_params(&cam, (4.0, 40.0), params).unwrap();
+            let images = [
+                (0..640 * 480)
+                    .map(|_| rng.random::<u8>())
+                    .collect::<Vec<u8>>(),
+                vec![0; 640 * 480],
+                vec![255; 640 * 480],
+                (0..640 * 480)
+                    .map(|i| {
+                        if (i / 640 / 8 + i % 640 / 8) % 2 == 0 {
+                            0
+                        } else {
+                            255
+                        }
+                    })
+                    .collect(),
+            ];
+            for data in images {
+                let img = GrayImage {
+                    width: 640,
+                    height: 480,
+                    data,
+                };
+                let pts = det.detect(&img).unwrap();
+                assert!(pts
+                    .iter()
+                    .all(|p| (0.0..640.0).contains(&p[0]) && (0.0..480.0).contains(&p[1])));
+            }
+        }
+    }
+
+    #[test]
     fn same_seed_same_bytes() {
         let cam = calib([-0.1, 0.0, 0.0, 0.0, 0.0]);
         let mut a = Renderer::new(&cam, 42).unwrap();

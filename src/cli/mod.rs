@@ -26,7 +26,11 @@ pub enum Format {
 }
 
 #[derive(Debug, Parser)]
-#[command(name = "softcut", version, about = "Force/vision robotic cutting of soft materials, from reviewed cut plans")]
+#[command(
+    name = "softcut",
+    version,
+    about = "Force/vision robotic cutting of soft materials, from reviewed cut plans"
+)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
@@ -48,7 +52,11 @@ pub fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) => {
-            let code = if e.use_stderr() { exit::USAGE } else { exit::OK };
+            let code = if e.use_stderr() {
+                exit::USAGE
+            } else {
+                exit::OK
+            };
             let _ = e.print();
             return ExitCode::from(code);
         }
