@@ -212,6 +212,31 @@ pub fn encode_png(img: &GrayImage) -> Result<Vec<u8>, VisionError> {
     Ok(buf.to_vec())
 }
 
+/// Range of image diameters (px) to give [`DotDetector::new`] for dots of diameter
+/// `dot_diameter_m` seen at depths (along the optical axis) between `depth_range_m.0` and
+/// `depth_range_m.1`. Pinhole: D_px = f D / z; the lower end allows the perspective squeeze down
+/// to the default minimum axis ratio (the area-equivalent diameter is D sqrt(ratio)) and 20 %
+/// for distortion; the upper end 25 %.
+pub fn diameter_range_px(
+    cam: &CameraCalibration,
+    dot_diameter_m: f64,
+    depth_range_m: (f64, f64),
+) -> Result<(f64, f64), VisionError> {
+    validate_calibration(cam)?;
+    let (z0, z1) = depth_range_m;
+    if !(dot_diameter_m.is_finite() && dot_diameter_m > 0.0)
+        || !(z0.is_finite() && z1.is_finite() && z0 > 0.0 && z1 >= z0)
+    {
+        return Err(VisionError::InvalidInput(format!(
+            "dot diameter {dot_diameter_m} m and depth range ({z0}, {z1}) m must be positive"
+        )));
+    }
+    let ratio = DetectorParams::default().min_axis_ratio;
+    let lo = cam.fx.min(cam.fy) * dot_diameter_m / z1 * ratio.sqrt() * 0.8;
+    let hi = cam.fx.max(cam.fy) * dot_diameter_m / z0 * 1.25;
+    Ok((lo.max(1.0), hi.max(lo.max(1.0))))
+}
+
 /// Which detection pipeline [`DotDetector`] runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DetectionMethod {
@@ -947,6 +972,26 @@ mod tests {
                     .all(|p| (0.0..640.0).contains(&p[0]) && (0.0..480.0).contains(&p[1])));
             }
         }
+    }
+
+    #[test]
+    fn diameter_range_from_marker_size_and_depths() {
+        let cam = calib([0.0; 5]);
+        // 6 mm dots between 0.2 m and 0.5 m: f D / z = 590*0.006/0.5 = 7.08 px (times
+        // sqrt(0.3)*0.8 = 0.43818) and 600*0.006/0.2 = 18 px (times 1.25).
+        let (lo, hi) = diameter_range_px(&cam, 0.006, (0.2, 0.5)).unwrap();
+        assert!((lo - 7.08 * 0.3_f64.sqrt() * 0.8).abs() < 1e-12, "{lo}");
+        assert!((hi - 22.5).abs() < 1e-12, "{hi}");
+        // The rendered test scene's dots (depths about 0.25..0.45 m) fall inside that range.
+        let mut det = DotDetector::new(&cam, (lo, hi)).unwrap();
+        let mut ren = Renderer::new(&cam, 4).unwrap();
+        let X_WC = camera_pose();
+        let img = ren.render(&X_WC, &top(), &dots(), 0.006).unwrap();
+        let exp = expected(&cam, &X_WC, 15.0);
+        let all = expected(&cam, &X_WC, -1e9);
+        assert!(max_match_error(&exp, &all, &det.detect(&img).unwrap()) < 0.3);
+        assert!(diameter_range_px(&cam, 0.006, (0.5, 0.2)).is_err());
+        assert!(diameter_range_px(&cam, f64::NAN, (0.2, 0.5)).is_err());
     }
 
     #[test]
