@@ -224,9 +224,13 @@ pub fn diameter_range_px(
 ) -> Result<(f64, f64), VisionError> {
     validate_calibration(cam)?;
     let (z0, z1) = depth_range_m;
-    if !(dot_diameter_m.is_finite() && dot_diameter_m > 0.0)
-        || !(z0.is_finite() && z1.is_finite() && z0 > 0.0 && z1 >= z0)
-    {
+    let ok = dot_diameter_m.is_finite()
+        && dot_diameter_m > 0.0
+        && z0.is_finite()
+        && z1.is_finite()
+        && z0 > 0.0
+        && z1 >= z0;
+    if !ok {
         return Err(VisionError::InvalidInput(format!(
             "dot diameter {dot_diameter_m} m and depth range ({z0}, {z1}) m must be positive"
         )));
