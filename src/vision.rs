@@ -212,6 +212,35 @@ pub fn encode_png(img: &GrayImage) -> Result<Vec<u8>, VisionError> {
     Ok(buf.to_vec())
 }
 
+/// Range of image diameters (px) to give [`DotDetector::new`] for dots of diameter
+/// `dot_diameter_m` seen at depths (along the optical axis) between `depth_range_m.0` and
+/// `depth_range_m.1`. Pinhole: D_px = f D / z; the lower end allows the perspective squeeze down
+/// to the default minimum axis ratio (the area-equivalent diameter is D sqrt(ratio)) and 20 %
+/// for distortion; the upper end 25 %.
+pub fn diameter_range_px(
+    cam: &CameraCalibration,
+    dot_diameter_m: f64,
+    depth_range_m: (f64, f64),
+) -> Result<(f64, f64), VisionError> {
+    validate_calibration(cam)?;
+    let (z0, z1) = depth_range_m;
+    let ok = dot_diameter_m.is_finite()
+        && dot_diameter_m > 0.0
+        && z0.is_finite()
+        && z1.is_finite()
+        && z0 > 0.0
+        && z1 >= z0;
+    if !ok {
+        return Err(VisionError::InvalidInput(format!(
+            "dot diameter {dot_diameter_m} m and depth range ({z0}, {z1}) m must be positive"
+        )));
+    }
+    let ratio = DetectorParams::default().min_axis_ratio;
+    let lo = cam.fx.min(cam.fy) * dot_diameter_m / z1 * ratio.sqrt() * 0.8;
+    let hi = cam.fx.max(cam.fy) * dot_diameter_m / z0 * 1.25;
+    Ok((lo.max(1.0), hi.max(lo.max(1.0))))
+}
+
 /// Which detection pipeline [`DotDetector`] runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DetectionMethod {
@@ -290,10 +319,14 @@ impl DotDetector {
                 "expected dot diameter range must satisfy 1 <= min <= max, got ({dmin}, {dmax})"
             )));
         }
-        if !(params.threshold.is_finite() && params.threshold > 0.0 && params.threshold < 255.0)
-            || !(params.min_axis_ratio.is_finite() && (0.0..=1.0).contains(&params.min_axis_ratio))
-            || !(params.fill_tolerance.is_finite() && params.fill_tolerance > 0.0)
-        {
+        let params_ok = params.threshold.is_finite()
+            && params.threshold > 0.0
+            && params.threshold < 255.0
+            && params.min_axis_ratio.is_finite()
+            && (0.0..=1.0).contains(&params.min_axis_ratio)
+            && params.fill_tolerance.is_finite()
+            && params.fill_tolerance > 0.0;
+        if !params_ok {
             return Err(VisionError::InvalidInput(format!(
                 "detector parameters out of range: {params:?}"
             )));
@@ -666,6 +699,68 @@ mod tests {
         }
     }
 
+    /// Area centroid of a closed polygon (shoelace formula).
+    fn polygon_centroid(p: &[[f64; 2]]) -> [f64; 2] {
+        let (mut a, mut cx, mut cy) = (0.0, 0.0, 0.0);
+        for i in 0..p.len() {
+            let (q, r) = (p[i], p[(i + 1) % p.len()]);
+            let c = q[0] * r[1] - r[0] * q[1];
+            a += c;
+            cx += (q[0] + r[0]) * c;
+            cy += (q[1] + r[1]) * c;
+        }
+        [cx / (3.0 * a), cy / (3.0 * a)]
+    }
+
+    #[test]
+    fn centroid_is_the_image_ellipse_centre_and_perspective_bias_is_small() {
+        // Without noise and texture the detector must find the area centroid of the projected
+        // outline (shoelace truth) to a few hundredths of a pixel; that centroid differs from the
+        // projection of the dot's centre only by the perspective bias, which is measured here.
+        let cam = calib([-0.28, 0.09, 0.0, 0.0, 0.0]);
+        let X_WC = camera_pose();
+        let opts = RenderOptions {
+            texture_amplitude: 0.0,
+            noise_sigma: 0.0,
+            ..RenderOptions::default()
+        };
+        let d = 0.008;
+        let mut ren = Renderer::with_options(&cam, 1, opts).unwrap();
+        let img = ren.render(&X_WC, &top(), &dots(), d).unwrap();
+        let mut det = DotDetector::new(&cam, (4.0, 40.0)).unwrap();
+        let found = det.detect(&img).unwrap();
+        let centres = expected(&cam, &X_WC, 15.0);
+        assert!(centres.len() >= 6);
+        let (mut worst_fit, mut worst_bias) = (0.0_f64, 0.0_f64);
+        for p in dots() {
+            let c = project_cv(&cam, &X_WC, &[p])[0];
+            if !centres.iter().any(|e| e == &c) {
+                continue;
+            }
+            let outline: Vec<Point3<f64>> = (0..720)
+                .map(|k| {
+                    let a = std::f64::consts::TAU * k as f64 / 720.0;
+                    p + Vector3::new(a.cos(), a.sin(), 0.0) * (d / 2.0)
+                })
+                .collect();
+            let g = polygon_centroid(&project_cv(&cam, &X_WC, &outline));
+            let f = found
+                .iter()
+                .copied()
+                .min_by(|a, b| {
+                    let da = (a[0] - g[0]).hypot(a[1] - g[1]);
+                    let db = (b[0] - g[0]).hypot(b[1] - g[1]);
+                    da.total_cmp(&db)
+                })
+                .unwrap();
+            worst_fit = worst_fit.max((f[0] - g[0]).hypot(f[1] - g[1]));
+            worst_bias = worst_bias.max((c[0] - g[0]).hypot(c[1] - g[1]));
+        }
+        eprintln!("centroid error {worst_fit:.4} px, perspective bias {worst_bias:.4} px");
+        assert!(worst_fit < 0.05, "centroid error {worst_fit} px");
+        assert!(worst_bias < 0.1, "perspective bias {worst_bias} px");
+    }
+
     #[test]
     fn distorted_centres_and_undistortion_reference() {
         let cam = calib([-0.28, 0.09, 0.001, -0.0015, 0.0]);
@@ -840,6 +935,67 @@ mod tests {
         let nan_pose = Isometry3::translation(f64::NAN, 0.0, 0.0);
         assert!(ren.render(&nan_pose, &top(), &dots(), 0.006).is_err());
         assert!(ren.render(&camera_pose(), &top(), &dots(), -1.0).is_err());
+    }
+
+    #[test]
+    fn arbitrary_images_never_panic_and_give_finite_in_image_points() {
+        use rand::{Rng, SeedableRng};
+        let cam = calib([0.0; 5]);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(99);
+        for method in [DetectionMethod::Components, DetectionMethod::Blob] {
+            let params = DetectorParams {
+                method,
+                ..DetectorParams::default()
+            };
+            let mut det = DotDetector::with_params(&cam, (4.0, 40.0), params).unwrap();
+            let images = [
+                (0..640 * 480)
+                    .map(|_| rng.random::<u8>())
+                    .collect::<Vec<u8>>(),
+                vec![0; 640 * 480],
+                vec![255; 640 * 480],
+                (0..640 * 480)
+                    .map(|i| {
+                        if (i / 640 / 8 + i % 640 / 8) % 2 == 0 {
+                            0
+                        } else {
+                            255
+                        }
+                    })
+                    .collect(),
+            ];
+            for data in images {
+                let img = GrayImage {
+                    width: 640,
+                    height: 480,
+                    data,
+                };
+                let pts = det.detect(&img).unwrap();
+                assert!(pts
+                    .iter()
+                    .all(|p| (0.0..640.0).contains(&p[0]) && (0.0..480.0).contains(&p[1])));
+            }
+        }
+    }
+
+    #[test]
+    fn diameter_range_from_marker_size_and_depths() {
+        let cam = calib([0.0; 5]);
+        // 6 mm dots between 0.2 m and 0.5 m: f D / z = 590*0.006/0.5 = 7.08 px (times
+        // sqrt(0.3)*0.8 = 0.43818) and 600*0.006/0.2 = 18 px (times 1.25).
+        let (lo, hi) = diameter_range_px(&cam, 0.006, (0.2, 0.5)).unwrap();
+        assert!((lo - 7.08 * 0.3_f64.sqrt() * 0.8).abs() < 1e-12, "{lo}");
+        assert!((hi - 22.5).abs() < 1e-12, "{hi}");
+        // The rendered test scene's dots (depths about 0.25..0.45 m) fall inside that range.
+        let mut det = DotDetector::new(&cam, (lo, hi)).unwrap();
+        let mut ren = Renderer::new(&cam, 4).unwrap();
+        let X_WC = camera_pose();
+        let img = ren.render(&X_WC, &top(), &dots(), 0.006).unwrap();
+        let exp = expected(&cam, &X_WC, 15.0);
+        let all = expected(&cam, &X_WC, -1e9);
+        assert!(max_match_error(&exp, &all, &det.detect(&img).unwrap()) < 0.3);
+        assert!(diameter_range_px(&cam, 0.006, (0.5, 0.2)).is_err());
+        assert!(diameter_range_px(&cam, f64::NAN, (0.2, 0.5)).is_err());
     }
 
     #[test]
