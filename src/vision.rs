@@ -212,6 +212,26 @@ pub fn encode_png(img: &GrayImage) -> Result<Vec<u8>, VisionError> {
     Ok(buf.to_vec())
 }
 
+/// Encodes a frame as JPEG at `quality` (1..=100) for recording as foxglove.CompressedImage:
+/// a tenth of the size of PNG for the textured foam, which keeps long recordings small.
+pub fn encode_jpeg(img: &GrayImage, quality: i32) -> Result<Vec<u8>, VisionError> {
+    if !(1..=100).contains(&quality) {
+        return Err(VisionError::InvalidInput(format!(
+            "JPEG quality must be in 1..=100, got {quality}"
+        )));
+    }
+    let mat = to_mat(img)?;
+    let mut buf: Vector<u8> = Vector::new();
+    let params: Vector<i32> = Vector::from_slice(&[imgcodecs::IMWRITE_JPEG_QUALITY, quality]);
+    let ok = imgcodecs::imencode(".jpg", &mat, &mut buf, &params)?;
+    if !ok {
+        return Err(VisionError::OpenCv(
+            "imencode(.jpg) refused the image".into(),
+        ));
+    }
+    Ok(buf.to_vec())
+}
+
 /// Range of image diameters (px) to give [`DotDetector::new`] for dots of diameter
 /// `dot_diameter_m` seen at depths (along the optical axis) between `depth_range_m.0` and
 /// `depth_range_m.1`. Pinhole: D_px = f D / z; the lower end allows the perspective squeeze down
@@ -1051,5 +1071,30 @@ mod tests {
         let buf: Vector<u8> = Vector::from_slice(&png);
         let dec = imgcodecs::imdecode(&buf, imgcodecs::IMREAD_GRAYSCALE).unwrap();
         assert_eq!(from_mat(&dec).unwrap(), img);
+    }
+
+    #[test]
+    fn jpeg_round_trip_is_close_and_small() {
+        let cam = calib([0.0; 5]);
+        let mut ren = Renderer::new(&cam, 2).unwrap();
+        let img = ren.render(&camera_pose(), &top(), &dots(), 0.006).unwrap();
+        let jpg = encode_jpeg(&img, 80).unwrap();
+        assert_eq!(&jpg[..3], b"\xff\xd8\xff", "JPEG SOI marker");
+        let png = encode_png(&img).unwrap();
+        assert!(jpg.len() < png.len(), "{} vs {}", jpg.len(), png.len());
+        let buf: Vector<u8> = Vector::from_slice(&jpg);
+        let dec =
+            from_mat(&imgcodecs::imdecode(&buf, imgcodecs::IMREAD_GRAYSCALE).unwrap()).unwrap();
+        assert_eq!((dec.width, dec.height), (img.width, img.height));
+        let mean_abs = img
+            .data
+            .iter()
+            .zip(&dec.data)
+            .map(|(a, b)| (*a as f64 - *b as f64).abs())
+            .sum::<f64>()
+            / img.data.len() as f64;
+        assert!(mean_abs < 4.0, "mean absolute error {mean_abs}");
+        assert!(encode_jpeg(&img, 0).is_err());
+        assert!(encode_jpeg(&img, 101).is_err());
     }
 }

@@ -45,8 +45,31 @@ struct VisionState {
     lost: bool,
 }
 
+/// Which of the paper's controllers are on (`softcut dry-run --no-force/--no-vision/--no-pull`).
+/// Switching one off removes its term from the loop; the supervisor's limits stay in force.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ControllerOptions {
+    /// The force controller's slicing velocity (eq. 16).
+    pub force: bool,
+    /// The vision correction (eqs. 17-19) and the supervisor's stale-vision check.
+    pub vision: bool,
+    /// The pulling wrench f_p (eqs. 7-8); the puller still holds its grasp.
+    pub pull: bool,
+}
+
+impl Default for ControllerOptions {
+    fn default() -> Self {
+        ControllerOptions {
+            force: true,
+            vision: true,
+            pull: true,
+        }
+    }
+}
+
 /// The controller of both arms for one plan.
 pub struct CutterController {
+    options: ControllerOptions,
     dt: f64,
     chain: Chain<DOF>,
     qp: VelocityQp,
@@ -136,6 +159,7 @@ impl CutterController {
             }
         }
         Ok(Self {
+            options: ControllerOptions::default(),
             dt,
             chain,
             qp,
@@ -167,6 +191,17 @@ impl CutterController {
             t_cut_start: None,
             stopped: None,
         })
+    }
+
+    /// Switch the paper's controllers on or off (all on by default).
+    pub fn with_options(mut self, options: ControllerOptions) -> Self {
+        self.options = options;
+        self
+    }
+
+    /// Which controllers are on.
+    pub fn options(&self) -> ControllerOptions {
+        self.options
     }
 
     /// The supervisor, for the runner's independent re-check of the final command.
@@ -229,9 +264,9 @@ impl CutterController {
     }
 
     fn puller(&self, t_s: f64) -> PullerCommand {
-        let scale = match self.started {
-            Some(t0) => (t_s - t0) / PULL_RAMP_S,
-            None => 0.0,
+        let scale = match (self.options.pull, self.started) {
+            (true, Some(t0)) => (t_s - t0) / PULL_RAMP_S,
+            _ => 0.0,
         };
         puller_command(&self.pull, &self.cell, &self.X_WO, scale)
     }
@@ -282,7 +317,11 @@ impl CutterController {
         if let Some(w) = &input.wrench {
             self.force.update(w.t_s, &w.wrench_S);
         }
-        let zdot = self.force.slicing_velocity();
+        let zdot = if self.options.force {
+            self.force.slicing_velocity()
+        } else {
+            0.0
+        };
         if let Some((_, w)) = self.force.filtered() {
             terms.wrench_T = [w[0], w[1], w[2], w[3], w[4], w[5]];
             terms.resistive_force_n = w[0];
@@ -302,7 +341,7 @@ impl CutterController {
         self.history.push_back((input.cutter.t_s, q));
         let cutting = self.machine.phase().cutting();
         let mut fresh = false;
-        if let (true, Some(obs)) = (cutting, &input.vision) {
+        if let (true, Some(obs)) = (cutting && self.options.vision, &input.vision) {
             let q_exp = self.joints_at(obs.t_s).unwrap_or(q);
             let X_OC = self.X_OW * self.chain.flange(&q_exp) * self.X_FC;
             let x_exp = self.tool_in_object(&q_exp).translation.x;
@@ -432,7 +471,7 @@ impl CutterController {
         // Vision is required while dots can lie ahead on the curve: within the last lookahead
         // distance of the end there are none, and the last correction is held without a fault.
         let dots_ahead = sp.s_m + self.vision.lookahead_max() < self.machine.curve().length();
-        let vision_age = if phase.cutting() && dots_ahead {
+        let vision_age = if phase.cutting() && dots_ahead && self.options.vision {
             let since = match (self.vision_state.t_valid, self.t_cut_start) {
                 (Some(a), Some(b)) => a.max(b),
                 (Some(a), None) => a,

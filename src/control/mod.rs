@@ -18,7 +18,7 @@ use serde::Serialize;
 
 use crate::cell::{CutterCommand, JointState, PullerCommand, WrenchSample};
 
-pub use cutter::CutterController;
+pub use cutter::{ControllerOptions, CutterController};
 pub use passage::{Event, EventKind, Finish, Phase};
 pub use supervisor::{Reaction, Supervisor, Violation, ViolationCode};
 
@@ -196,6 +196,7 @@ pub(crate) mod fixture {
         let X_FT = Isometry3::translation(0.0, 0.0, 0.15);
         Plan {
             name: "test".into(),
+            calibration_files: Vec::new(),
             object: ObjectSpec {
                 size: Vector3::new(0.2, 0.2, 0.1),
                 X_WO: Isometry3::translation(0.45, -0.1, 0.0),

@@ -17,6 +17,9 @@ pub const DOF: usize = 7;
 pub struct Plan {
     /// File stem of the plan, e.g. "foam-block".
     pub name: String,
+    /// The calibration files the plan references, as resolved paths (each once), so that a
+    /// recording can attach exactly what produced it.
+    pub calibration_files: Vec<std::path::PathBuf>,
     /// The object to cut (block geometry, pose, markers, simulated material).
     pub object: ObjectSpec,
     /// The cutting curve C (eqs. 9-10).

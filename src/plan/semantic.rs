@@ -698,8 +698,23 @@ fn check_plan(
         check_force_sensor,
     );
 
+    let mut calibration_files: Vec<PathBuf> = Vec::new();
+    for rel in [
+        &cal.cell,
+        &cal.cutter,
+        &cal.puller,
+        &cal.camera,
+        &cal.force_sensor,
+    ] {
+        let p = base.join(rel);
+        if !calibration_files.contains(&p) {
+            calibration_files.push(p);
+        }
+    }
+
     Some(Plan {
         name,
+        calibration_files,
         object: ObjectSpec {
             size,
             X_WO: iso(&f.object.pose),

@@ -6,16 +6,36 @@
 #![allow(non_snake_case)]
 
 pub mod faults;
+pub mod recording;
 pub mod summary;
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
+use nalgebra::Vector6;
+
 pub use faults::{FaultKind, FaultSpec};
 pub use summary::{Controllers, PassageSummary, PlanRef, Summary};
 
+use crate::cell::{Cell, Joints, Measurements};
 use crate::cli::exit;
+use crate::control::{
+    ControllerOptions, CutterController, EventKind, Reaction, TickInput, VisionObservation,
+};
+use crate::ik;
+use crate::kinematics::Chain;
+use crate::plan::model::{Plan, DOF};
+use crate::qp::{JointLimits, QpSettings, VelocityQp};
+use crate::record::{fox, Attachment, RecordMeta, Recorder};
+use crate::sim::camera::{Renderer, TopSurface};
+use crate::sim::{SimCell, SimOptions};
+use crate::trajectory::{desired_frame, Curve};
+use crate::vision::{self, DotDetector};
+use recording::RunRecorder;
+
+/// Capacity of the recorder's queue (messages).
+const RECORD_QUEUE: usize = 1 << 16;
 
 /// How a dry run is to be carried out.
 #[derive(Debug, Clone)]
@@ -59,15 +79,375 @@ impl RunError {
     }
 }
 
-/// Placeholder until the loop lands; see `dry_run` in the loop module.
+/// The configurations both arms start from: the cutter above the curve start (the approach
+/// pose), the puller at its grasp, each by IK from the robot's preferred posture.
+pub fn start_configurations(plan: &Plan) -> Result<(Joints, Joints), RunError> {
+    let cal = &plan.calibration;
+    let curve = Curve::new(&plan.curve).map_err(|e| RunError::Infeasible(e.to_string()))?;
+    let (x0, _) = curve.point_at(0.0);
+    let X_OT0 = desired_frame(
+        &curve,
+        x0,
+        plan.object.size.z + plan.passages.approach_height_m,
+        plan.cutting_angle_rad,
+    );
+    let solve = |robot: &crate::plan::model::RobotModel,
+                 X_WB,
+                 X_FT,
+                 target: nalgebra::Isometry3<f64>,
+                 what: &str|
+     -> Result<Joints, RunError> {
+        let chain: Chain<DOF> = Chain::new(robot, X_WB, X_FT)
+            .map_err(|e| RunError::Infeasible(format!("{what}: {e}")))?;
+        let limits = JointLimits::from_model(robot, &plan.limits)
+            .map_err(|e| RunError::Infeasible(format!("{what}: {e}")))?;
+        let mut qp = VelocityQp::new(limits, QpSettings::default())
+            .map_err(|e| RunError::Infeasible(format!("{what}: {e}")))?;
+        let seed = Joints::from_iterator(robot.q_preferred.iter().copied());
+        ik::solve(&chain, &mut qp, &target, &seed, &ik::IkOptions::default())
+            .map_err(|e| RunError::Infeasible(format!("{what} cannot reach its start pose: {e}")))
+    };
+    let q_c = solve(
+        &cal.cutter,
+        cal.cell.X_WB_cutter,
+        cal.cell.X_FT_cutter,
+        plan.object.X_WO * X_OT0,
+        "the cutter",
+    )?;
+    let q_p = solve(
+        &cal.puller,
+        cal.cell.X_WB_puller,
+        cal.cell.X_FG_puller,
+        plan.object.X_WO * plan.pull.X_OG,
+        "the puller",
+    )?;
+    Ok((q_c, q_p))
+}
+
+/// Apply the injected faults to what the cell measured (edge, before the controller).
+struct FaultState {
+    faults: Vec<FaultSpec>,
+    frozen: Option<Measurements>,
+}
+
+impl FaultState {
+    fn apply(&mut self, m: &mut Measurements) -> Option<String> {
+        let t = m.t_s;
+        for f in &self.faults {
+            if !f.active(t) {
+                continue;
+            }
+            match f.kind {
+                FaultKind::WrenchDropout => {
+                    if let (Some(w), Some(fz)) = (&mut m.wrench, &self.frozen) {
+                        *w = fz.wrench.unwrap_or(*w);
+                    }
+                }
+                FaultKind::ForceSpike { newtons } => {
+                    if let Some(w) = &mut m.wrench {
+                        // Along the sensor's x: a blow to the blade well beyond any cutting force.
+                        w.wrench_S += Vector6::new(-newtons, 0.0, 0.0, 0.0, 0.0, 0.0);
+                    }
+                }
+                FaultKind::CameraDropout => m.frame = None,
+                FaultKind::JointFreeze => {
+                    if let Some(fz) = &self.frozen {
+                        m.cutter = fz.cutter;
+                        m.puller = fz.puller;
+                    }
+                }
+                FaultKind::OperatorStop => {
+                    return Some(format!("operator stop (--fault stop@{}s)", f.at_s));
+                }
+            }
+        }
+        // Remember the last good measurement for the dropout/freeze faults to hold.
+        let any_hold = self.faults.iter().any(|f| {
+            matches!(f.kind, FaultKind::WrenchDropout | FaultKind::JointFreeze) && f.active(t)
+        });
+        if !any_hold {
+            self.frozen = Some(m.clone());
+        }
+        None
+    }
+}
+
+/// Per-passage bookkeeping from the controller's terms and events.
+#[derive(Default)]
+struct PassageLog {
+    passages: Vec<PassageSummary>,
+}
+
+impl PassageLog {
+    fn entry(&mut self, plan: &Plan, k: usize) -> Option<&mut PassageSummary> {
+        while self.passages.len() <= k {
+            let i = self.passages.len();
+            self.passages.push(PassageSummary {
+                index: i,
+                depth_m: plan.passages.depth(i),
+                reached_s_m: 0.0,
+                peak_force_n: 0.0,
+                end: "running".into(),
+            });
+        }
+        self.passages.get_mut(k)
+    }
+}
+
+/// Run the whole cut on the simulated cell.
 pub fn dry_run(
-    _plan: &crate::plan::model::Plan,
-    _plan_path: &Path,
-    _opts: &RunOptions,
+    plan: &Plan,
+    plan_path: &Path,
+    opts: &RunOptions,
     stop: &AtomicBool,
-    _progress: &mut dyn FnMut(&Progress),
+    progress: &mut dyn FnMut(&Progress),
 ) -> Result<Summary, RunError> {
-    let _ = stop.load(Ordering::SeqCst);
-    let _ = Instant::now();
-    Err(RunError::Sim("the dry-run loop is not built yet".into()))
+    let wall0 = Instant::now();
+    let cal = &plan.calibration;
+    let (q0_c, q0_p) = start_configurations(plan)?;
+    let sim_opts = SimOptions {
+        seed: opts.seed,
+        pull: opts.pull,
+        camera: opts.vision,
+        ..SimOptions::default()
+    };
+    let mut sim =
+        SimCell::new(plan, sim_opts, q0_c, q0_p).map_err(|e| RunError::Sim(e.to_string()))?;
+    let mut renderer =
+        Renderer::new(&cal.camera, opts.seed).map_err(|e| RunError::Sim(e.to_string()))?;
+    let top = TopSurface {
+        X_WO: plan.object.X_WO,
+        size: plan.object.size,
+    };
+    let dot_d = plan.object.markers.diameter_m;
+    let (w, h) = (cal.camera.width, cal.camera.height);
+    sim.set_camera(Box::new(move |X_WC, dots| {
+        renderer
+            .render(X_WC, &top, dots, dot_d)
+            .unwrap_or_else(|_| crate::cell::GrayImage {
+                width: w,
+                height: h,
+                data: vec![0; (w as usize) * (h as usize)],
+            })
+    }));
+    let range = vision::diameter_range_px(&cal.camera, dot_d, (0.05, 1.0))
+        .map_err(|e| RunError::Sim(e.to_string()))?;
+    let mut detector =
+        DotDetector::new(&cal.camera, range).map_err(|e| RunError::Sim(e.to_string()))?;
+
+    let controller =
+        CutterController::new(plan).map_err(|e| RunError::Infeasible(e.to_string()))?;
+    let mut controller = controller.with_options(ControllerOptions {
+        force: opts.force,
+        vision: opts.vision,
+        pull: opts.pull,
+    });
+    let curve_length = controller.curve().length();
+    let cutter_chain: Chain<DOF> =
+        Chain::new(&cal.cutter, cal.cell.X_WB_cutter, cal.cell.X_FT_cutter)
+            .map_err(|e| RunError::Infeasible(e.to_string()))?;
+    let puller_chain: Chain<DOF> =
+        Chain::new(&cal.puller, cal.cell.X_WB_puller, cal.cell.X_FG_puller)
+            .map_err(|e| RunError::Infeasible(e.to_string()))?;
+
+    // The recording: plan and calibrations attached, metadata saying what produced it.
+    let plan_ref = PlanRef {
+        file: plan_path.display().to_string(),
+        sha256: crate::plan::sha256_file(plan_path).unwrap_or_default(),
+    };
+    let mut attachments = Vec::new();
+    for p in std::iter::once(plan_path.to_path_buf()).chain(plan.calibration_files.iter().cloned())
+    {
+        if let Ok(data) = std::fs::read(&p) {
+            attachments.push(Attachment {
+                name: p.display().to_string(),
+                media_type: "application/yaml".into(),
+                data,
+            });
+        }
+    }
+    let mcap_path = opts.out_dir.join("run.mcap");
+    let recorder = Recorder::create(
+        &mcap_path,
+        RecordMeta {
+            softcut_version: env!("CARGO_PKG_VERSION").into(),
+            plan_file: plan_ref.file.clone(),
+            plan_sha256: plan_ref.sha256.clone(),
+            seed: Some(opts.seed),
+            command_line: opts.command_line.clone(),
+        },
+        attachments,
+        RECORD_QUEUE,
+    )
+    .map_err(|e| RunError::Record(e.to_string()))?;
+    let planned = recording::planned_curve_points(controller.curve(), plan.object.size.z, 200);
+    let mut rec = RunRecorder::new(recorder, planned);
+    rec.start(plan, curve_length);
+
+    let mut faults = FaultState {
+        faults: opts.faults.clone(),
+        frozen: None,
+    };
+    let mut log = PassageLog::default();
+    let mut stop_reason: Option<String> = None;
+    let mut limit_violations = 0usize;
+    // A generous cap: every passage at the feed, plus travel, twice over.
+    let passage_s = curve_length / plan.passages.feed_m_s.max(1e-6)
+        + 4.0 * (plan.object.size.z + plan.passages.approach_height_m + curve_length)
+            / plan.passages.travel_speed_m_s.max(1e-6);
+    let t_max = 2.0 * passage_s * plan.passages.max_passages.max(1) as f64 + 10.0;
+    let mut next_progress = Instant::now();
+    let robot = &cal.cutter;
+
+    loop {
+        if stop.load(Ordering::SeqCst) {
+            stop_reason = Some("operator stop (Ctrl-C / SIGTERM)".into());
+            break;
+        }
+        let mut m = match sim.measure() {
+            Ok(m) => m,
+            Err(e) => {
+                stop_reason = Some(format!("cell: {e}"));
+                break;
+            }
+        };
+        let t = m.t_s;
+        if let Some(r) = faults.apply(&mut m) {
+            stop_reason = Some(r);
+            break;
+        }
+        if t > t_max {
+            stop_reason = Some(format!("time limit of {t_max:.0} s reached"));
+            break;
+        }
+        // Independent observation of the arm: limits of the data sheet, not the QP's.
+        for j in 0..DOF {
+            let (q, qd) = (m.cutter.q[j], m.cutter.qdot[j]);
+            if q < robot.q_min[j] || q > robot.q_max[j] || qd.abs() > robot.qd_max[j] {
+                limit_violations += 1;
+                break;
+            }
+        }
+        // Vision pipeline on a new frame (OpenCV), then the pure controller.
+        let mut vision_obs = None;
+        if let Some(frame) = &m.frame {
+            match detector.detect(&frame.image) {
+                Ok(points) => {
+                    rec.frame(
+                        frame.t_s,
+                        || vision::encode_jpeg(&frame.image, recording::JPEG_QUALITY).ok(),
+                        &points,
+                    );
+                    vision_obs = Some(VisionObservation {
+                        t_s: frame.t_s,
+                        points_px: points,
+                    });
+                }
+                Err(e) => rec.log(t, fox::LogLevel::Warning, &format!("vision pipeline: {e}")),
+            }
+        }
+        let input = TickInput {
+            t_s: t,
+            cutter: m.cutter,
+            puller: m.puller,
+            wrench: m.wrench,
+            vision: if opts.vision { vision_obs } else { None },
+        };
+        let out = controller.tick(&input);
+        rec.events(&out.events);
+        for e in &out.events {
+            if let EventKind::Phase { passage, from, .. } = &e.kind {
+                if from.cutting() {
+                    if let Some(p) = log.entry(plan, *passage) {
+                        p.end = e.reason.clone();
+                    }
+                }
+            }
+        }
+        if let Some(p) = log.entry(plan, out.terms.passage) {
+            if out.terms.phase == "cut" || out.terms.phase == "slice" {
+                p.reached_s_m = p.reached_s_m.max(out.terms.s_m);
+                p.peak_force_n = p.peak_force_n.max(-out.terms.resistive_force_n);
+            }
+        }
+        if let Some(s) = &out.safety {
+            rec.safety(t, s);
+            if s.reaction == Reaction::Stop {
+                stop_reason = Some(format!("supervisor: {:?}: {}", s.code, s.reason));
+                break;
+            }
+        }
+        if let Err(v) = controller.recheck(&input, &out) {
+            limit_violations += 1;
+            stop_reason = Some(format!(
+                "supervisor re-check blocked the command: {:?}: {}",
+                v.code, v.reason
+            ));
+            break;
+        }
+        let X_WT = cutter_chain.fk(&m.cutter.q);
+        let X_WG = puller_chain.fk(&m.puller.q);
+        let X_WC = sim.camera_pose_W();
+        rec.tick(plan, &m, &out.cutter, &out.terms, &X_WT, &X_WG, &X_WC);
+        if let Some(f) = &out.finished {
+            rec.log(t, fox::LogLevel::Info, &f.reason);
+            break;
+        }
+        if let Err(e) = sim.command(&out.cutter, &out.puller) {
+            stop_reason = Some(format!("cell refused the command: {e}"));
+            break;
+        }
+        if Instant::now() >= next_progress {
+            next_progress = Instant::now() + std::time::Duration::from_millis(100);
+            let wall = wall0.elapsed().as_secs_f64();
+            progress(&Progress {
+                passage: out.terms.passage,
+                max_passages: plan.passages.max_passages,
+                cut_fraction: sim.truth().reached_s_m / curve_length.max(1e-9),
+                sim_time_s: t,
+                realtime_factor: if wall > 0.0 { t / wall } else { 0.0 },
+            });
+        }
+    }
+    if let Some(r) = &stop_reason {
+        let _ = sim.stop();
+        rec.log(sim.t_s(), fox::LogLevel::Error, &format!("stopped: {r}"));
+        if let Some(last) = log.passages.last_mut() {
+            if last.end == "running" {
+                last.end = format!("stopped: {r}");
+            }
+        }
+    }
+    let truth = sim.truth();
+    let wall = wall0.elapsed().as_secs_f64();
+    let mut summary = Summary {
+        plan: plan_ref,
+        separated: truth.separated,
+        passages: log.passages.len(),
+        stop_reason,
+        sim_time_s: truth.t_s,
+        wall_time_s: wall,
+        realtime_factor: if wall > 0.0 { truth.t_s / wall } else { 0.0 },
+        peak_resistive_force_n: truth.peak_resistive_force_n,
+        global_deformation_events: truth.global_deformation_events,
+        cut_deviation_rms_mm: truth.cut_deviation_rms_mm,
+        cut_deviation_max_mm: truth.cut_deviation_max_mm,
+        limit_violations,
+        dropped_log_messages: rec.dropped(),
+        per_passage: log.passages,
+        seed: opts.seed,
+        controllers: Controllers {
+            force: opts.force,
+            vision: opts.vision,
+            pull: opts.pull,
+        },
+        peak_friction_force_n: truth.peak_friction_force_n,
+        recording: mcap_path.display().to_string(),
+    };
+    let json = serde_json::to_value(&summary).unwrap_or(serde_json::Value::Null);
+    match rec.finish(&json) {
+        Ok(stats) => summary.dropped_log_messages = stats.dropped,
+        Err(e) => return Err(RunError::Record(e.to_string())),
+    }
+    Ok(summary)
 }

@@ -166,6 +166,7 @@ pub(crate) mod tests {
     pub(crate) fn test_plan() -> Plan {
         Plan {
             name: "test".into(),
+            calibration_files: Vec::new(),
             object: ObjectSpec {
                 size: Vector3::new(0.2, 0.2, 0.1),
                 X_WO: Isometry3::translation(0.5, -0.1, 0.0),

@@ -1,0 +1,345 @@
+//! What a run records, and how often: the loop's side of `record` (Foxglove topics).
+//!
+//! Every message goes through the recorder's bounded queue and never blocks the loop. High-rate
+//! streams are decimated to rates a person can watch and the report needs (see the constants).
+#![allow(non_snake_case)]
+
+use nalgebra::Isometry3;
+use serde_json::Value;
+
+use crate::cell::{CutterCommand, Measurements};
+use crate::control::{ControlTerms, Event, EventKind, SafetyEvent};
+use crate::plan::model::Plan;
+use crate::record::{self, fox, frames, Record, Recorder, Topic};
+
+/// Controller terms, joints and wrench (Hz).
+pub const TERMS_RATE_HZ: f64 = 100.0;
+/// Frame transforms, tool poses and the tool path (Hz).
+pub const TF_RATE_HZ: f64 = 20.0;
+/// Camera frames kept in the recording (Hz); every frame still goes through the pipeline.
+pub const IMAGE_RATE_HZ: f64 = 2.0;
+/// JPEG quality of recorded frames.
+pub const JPEG_QUALITY: i32 = 80;
+
+const JOINT_NAMES: [&str; 7] = ["a1", "a2", "a3", "a4", "a5", "a6", "a7"];
+
+/// Decimating front of the recorder for one run.
+pub struct RunRecorder {
+    rec: Recorder,
+    next_terms: f64,
+    next_tf: f64,
+    next_image: f64,
+    /// Tool path in O of each passage so far (decimated at the tf rate).
+    paths: Vec<Vec<[f64; 3]>>,
+    vision_curve: Vec<[f64; 3]>,
+    planned: Vec<[f64; 3]>,
+}
+
+fn xyz(v: &nalgebra::Vector3<f64>) -> [f64; 3] {
+    [v.x, v.y, v.z]
+}
+
+impl RunRecorder {
+    pub fn new(rec: Recorder, planned_curve_O: Vec<[f64; 3]>) -> Self {
+        RunRecorder {
+            rec,
+            next_terms: 0.0,
+            next_tf: 0.0,
+            next_image: 0.0,
+            paths: Vec::new(),
+            vision_curve: Vec::new(),
+            planned: planned_curve_O,
+        }
+    }
+
+    /// What is written once, at the start: the planned curve and the camera calibration.
+    pub fn start(&mut self, plan: &Plan, length_m: f64) {
+        self.send(Topic::PlanCurve, 0.0, fox::curve(&self.planned, length_m));
+        self.send(
+            Topic::CameraCalibration,
+            0.0,
+            fox::camera_calibration(0.0, frames::CAMERA, &plan.calibration.camera),
+        );
+    }
+
+    fn send(&self, topic: Topic, t_s: f64, payload: Value) {
+        self.rec.send(Record {
+            topic,
+            t_s,
+            payload,
+        });
+    }
+
+    /// Messages dropped so far because the queue was full.
+    pub fn dropped(&self) -> u64 {
+        self.rec.dropped()
+    }
+
+    /// One control period.
+    #[allow(clippy::too_many_arguments)]
+    pub fn tick(
+        &mut self,
+        plan: &Plan,
+        m: &Measurements,
+        cmd: &CutterCommand,
+        terms: &ControlTerms,
+        X_WT: &Isometry3<f64>,
+        X_WG: &Isometry3<f64>,
+        X_WC: &Isometry3<f64>,
+    ) {
+        let t = m.t_s;
+        if t >= self.next_terms {
+            self.next_terms = t + 1.0 / TERMS_RATE_HZ;
+            if let Ok(v) = serde_json::to_value(terms) {
+                let mut v = v;
+                if let Some(o) = v.as_object_mut() {
+                    o.insert("timestamp".into(), fox::time(t));
+                }
+                self.send(Topic::ControlTerms, t, v);
+            }
+            self.send(
+                Topic::CutterJoints,
+                t,
+                fox::joint_state(
+                    t,
+                    &JOINT_NAMES,
+                    m.cutter.q.as_slice(),
+                    m.cutter.qdot.as_slice(),
+                    cmd.q_cmd.as_slice(),
+                ),
+            );
+            self.send(
+                Topic::PullerJoints,
+                t,
+                fox::joint_state(
+                    t,
+                    &JOINT_NAMES,
+                    m.puller.q.as_slice(),
+                    m.puller.qdot.as_slice(),
+                    m.puller.q.as_slice(),
+                ),
+            );
+            let w = &terms.wrench_T;
+            self.send(
+                Topic::CutterWrench,
+                t,
+                fox::wrench(
+                    t,
+                    frames::CUTTER_TOOL,
+                    &[w[0], w[1], w[2]],
+                    &[w[3], w[4], w[5]],
+                ),
+            );
+            for p in &terms.vision.cut_points_O {
+                if terms.vision.valid && !terms.vision.held {
+                    self.vision_curve.push(*p);
+                }
+            }
+        }
+        if t >= self.next_tf {
+            self.next_tf = t + 1.0 / TF_RATE_HZ;
+            let X_WO = plan.object.X_WO;
+            let X_OT = X_WO.inverse() * X_WT;
+            self.send(
+                Topic::Tf,
+                t,
+                fox::frame_transforms(
+                    t,
+                    &[
+                        (frames::WORLD, frames::OBJECT, &X_WO),
+                        (
+                            frames::WORLD,
+                            frames::CUTTER_BASE,
+                            &plan.calibration.cell.X_WB_cutter,
+                        ),
+                        (
+                            frames::WORLD,
+                            frames::PULLER_BASE,
+                            &plan.calibration.cell.X_WB_puller,
+                        ),
+                        (frames::WORLD, frames::CUTTER_TOOL, X_WT),
+                        (frames::WORLD, frames::PULLER_TOOL, X_WG),
+                        (frames::WORLD, frames::CAMERA, X_WC),
+                    ],
+                ),
+            );
+            self.send(
+                Topic::ToolPose,
+                t,
+                fox::pose_in_frame(t, frames::OBJECT, &X_OT),
+            );
+            let d = terms.p_OT_desired;
+            let X_OTd =
+                Isometry3::from_parts(nalgebra::Translation3::new(d[0], d[1], d[2]), X_OT.rotation);
+            self.send(
+                Topic::ToolPoseDesired,
+                t,
+                fox::pose_in_frame(t, frames::OBJECT, &X_OTd),
+            );
+            let k = terms.passage;
+            while self.paths.len() <= k {
+                self.paths.push(Vec::new());
+            }
+            if let Some(path) = self.paths.get_mut(k) {
+                path.push(xyz(&X_OT.translation.vector));
+            }
+            self.send_scene(t);
+        }
+    }
+
+    fn send_scene(&self, t: f64) {
+        let mut ids: Vec<String> = Vec::new();
+        for k in 0..self.paths.len() {
+            ids.push(format!("tool_path_{k}"));
+        }
+        let mut lines: Vec<fox::SceneLine<'_>> =
+            vec![("planned_curve", &self.planned, [0.2, 0.4, 1.0, 1.0], 2.0)];
+        if !self.vision_curve.is_empty() {
+            lines.push((
+                "vision_curve",
+                &self.vision_curve,
+                [0.1, 0.9, 0.2, 1.0],
+                2.0,
+            ));
+        }
+        for (id, path) in ids.iter().zip(&self.paths) {
+            if path.len() >= 2 {
+                lines.push((id.as_str(), path, [1.0, 0.5, 0.1, 1.0], 1.5));
+            }
+        }
+        self.send(Topic::Scene, t, fox::scene_lines(t, frames::OBJECT, &lines));
+    }
+
+    /// A camera frame and what the pipeline found in it (recorded at [`IMAGE_RATE_HZ`]).
+    pub fn frame(
+        &mut self,
+        t_s: f64,
+        jpeg: impl FnOnce() -> Option<Vec<u8>>,
+        points_px: &[[f64; 2]],
+    ) {
+        if t_s < self.next_image {
+            return;
+        }
+        self.next_image = t_s + 1.0 / IMAGE_RATE_HZ;
+        if let Some(bytes) = jpeg() {
+            self.send(
+                Topic::CameraImage,
+                t_s,
+                fox::compressed_image(t_s, frames::CAMERA, "jpeg", &bytes),
+            );
+            let line = fit_image_line(points_px);
+            self.send(
+                Topic::CameraAnnotations,
+                t_s,
+                fox::image_points_and_line(t_s, points_px, line),
+            );
+        }
+    }
+
+    /// Controller events (passage transitions flush the chunk: a crash loses at most a passage).
+    pub fn events(&self, events: &[Event]) {
+        for e in events {
+            let (level, name) = match &e.kind {
+                EventKind::Phase { .. } => (fox::LogLevel::Info, "passage"),
+                EventKind::VisionLost => (fox::LogLevel::Warning, "vision"),
+                EventKind::VisionRecovered => (fox::LogLevel::Info, "vision"),
+                EventKind::Safety => (fox::LogLevel::Warning, "supervisor"),
+                EventKind::Finished { .. } => (fox::LogLevel::Info, "run"),
+            };
+            let msg = match &e.kind {
+                EventKind::Phase { passage, from, to } => format!(
+                    "passage {passage}: {} -> {}: {}",
+                    from.as_str(),
+                    to.as_str(),
+                    e.reason
+                ),
+                _ => e.reason.clone(),
+            };
+            self.send(Topic::Events, e.t_s, fox::log(e.t_s, level, name, &msg));
+            if let EventKind::Phase { to, .. } = &e.kind {
+                if to.as_str() == "return" {
+                    self.rec.flush_chunk();
+                }
+            }
+        }
+    }
+
+    /// A supervisor reaction.
+    pub fn safety(&self, t_s: f64, s: &SafetyEvent) {
+        let msg = format!("{:?} -> {:?}: {}", s.code, s.reaction, s.reason);
+        self.send(
+            Topic::Events,
+            t_s,
+            fox::log(t_s, fox::LogLevel::Error, "supervisor", &msg),
+        );
+    }
+
+    /// A line of the run's own (stop reasons, the outcome).
+    pub fn log(&self, t_s: f64, level: fox::LogLevel, message: &str) {
+        self.send(Topic::Events, t_s, fox::log(t_s, level, "run", message));
+    }
+
+    /// Finish the file with the summary as metadata.
+    pub fn finish(self, summary: &Value) -> Result<record::RecordStats, record::RecordError> {
+        self.rec.finish(summary)
+    }
+}
+
+/// Least-squares line through image points, as the two image points at its ends (for the
+/// annotation): the principal direction of the points' covariance.
+fn fit_image_line(points: &[[f64; 2]]) -> Option<([f64; 2], [f64; 2])> {
+    if points.len() < 2 {
+        return None;
+    }
+    let n = points.len() as f64;
+    let (mx, my) = points
+        .iter()
+        .fold((0.0, 0.0), |(a, b), p| (a + p[0] / n, b + p[1] / n));
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for p in points {
+        let (dx, dy) = (p[0] - mx, p[1] - my);
+        sxx += dx * dx;
+        sxy += dx * dy;
+        syy += dy * dy;
+    }
+    let angle = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+    let (c, s) = (angle.cos(), angle.sin());
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for p in points {
+        let u = (p[0] - mx) * c + (p[1] - my) * s;
+        lo = lo.min(u);
+        hi = hi.max(u);
+    }
+    Some(([mx + lo * c, my + lo * s], [mx + hi * c, my + hi * s]))
+}
+
+/// Point helper for the planned curve in O at the top surface.
+pub fn planned_curve_points(curve: &crate::trajectory::Curve, h: f64, n: usize) -> Vec<[f64; 3]> {
+    let n = n.max(2);
+    (0..n)
+        .map(|i| {
+            let s = curve.length() * i as f64 / (n - 1) as f64;
+            let (x, y) = curve.point_at(s);
+            [x, y, h]
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::fit_image_line;
+
+    #[test]
+    fn image_line_spans_collinear_points() {
+        let pts = [[10.0, 20.0], [20.0, 30.0], [40.0, 50.0]];
+        let (a, b) = fit_image_line(&pts).expect("line");
+        // Direction (1, 1)/sqrt2 through the points: the ends are the extreme points.
+        let close = |p: [f64; 2], q: [f64; 2]| (p[0] - q[0]).hypot(p[1] - q[1]) < 1e-9;
+        assert!(
+            (close(a, [10.0, 20.0]) && close(b, [40.0, 50.0]))
+                || (close(b, [10.0, 20.0]) && close(a, [40.0, 50.0])),
+            "{a:?} {b:?}"
+        );
+        assert!(fit_image_line(&pts[..1]).is_none());
+    }
+}
