@@ -388,7 +388,12 @@ impl CutterController {
         // 4. passage machine
         let phase_before = self.machine.phase();
         let step_dt = if self.holding { 0.0 } else { self.dt };
-        let sp = self.machine.step(t, step_dt, &X_OT, zdot, &mut events);
+        // The machine judges arrival and progress on the planned path: the vision offset that
+        // the tool follows is taken out of the measured pose first.
+        let X_OT_planned = self.offset.remove(&X_OT);
+        let sp = self
+            .machine
+            .step(t, step_dt, &X_OT_planned, zdot, &mut events);
         let phase = self.machine.phase();
         if phase.cutting() && !phase_before.cutting() {
             self.t_cut_start = Some(t);

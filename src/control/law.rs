@@ -94,11 +94,39 @@ impl VisionOffset {
         let R = UnitQuaternion::from_scaled_axis(self.rotvec) * X.rotation;
         Isometry3::from_parts(Translation3::from(p), R)
     }
+
+    /// The inverse of [`VisionOffset::apply`]: where a corrected pose lies on the planned path
+    /// (p = p* - e_y y_O, R = exp(-e_R) R*), so that the passage machine judges arrival and
+    /// progress in the planned frame while the tool follows the corrected one.
+    pub fn remove(&self, X: &Isometry3<f64>) -> Isometry3<f64> {
+        let p = X.translation.vector - Vector3::new(0.0, self.y, 0.0);
+        let R = UnitQuaternion::from_scaled_axis(-self.rotvec) * X.rotation;
+        Isometry3::from_parts(Translation3::from(p), R)
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn remove_inverts_apply() {
+        let mut o = VisionOffset::default();
+        for _ in 0..200 {
+            o.update(0.004, &Vector3::new(0.0, 0.0, -0.03), 2.0, 1.0, 0.01);
+        }
+        assert!(
+            o.y.abs() > 1e-3 && o.rotvec.norm() > 1e-3,
+            "offset built up: {o:?}"
+        );
+        let X = Isometry3::from_parts(
+            Translation3::new(0.1, 0.05, 0.09),
+            UnitQuaternion::from_euler_angles(3.1, 0.3, 0.2),
+        );
+        let back = o.remove(&o.apply(&X));
+        assert!((back.translation.vector - X.translation.vector).norm() < 1e-15);
+        assert!((back.rotation * X.rotation.inverse()).angle() < 1e-12);
+    }
 
     /// Integrate a pose by a twist (v, w) in the common frame over dt (exact for constant twist of
     /// the point and rotation).

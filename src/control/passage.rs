@@ -22,6 +22,12 @@ pub const ARRIVE_TOL_M: f64 = 2e-3;
 pub const ARRIVE_TOL_RAD: f64 = 0.02;
 /// Largest slicing lift at the curve's end for the passage to count as at the final depth (m).
 pub const FINAL_DEPTH_TOL_M: f64 = 1e-3;
+/// The phase shown as "slice" starts when the slicing speed of eq. 16 exceeds this (m/s) and ends
+/// when it falls below [`SLICE_LEAVE_M_S`]: a hysteresis so that sensor noise does not toggle the
+/// reported phase every few milliseconds. The slicing motion itself always follows eq. 16.
+pub const SLICE_ENTER_M_S: f64 = 2e-4;
+/// See [`SLICE_ENTER_M_S`].
+pub const SLICE_LEAVE_M_S: f64 = 5e-5;
 
 /// Phase of the passage machine.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -402,14 +408,14 @@ impl PassageMachine {
                     self.cut_clock += dt;
                     self.lift += zdot * dt;
                 }
-                if self.phase == Phase::Cut && zdot < 0.0 {
+                if self.phase == Phase::Cut && zdot < -SLICE_ENTER_M_S {
                     self.go(
                         t_s,
                         Phase::Slice,
                         format!("material resists: slicing at {:.2} mm/s", -zdot * 1e3),
                         events,
                     );
-                } else if self.phase == Phase::Slice && zdot >= 0.0 {
+                } else if self.phase == Phase::Slice && zdot > -SLICE_LEAVE_M_S {
                     self.go(
                         t_s,
                         Phase::Cut,

@@ -298,6 +298,8 @@ pub fn dry_run(
     let t_max = 2.0 * passage_s * plan.passages.max_passages.max(1) as f64 + 10.0;
     let mut next_progress = Instant::now();
     let robot = &cal.cutter;
+    // SOFTCUT_TRACE=1 prints every controller event on stderr as it happens.
+    let trace = std::env::var_os("SOFTCUT_TRACE").is_some_and(|v| v != "0");
 
     loop {
         if stop.load(Ordering::SeqCst) {
@@ -355,6 +357,11 @@ pub fn dry_run(
         };
         let out = controller.tick(&input);
         rec.events(&out.events);
+        if trace {
+            for e in &out.events {
+                eprintln!("{:>9.3} s  {:?}: {}", e.t_s, e.kind, e.reason);
+            }
+        }
         for e in &out.events {
             if let EventKind::Phase { passage, from, .. } = &e.kind {
                 if from.cutting() {

@@ -14,8 +14,13 @@ use crate::record::{self, fox, frames, Record, Recorder, Topic};
 
 /// Controller terms, joints and wrench (Hz).
 pub const TERMS_RATE_HZ: f64 = 100.0;
-/// Frame transforms, tool poses and the tool path (Hz).
+/// Frame transforms, tool poses and the tool path samples (Hz).
 pub const TF_RATE_HZ: f64 = 20.0;
+/// Scene updates (Hz): the current passage's tool path and the vision-extracted curve. Foxglove
+/// keeps entities by id, so each update carries only what changed, never the whole history.
+pub const SCENE_RATE_HZ: f64 = 1.0;
+/// At most this many points of the vision-extracted curve per scene update.
+const VISION_CURVE_POINTS: usize = 400;
 /// Camera frames kept in the recording (Hz); every frame still goes through the pipeline.
 pub const IMAGE_RATE_HZ: f64 = 2.0;
 /// JPEG quality of recorded frames.
@@ -29,6 +34,7 @@ pub struct RunRecorder {
     next_terms: f64,
     next_tf: f64,
     next_image: f64,
+    next_scene: f64,
     /// Tool path in O of each passage so far (decimated at the tf rate).
     paths: Vec<Vec<[f64; 3]>>,
     vision_curve: Vec<[f64; 3]>,
@@ -46,6 +52,7 @@ impl RunRecorder {
             next_terms: 0.0,
             next_tf: 0.0,
             next_image: 0.0,
+            next_scene: 0.0,
             paths: Vec::new(),
             vision_curve: Vec::new(),
             planned: planned_curve_O,
@@ -54,6 +61,13 @@ impl RunRecorder {
 
     /// What is written once, at the start: the planned curve and the camera calibration.
     pub fn start(&mut self, plan: &Plan, length_m: f64) {
+        let lines: Vec<fox::SceneLine<'_>> =
+            vec![("planned_curve", &self.planned, [0.2, 0.4, 1.0, 1.0], 2.0)];
+        self.send(
+            Topic::Scene,
+            0.0,
+            fox::scene_lines(0.0, frames::OBJECT, &lines),
+        );
         self.send(Topic::PlanCurve, 0.0, fox::curve(&self.planned, length_m));
         self.send(
             Topic::CameraCalibration,
@@ -130,10 +144,11 @@ impl RunRecorder {
                     &[w[3], w[4], w[5]],
                 ),
             );
-            for p in &terms.vision.cut_points_O {
-                if terms.vision.valid && !terms.vision.held {
-                    self.vision_curve.push(*p);
-                }
+            // Each fresh correction once (a held correction repeats the same points).
+            let fresh = terms.vision.valid && !terms.vision.held;
+            if fresh && self.vision_curve.last() != terms.vision.cut_points_O.last() {
+                self.vision_curve
+                    .extend_from_slice(&terms.vision.cut_points_O);
             }
         }
         if t >= self.next_tf {
@@ -183,31 +198,28 @@ impl RunRecorder {
             if let Some(path) = self.paths.get_mut(k) {
                 path.push(xyz(&X_OT.translation.vector));
             }
-            self.send_scene(t);
+        }
+        if t >= self.next_scene {
+            self.next_scene = t + 1.0 / SCENE_RATE_HZ;
+            self.send_scene(t, terms.passage);
         }
     }
 
-    fn send_scene(&self, t: f64) {
-        let mut ids: Vec<String> = Vec::new();
-        for k in 0..self.paths.len() {
-            ids.push(format!("tool_path_{k}"));
+    /// The current passage's tool path and a decimated vision-extracted curve.
+    fn send_scene(&self, t: f64, passage: usize) {
+        let id = format!("tool_path_{passage}");
+        let mut lines: Vec<fox::SceneLine<'_>> = Vec::new();
+        if let Some(path) = self.paths.get(passage).filter(|p| p.len() >= 2) {
+            lines.push((id.as_str(), path, [1.0, 0.5, 0.1, 1.0], 1.5));
         }
-        let mut lines: Vec<fox::SceneLine<'_>> =
-            vec![("planned_curve", &self.planned, [0.2, 0.4, 1.0, 1.0], 2.0)];
-        if !self.vision_curve.is_empty() {
-            lines.push((
-                "vision_curve",
-                &self.vision_curve,
-                [0.1, 0.9, 0.2, 1.0],
-                2.0,
-            ));
+        let step = self.vision_curve.len().div_ceil(VISION_CURVE_POINTS).max(1);
+        let vision: Vec<[f64; 3]> = self.vision_curve.iter().step_by(step).copied().collect();
+        if vision.len() >= 2 {
+            lines.push(("vision_curve", &vision, [0.1, 0.9, 0.2, 1.0], 2.0));
         }
-        for (id, path) in ids.iter().zip(&self.paths) {
-            if path.len() >= 2 {
-                lines.push((id.as_str(), path, [1.0, 0.5, 0.1, 1.0], 1.5));
-            }
+        if !lines.is_empty() {
+            self.send(Topic::Scene, t, fox::scene_lines(t, frames::OBJECT, &lines));
         }
-        self.send(Topic::Scene, t, fox::scene_lines(t, frames::OBJECT, &lines));
     }
 
     /// A camera frame and what the pipeline found in it (recorded at [`IMAGE_RATE_HZ`]).

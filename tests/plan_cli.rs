@@ -1,0 +1,261 @@
+//! `softcut plan` as users run it: the real binary on the example plans, its JSON checked against
+//! an independent forward kinematics written here from the LWR 4+ MDH table
+//! (../shared/notes/kuka-lwr4.md), not the crate's.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use serde_json::Value;
+
+fn softcut() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_softcut"))
+}
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+type M4 = [[f64; 4]; 4];
+
+fn mul(a: &M4, b: &M4) -> M4 {
+    let mut c = [[0.0; 4]; 4];
+    for i in 0..4 {
+        for j in 0..4 {
+            c[i][j] = (0..4).map(|k| a[i][k] * b[k][j]).sum();
+        }
+    }
+    c
+}
+
+fn rot_x(a: f64) -> M4 {
+    let (s, c) = a.sin_cos();
+    [
+        [1.0, 0.0, 0.0, 0.0],
+        [0.0, c, -s, 0.0],
+        [0.0, s, c, 0.0],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+}
+
+fn rot_z(a: f64) -> M4 {
+    let (s, c) = a.sin_cos();
+    [
+        [c, -s, 0.0, 0.0],
+        [s, c, 0.0, 0.0],
+        [0.0, 0.0, 1.0, 0.0],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+}
+
+fn trans(x: f64, y: f64, z: f64) -> M4 {
+    [
+        [1.0, 0.0, 0.0, x],
+        [0.0, 1.0, 0.0, y],
+        [0.0, 0.0, 1.0, z],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+}
+
+/// Flange pose in the arm's base: TransZ(0.3105) prod RotX(alpha) TransX(d) RotZ(q) TransZ(r)
+/// TransZ(0.078), Khalil-Kleinfinger MDH as tabulated in the notes.
+fn lwr_flange(q: &[f64]) -> M4 {
+    use std::f64::consts::FRAC_PI_2 as H;
+    let table = [
+        (0.0, 0.0),
+        (H, 0.0),
+        (-H, 0.40),
+        (-H, 0.0),
+        (H, 0.39),
+        (H, 0.0),
+        (-H, 0.0),
+    ];
+    let mut t = trans(0.0, 0.0, 0.3105);
+    for ((alpha, r), qj) in table.iter().zip(q) {
+        t = mul(&t, &rot_x(*alpha));
+        t = mul(&t, &rot_z(*qj));
+        t = mul(&t, &trans(0.0, 0.0, *r));
+    }
+    mul(&t, &trans(0.0, 0.0, 0.078))
+}
+
+fn m4(v: &Value) -> M4 {
+    let mut m = [[0.0; 4]; 4];
+    for (i, row) in v.as_array().expect("matrix rows").iter().enumerate() {
+        for (j, x) in row.as_array().expect("matrix row").iter().enumerate() {
+            m[i][j] = x.as_f64().expect("number");
+        }
+    }
+    m
+}
+
+fn max_abs_diff(a: &M4, b: &M4) -> f64 {
+    let mut d: f64 = 0.0;
+    for i in 0..4 {
+        for j in 0..4 {
+            d = d.max((a[i][j] - b[i][j]).abs());
+        }
+    }
+    d
+}
+
+fn run_json(plan: &Path) -> (i32, Value) {
+    let out = softcut()
+        .args(["plan", "--format", "json"])
+        .arg(plan)
+        .output()
+        .expect("run softcut");
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "stdout is not one JSON document ({e}): {}\nstderr: {}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        )
+    });
+    (out.status.code().expect("exit code"), v)
+}
+
+#[test]
+fn paper_plan_is_feasible_and_its_samples_match_an_independent_fk() {
+    let (code, v) = run_json(&root().join("tasks/foam-block.yaml"));
+    assert_eq!(code, 0, "{v}");
+    assert_eq!(v["feasible"], true);
+    assert!(v["problems"].as_array().expect("problems").is_empty());
+    assert_eq!(
+        v["plan"]["file"]
+            .as_str()
+            .map(|s| s.ends_with("foam-block.yaml")),
+        Some(true)
+    );
+    assert_eq!(v["plan"]["sha256"].as_str().map(str::len), Some(64));
+    // The curve y = 0.096523 + 0.40077 x - 5.49 x^2 + 18.3 x^3 over [0.01, 0.19]: arc length by
+    // composite Simpson on 20,000 panels, independent of the crate's quadrature.
+    let dy = |x: f64| 0.40077 - 2.0 * 5.49 * x + 3.0 * 18.3 * x * x;
+    let f = |x: f64| (1.0 + dy(x) * dy(x)).sqrt();
+    let (a, b, n) = (0.01, 0.19, 20_000);
+    let h = (b - a) / n as f64;
+    let mut s = f(a) + f(b);
+    for i in 1..n {
+        s += f(a + i as f64 * h) * if i % 2 == 1 { 4.0 } else { 2.0 };
+    }
+    let length = s * h / 3.0;
+    let reported = v["curve_length_m"].as_f64().expect("curve_length_m");
+    assert!((reported - length).abs() < 1e-9, "{reported} vs {length}");
+    let passages = v["passages"].as_array().expect("passages");
+    assert_eq!(passages.len(), 20);
+    for (k, p) in passages.iter().enumerate() {
+        assert_eq!(p["index"], k);
+        let depth = p["depth_m"].as_f64().expect("depth");
+        assert!(
+            (depth - 0.005 * (k + 1) as f64).abs() < 1e-12,
+            "passage {k}: {depth}"
+        );
+        // At least the cut itself: the curve at 10 mm/s.
+        assert!(p["duration_s"].as_f64().expect("duration") > length / 0.010);
+    }
+    let margin = v["min_joint_margin_rad"].as_f64().expect("margin");
+    assert!(margin >= 5f64.to_radians() - 1e-9, "{margin}");
+    let ratio = v["max_joint_speed_ratio"].as_f64().expect("ratio");
+    assert!(
+        ratio > 0.0 && ratio <= 0.5 + 1e-9,
+        "velocity_scale 0.5 bounds it: {ratio}"
+    );
+    assert!(v["min_manipulability"].as_f64().expect("manip") > 0.0);
+
+    for arm in ["cutter", "puller"] {
+        let a = &v["arms"][arm];
+        let base = m4(&a["base_in_world"]);
+        let tool = m4(&a["flange_to_tool"]);
+        let samples = a["samples"].as_array().expect("samples");
+        assert!(!samples.is_empty(), "{arm}");
+        let mut worst_track: f64 = 0.0;
+        for s in samples {
+            let q: Vec<f64> = s["q_rad"]
+                .as_array()
+                .expect("q")
+                .iter()
+                .map(|x| x.as_f64().expect("q number"))
+                .collect();
+            assert_eq!(q.len(), 7);
+            let fk = mul(&mul(&base, &lwr_flange(&q)), &tool);
+            let X_WT = m4(&s["X_WT"]);
+            assert!(
+                max_abs_diff(&fk, &X_WT) < 1e-9,
+                "{arm}: X_WT is not FK of q_rad"
+            );
+            let X_d = m4(&s["X_WT_desired"]);
+            let dp = ((0..3)
+                .map(|i| (X_WT[i][3] - X_d[i][3]).powi(2))
+                .sum::<f64>())
+            .sqrt();
+            worst_track = worst_track.max(dp);
+        }
+        assert!(
+            worst_track < 1e-3,
+            "{arm} tracks its desired poses within 1 mm: {worst_track}"
+        );
+    }
+}
+
+#[test]
+fn the_second_example_plan_is_feasible_too() {
+    let (code, v) = run_json(&root().join("tasks/wave-slab.yaml"));
+    assert_eq!(code, 0, "{}", v["problems"]);
+    assert_eq!(v["feasible"], true);
+}
+
+/// A copy of the paper's plan with the block moved out of the cutter's reach.
+fn unreachable_plan(dir: &Path) -> PathBuf {
+    let text = std::fs::read_to_string(root().join("tasks/foam-block.yaml")).expect("plan");
+    let moved = text
+        .replace(
+            "translation: [\"450 mm\", \"100 mm\", 0]",
+            "translation: [\"1400 mm\", \"100 mm\", 0]",
+        )
+        .replace(
+            "../calibrations/",
+            &format!("{}/calibrations/", root().display()),
+        );
+    assert_ne!(moved, text, "the test must change the plan");
+    let p = dir.join("far.yaml");
+    std::fs::write(&p, moved).expect("write");
+    p
+}
+
+#[test]
+fn an_unreachable_block_is_infeasible_with_located_problems() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (code, v) = run_json(&unreachable_plan(dir.path()));
+    assert_eq!(code, 1);
+    assert_eq!(v["feasible"], false);
+    let problems = v["problems"].as_array().expect("problems");
+    assert!(!problems.is_empty());
+    for p in problems {
+        assert!(
+            p["passage"].is_u64() && p["s_m"].is_f64() && p["message"].is_string(),
+            "{p}"
+        );
+    }
+    assert!(
+        problems[0]["message"]
+            .as_str()
+            .unwrap_or("")
+            .contains("cannot reach"),
+        "{problems:?}"
+    );
+}
+
+#[test]
+fn missing_and_invalid_plans_move_nothing() {
+    let out = softcut()
+        .args(["plan", "no/such/plan.yaml"])
+        .output()
+        .expect("run");
+    assert_eq!(out.status.code(), Some(2));
+    let dir = tempfile::tempdir().expect("tempdir");
+    let bad = dir.path().join("bad.yaml");
+    std::fs::write(&bad, "version: 1\nobject: 3\n").expect("write");
+    let out = softcut().arg("plan").arg(&bad).output().expect("run");
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("bad.yaml:2:"), "{err}");
+}
