@@ -1,4 +1,5 @@
 //! `softcut plan` as users run it: the real binary on the example plans, its JSON checked against
+#![allow(non_snake_case)]
 //! an independent forward kinematics written here from the LWR 4+ MDH table
 //! (../shared/notes/kuka-lwr4.md), not the crate's.
 
