@@ -12,7 +12,7 @@ object:
   pose: { translation: ["450 mm", "100 mm", 0], rpy: [0, 0, "-90 deg"] }   # x of O along -y of W
   markers:
     offset: "15 mm"     # dot row 15 mm on the +y side of the cut line
-    spacing: "10 mm"
+    spacing: "5 mm"
     diameter: "4 mm"
   material:             # dry-run only; no published toughness for the paper's foam
     toughness: "200 N/m"
@@ -21,7 +21,7 @@ object:
     stiffness: "20 kPa"          # F = k w delta
     friction_shear: "1.5 kPa"    # tau_f of eq. 6
     contact_length: "10 mm"      # L of eq. 6 without pulling
-    pull_contact_reduction: 0.6
+    pull_contact_reduction: 0.95
     deformation_tolerance: "8 mm"
     pull_deformation: "3 mm"
     placement_error: { dx: "2 mm", dy: "2 mm", yaw: "1.5 deg" }
@@ -38,7 +38,7 @@ passages:
   interpolation: { kind: constant_feed, ramp: "0.5 s" }
   depths: ["5 mm", "10 mm", "15 mm", "20 mm", "25 mm", "30 mm", "35 mm", "40 mm", "45 mm", "50 mm",
            "55 mm", "60 mm", "65 mm", "70 mm", "75 mm", "80 mm", "85 mm", "90 mm", "95 mm", "100 mm"]
-  max_passages: 22
+  max_passages: 24
   approach_height: "30 mm"
   travel_speed: "50 mm/s"
 
@@ -52,7 +52,7 @@ force:
 vision:
   k_p: "2 1/s"
   k_r: "1 1/s"
-  lookahead: ["10 mm", "20 mm", "30 mm", "40 mm"]
+  lookahead: ["5 mm", "10 mm", "15 mm", "20 mm", "25 mm"]
   min_points: 3
   camera_rate: "30 Hz"
   max_age: "0.2 s"

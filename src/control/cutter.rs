@@ -339,7 +339,12 @@ impl CutterController {
             self.history.pop_front();
         }
         self.history.push_back((input.cutter.t_s, q));
-        let cutting = self.machine.phase().cutting();
+        // Vision corrects the path from the approach on, so that the blade enters the material
+        // already on the seen cut line (the dots ahead of the curve start are in view there).
+        let cutting = matches!(
+            self.machine.phase(),
+            Phase::Approach | Phase::Descend | Phase::Cut | Phase::Slice
+        );
         let mut fresh = false;
         if let (true, Some(obs)) = (cutting && self.options.vision, &input.vision) {
             let q_exp = self.joints_at(obs.t_s).unwrap_or(q);

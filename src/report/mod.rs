@@ -57,6 +57,14 @@ pub struct TermSample {
     pub s_m: Option<f64>,
     pub p_OT: Option<[f64; 3]>,
     pub resistive_force_n: Option<f64>,
+    /// The blade was on its way into or along the material (phase descend, cut or slice; true when
+    /// the recording has no phase). Figures 5-7 show these samples, not the travel moves.
+    pub in_material: bool,
+}
+
+/// Whether a recorded phase is one of the blade's moves in the material.
+fn phase_in_material(phase: Option<&str>) -> bool {
+    phase.is_none_or(|p| matches!(p, "descend" | "cut" | "slice"))
 }
 
 /// Everything the report reads from a recording.
@@ -240,6 +248,7 @@ fn take_message(run: &mut RunData, topic: &str, data: &[u8], last_vision: &mut V
         s_m: v.get("s_m").and_then(num),
         p_OT: v.get("p_OT").and_then(point3),
         resistive_force_n: v.get("resistive_force_n").and_then(num),
+        in_material: phase_in_material(v.get("phase").and_then(|p| p.as_str())),
     });
     let vision = points3(v.get("vision").and_then(|x| x.get("cut_points_O")));
     if !vision.is_empty() && vision != *last_vision {
@@ -298,7 +307,7 @@ pub fn fig5_svg(run: &RunData) -> String {
         let path: Vec<[f64; 2]> = run
             .terms
             .iter()
-            .filter(|t| t.passage == *p)
+            .filter(|t| t.passage == *p && t.in_material)
             .filter_map(|t| t.p_OT.map(|q| [q[0] * MM, q[1] * MM]))
             .collect();
         series.push(Series {
@@ -326,7 +335,11 @@ pub fn force_z_svg(run: &RunData, title: &str, passages: &[u64]) -> String {
     let mut z = Vec::new();
     for (k, p) in passages.iter().enumerate() {
         let color = PALETTE.get(k % PALETTE.len()).copied().unwrap_or("#000000");
-        let samples: Vec<&TermSample> = run.terms.iter().filter(|t| t.passage == *p).collect();
+        let samples: Vec<&TermSample> = run
+            .terms
+            .iter()
+            .filter(|t| t.passage == *p && t.in_material)
+            .collect();
         let f: Vec<[f64; 2]> = samples
             .iter()
             .filter_map(|t| Some([t.s_m? * MM, t.resistive_force_n?]))
@@ -565,7 +578,19 @@ mod tests {
             s_m: Some(0.0),
             p_OT: None,
             resistive_force_n: f,
+            in_material: true,
         }
+    }
+
+    #[test]
+    fn travel_moves_are_not_part_of_the_figures() {
+        for p in ["descend", "cut", "slice"] {
+            assert!(phase_in_material(Some(p)), "{p}");
+        }
+        for p in ["approach", "retract", "return", "done"] {
+            assert!(!phase_in_material(Some(p)), "{p}");
+        }
+        assert!(phase_in_material(None), "a recording without phases shows everything");
     }
 
     #[test]

@@ -1,0 +1,310 @@
+//! `softcut dry-run` as users run it: the real binary on the example plans, asserting the paper's
+//! claims (Section V) on summary.json, and reading run.mcap back with the mcap crate.
+//!
+//! Each configuration is run once and shared by the tests that look at it.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+
+use serde_json::Value;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+struct Run {
+    code: i32,
+    summary: Value,
+    dir: PathBuf,
+    stdout: String,
+}
+
+fn dry_run(name: &str, plan: &str, extra: &[&str]) -> Run {
+    let dir = std::env::temp_dir().join(format!("softcut-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = Command::new(env!("CARGO_BIN_EXE_softcut"))
+        .arg("dry-run")
+        .arg(root().join(plan))
+        .arg("--out")
+        .arg(&dir)
+        .args(extra)
+        .output()
+        .expect("run softcut");
+    let text = std::fs::read_to_string(dir.join("summary.json")).unwrap_or_else(|e| {
+        panic!(
+            "{name}: no summary.json ({e}); stderr: {}",
+            String::from_utf8_lossy(&out.stderr)
+        )
+    });
+    Run {
+        code: out.status.code().unwrap_or(-1),
+        summary: serde_json::from_str(&text).expect("summary.json is JSON"),
+        dir,
+        stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
+    }
+}
+
+macro_rules! shared_run {
+    ($f:ident, $name:expr, $plan:expr, $args:expr) => {
+        fn $f() -> &'static Run {
+            static R: OnceLock<Run> = OnceLock::new();
+            R.get_or_init(|| dry_run($name, $plan, $args))
+        }
+    };
+}
+
+shared_run!(paper, "paper", "tasks/foam-block.yaml", &["--seed", "1"]);
+shared_run!(no_vision, "no-vision", "tasks/foam-block.yaml", &["--seed", "1", "--no-vision"]);
+shared_run!(no_force, "no-force", "tasks/foam-block.yaml", &["--seed", "1", "--no-force"]);
+shared_run!(no_pull, "no-pull", "tasks/foam-block.yaml", &["--seed", "1", "--no-pull"]);
+shared_run!(wave, "wave", "tasks/wave-slab.yaml", &["--seed", "1"]);
+
+fn f(v: &Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("summary.{key} is not a number: {v}"))
+}
+
+#[test]
+fn the_paper_plan_separates_the_block_cleanly() {
+    let r = paper();
+    let s = &r.summary;
+    assert_eq!(r.code, 0, "{s}");
+    assert_eq!(s["separated"], true);
+    assert_eq!(s["stop_reason"], Value::Null);
+    assert_eq!(s["global_deformation_events"], 0);
+    assert_eq!(s["limit_violations"], 0);
+    let passages = s["passages"].as_u64().expect("passages");
+    assert!((10..=24).contains(&passages), "about 20 passages: {passages}");
+    let rms = f(s, "cut_deviation_rms_mm");
+    assert!(rms <= 0.5, "with vision the cut follows the material's line: {rms} mm RMS");
+    assert!(f(s, "cut_deviation_max_mm") >= rms);
+    // Fig. 6/7: the force rises in the initial phase and stays low in propagation.
+    let per = s["per_passage"].as_array().expect("per_passage");
+    assert_eq!(per.len() as u64, passages);
+    let reached: Vec<f64> = per.iter().map(|p| f(p, "reached_s_m")).collect();
+    assert!(
+        reached.windows(2).filter(|w| w[1] + 1e-3 < w[0]).count() <= 2,
+        "each passage cuts further along the curve: {reached:?}"
+    );
+    let peak = f(s, "peak_resistive_force_n");
+    assert!(peak > 0.1 && peak < 25.0, "a few newtons at most: {peak}");
+    // The contract's fields, each of its type.
+    for key in ["sim_time_s", "wall_time_s", "realtime_factor"] {
+        assert!(f(s, key) > 0.0, "{key}");
+    }
+    assert!(s["plan"]["sha256"].as_str().map(str::len) == Some(64));
+    assert!(s["dropped_log_messages"].is_u64());
+    assert!(r.stdout.contains("separated"), "{}", r.stdout);
+}
+
+#[test]
+fn without_vision_the_cut_misses_the_deformed_line() {
+    let with = f(&paper().summary, "cut_deviation_rms_mm");
+    let s = &no_vision().summary;
+    let without = f(s, "cut_deviation_rms_mm");
+    assert!(without >= 3.0, "deformation and misplacement go uncorrected: {without} mm");
+    assert!(without > 4.0 * with, "{without} vs {with}");
+    assert_eq!(s["controllers"]["vision"], false);
+}
+
+#[test]
+fn without_force_control_the_peak_force_doubles_and_the_block_deforms() {
+    let with = f(&paper().summary, "peak_resistive_force_n");
+    let s = &no_force().summary;
+    let without = f(s, "peak_resistive_force_n");
+    assert!(without >= 2.0 * with, "slicing halves the peak force: {with} vs {without}");
+    assert!(
+        s["global_deformation_events"].as_u64().unwrap_or(0) > 0,
+        "pressing alone deforms the block: {s}"
+    );
+}
+
+#[test]
+fn the_pull_lowers_the_friction_on_the_blade() {
+    let with = f(&paper().summary, "peak_friction_force_n");
+    let without = f(&no_pull().summary, "peak_friction_force_n");
+    assert!(without > with * 1.2, "friction {with} N with the pull, {without} N without");
+}
+
+#[test]
+fn the_second_example_plan_separates_too() {
+    let r = wave();
+    assert_eq!(r.code, 0, "{}", r.summary);
+    assert_eq!(r.summary["separated"], true);
+    assert_eq!(r.summary["global_deformation_events"], 0);
+}
+
+/// Every message of a recording, by topic, read with the mcap crate's own reader.
+fn read_mcap(path: &Path) -> (BTreeMap<String, (String, usize)>, mcap::Summary) {
+    let bytes = std::fs::read(path).expect("run.mcap");
+    let mut by_topic: BTreeMap<String, (String, usize)> = BTreeMap::new();
+    for m in mcap::MessageStream::new(&bytes).expect("mcap") {
+        let m = m.expect("message");
+        let schema = m
+            .channel
+            .schema
+            .as_ref()
+            .map(|s| s.name.clone())
+            .unwrap_or_default();
+        by_topic.entry(m.channel.topic.clone()).or_insert((schema, 0)).1 += 1;
+    }
+    let summary = mcap::Summary::read(&bytes)
+        .expect("summary section")
+        .expect("the file was finished");
+    (by_topic, summary)
+}
+
+#[test]
+fn the_recording_holds_every_channel_the_plan_and_the_summary() {
+    let r = paper();
+    let (topics, summary) = read_mcap(&r.dir.join("run.mcap"));
+    let expect = [
+        ("/tf", "foxglove.FrameTransforms"),
+        ("/scene", "foxglove.SceneUpdate"),
+        ("/cutter/tool_pose", "foxglove.PoseInFrame"),
+        ("/cutter/tool_pose_desired", "foxglove.PoseInFrame"),
+        ("/cutter/joints", "softcut.JointState"),
+        ("/puller/joints", "softcut.JointState"),
+        ("/cutter/wrench", "softcut.Wrench"),
+        ("/control/terms", "softcut.ControlTerms"),
+        ("/events", "foxglove.Log"),
+        ("/camera/image", "foxglove.CompressedImage"),
+        ("/camera/annotations", "foxglove.ImageAnnotations"),
+        ("/camera/calibration", "foxglove.CameraCalibration"),
+        ("/plan/curve", "softcut.Curve"),
+    ];
+    for (topic, schema) in expect {
+        let (s, n) = topics
+            .get(topic)
+            .unwrap_or_else(|| panic!("no {topic} in {topics:?}"));
+        assert_eq!(s, schema, "{topic}");
+        assert!(*n > 0, "{topic}");
+    }
+    // The terms are recorded at 100 Hz over the whole simulated time.
+    let sim = f(&r.summary, "sim_time_s");
+    let terms = topics["/control/terms"].1 as f64;
+    assert!((terms - sim * 100.0).abs() <= 2.0, "{terms} terms for {sim} s");
+    // The summary statistics count exactly what the stream holds.
+    let stats = summary.stats.as_ref().expect("statistics");
+    let streamed: usize = topics.values().map(|(_, n)| n).sum();
+    assert_eq!(stats.message_count as usize, streamed);
+    let names: Vec<String> = summary
+        .attachment_indexes
+        .iter()
+        .map(|a| a.name.clone())
+        .collect();
+    assert!(names.iter().any(|n| n.ends_with("foam-block.yaml")), "{names:?}");
+    assert!(names.iter().any(|n| n.ends_with("camera.yaml")), "{names:?}");
+    let meta: Vec<String> = summary
+        .metadata_indexes
+        .iter()
+        .map(|m| m.name.clone())
+        .collect();
+    assert!(meta.contains(&"softcut.summary".to_string()), "{meta:?}");
+    assert!(meta.contains(&"softcut.run".to_string()), "{meta:?}");
+}
+
+#[test]
+fn the_report_draws_the_run() {
+    let r = paper();
+    let out = r.dir.join("report");
+    let status = Command::new(env!("CARGO_BIN_EXE_softcut"))
+        .arg("report")
+        .arg(r.dir.join("run.mcap"))
+        .arg("--out")
+        .arg(&out)
+        .status()
+        .expect("run softcut report");
+    assert_eq!(status.code(), Some(0));
+    for fig in ["fig5-xy.svg", "fig6-initial.svg", "fig7-propagation.svg"] {
+        let svg = std::fs::read_to_string(out.join(fig)).expect(fig);
+        assert!(svg.starts_with("<svg") || svg.starts_with("<?xml"), "{fig}");
+        assert!(svg.contains("<polyline"), "{fig} has data series");
+        assert!(svg.trim_end().ends_with("</svg>"), "{fig}");
+    }
+    let html = std::fs::read_to_string(out.join("index.html")).expect("index.html");
+    assert!(html.contains("fig5-xy.svg") && html.contains("separated"), "{html}");
+}
+
+#[test]
+fn an_operator_stop_ends_in_exit_3_with_a_readable_recording() {
+    let r = dry_run("stop", "tasks/foam-block.yaml", &["--fault", "stop@3s"]);
+    assert_eq!(r.code, 3, "{}", r.summary);
+    let reason = r.summary["stop_reason"].as_str().unwrap_or("");
+    assert!(reason.contains("operator"), "{reason}");
+    let (topics, _) = read_mcap(&r.dir.join("run.mcap"));
+    assert!(topics.contains_key("/control/terms"));
+    assert!((f(&r.summary, "sim_time_s") - 3.0).abs() < 0.01);
+}
+
+#[test]
+fn a_seed_makes_a_run_exactly_repeatable() {
+    let a = dry_run("seed-a", "tasks/foam-block.yaml", &["--seed", "7", "--fault", "stop@8s"]);
+    let b = dry_run("seed-b", "tasks/foam-block.yaml", &["--seed", "7", "--fault", "stop@8s"]);
+    let strip = |v: &Value| {
+        let mut v = v.clone();
+        if let Some(o) = v.as_object_mut() {
+            for k in ["wall_time_s", "realtime_factor", "recording"] {
+                o.remove(k);
+            }
+        }
+        v
+    };
+    assert_eq!(strip(&a.summary), strip(&b.summary));
+    assert!(f(&a.summary, "peak_resistive_force_n") > 0.0, "the cut had begun");
+}
+
+#[test]
+fn bad_faults_and_plans_are_refused_before_anything_moves() {
+    let out = Command::new(env!("CARGO_BIN_EXE_softcut"))
+        .args(["dry-run", "tasks/foam-block.yaml", "--fault", "teleport@1s"])
+        .current_dir(root())
+        .output()
+        .expect("run");
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown fault"));
+    let out = Command::new(env!("CARGO_BIN_EXE_softcut"))
+        .args(["dry-run", "no/such.yaml"])
+        .output()
+        .expect("run");
+    assert_eq!(out.status.code(), Some(2));
+}
+
+#[test]
+fn ctrl_c_stops_the_run_and_leaves_a_finished_recording() {
+    let dir = std::env::temp_dir().join(format!("softcut-test-{}-sigint", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_softcut"))
+        .arg("dry-run")
+        .arg(root().join("tasks/foam-block.yaml"))
+        .arg("--out")
+        .arg(&dir)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("spawn");
+    // Wait until the run is under way (the recording exists), then interrupt it as Ctrl-C does.
+    let t0 = std::time::Instant::now();
+    while !dir.join("run.mcap").exists() && t0.elapsed().as_secs() < 60 {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let kill = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .expect("kill");
+    assert!(kill.success());
+    let status = child.wait().expect("wait");
+    assert_eq!(status.code(), Some(3));
+    let summary: Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("summary.json")).expect("summary.json"),
+    )
+    .expect("json");
+    assert!(summary["stop_reason"].as_str().unwrap_or("").contains("operator"));
+    let (topics, summary_section) = read_mcap(&dir.join("run.mcap"));
+    assert!(topics["/control/terms"].1 > 0);
+    assert!(summary_section.stats.is_some());
+}
