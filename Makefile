@@ -39,7 +39,7 @@ lint: deps
 	$(CARGO) clippy --all-targets --locked -- -D warnings
 
 test: deps lint
-	$(CARGO) test --locked --all-targets
+	$(CARGO) test --release --locked --all-targets
 
 bench: deps
 	$(CARGO) bench --locked

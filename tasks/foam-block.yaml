@@ -12,8 +12,8 @@ object:
   pose: { translation: ["450 mm", "100 mm", 0], rpy: [0, 0, "-90 deg"] }   # x of O along -y of W
   markers:
     offset: "15 mm"     # dot row 15 mm on the +y side of the cut line
-    spacing: "5 mm"
-    diameter: "4 mm"
+    spacing: "6 mm"
+    diameter: "3 mm"
   material:             # dry-run only; no published toughness for the paper's foam
     toughness: "200 N/m"
     regions:
@@ -52,7 +52,7 @@ force:
 vision:
   k_p: "2 1/s"
   k_r: "1 1/s"
-  lookahead: ["5 mm", "10 mm", "15 mm", "20 mm", "25 mm"]
+  lookahead: ["6 mm", "12 mm", "18 mm", "24 mm", "30 mm"]
   min_points: 3
   camera_rate: "30 Hz"
   max_age: "0.2 s"
