@@ -1,5 +1,6 @@
 //! Synthetic camera and dot detection on a 640x480 frame (eq. 17 step 1).
-//! Target: detection <= 1 ms median per frame (release).
+//! Targets (release, median): render <= 1 ms per frame (15,000 frames of a 500 s plan at 30 Hz
+//! at >= 30x real time), detection <= 1 ms per frame.
 #![allow(non_snake_case)]
 
 use std::hint::black_box;
