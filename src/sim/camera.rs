@@ -5,18 +5,20 @@
 //! x right, y down). The foam's top face `z = h` of the object frame O is a plane, so the map
 //! pixel -> surface point is, on undistorted normalized coordinates (x, y), the homography
 //! `p_O = o + t R_OC (x, y, 1)` with `t = (h - o_z) / (R_OC (x, y, 1))_z`. The undistorted rays are
-//! precomputed once (pixel centres and the corners of an 8x8-pixel block grid); per frame the
-//! homography is evaluated exactly at the block corners and centres only, and bilinearly
-//! interpolated inside blocks where the centre check shows it is linear to 1/20 px (exactly
-//! per pixel elsewhere, e.g. near the horizon). The surface carries a light value-noise texture,
-//! precomputed once as a periodic tile indexed by surface coordinates (nearest texel, 1/8 of a
-//! texture cell); elsewhere a darker background. Each dot is drawn as the projection of its
-//! circular outline (cv::projectPoints, with distortion), filled anti-aliased; then Gaussian blur
-//! (cv::GaussianBlur) and additive Gaussian noise. The noise is drawn once at construction from
-//! a seeded ChaCha8 RNG into a bank of two frames of rounded samples; each frame reads a window of
-//! one frame's length at an offset drawn from the same RNG (deterministic per seed; within a
-//! frame the samples are independent, across frames the windows differ with probability
-//! 1 - 1/(2 w h)).
+//! precomputed once (every pixel centre and a 2-px node grid); per frame the homography is
+//! evaluated exactly at the corners and centres of 8x8-pixel blocks only (one vectorized pass)
+//! and bilinearly interpolated (fixed point) inside the blocks where the exact centre is within
+//! 1/20 px of the interpolated one; other blocks are split in four down to 2x2 px, then ray-cast
+//! per pixel (near the horizon). Blocks whose rays all pass far above the face are background.
+//! The surface carries a light value-noise texture, precomputed once as a periodic tile (period
+//! 64 texture cells, nearest texel of 1/8 cell) indexed by surface coordinates; elsewhere a
+//! darker background. Each dot is drawn as the projection of its circular outline
+//! (cv::projectPoints, with distortion, all dots in one call), filled anti-aliased; then Gaussian
+//! blur (cv::GaussianBlur, kernel truncated at 2.5 sigma) and additive Gaussian noise. The noise
+//! is drawn once at construction from a seeded ChaCha8 RNG into a bank of two frames of rounded
+//! samples; each frame reads a cyclic window of one frame's length at an offset drawn from the
+//! same RNG (deterministic per seed; within a frame the samples are independent, across frames
+//! the windows coincide with probability 1 / (2 w h)).
 #![allow(non_snake_case)]
 
 use nalgebra::{Isometry3, Point3, Vector3};
@@ -79,15 +81,19 @@ impl Default for RenderOptions {
 const SHIFT: i32 = 4;
 /// Closest distance in front of the camera at which a dot outline point is drawn (m).
 const NEAR_M: f64 = 1e-3;
-/// Side of the blocks over which the surface coordinates are interpolated (px).
+/// Side of the blocks over which the surface coordinates are interpolated (px); blocks that are
+/// not linear enough are split in four, down to `FINE`.
 const BLOCK: usize = 8;
+/// Smallest interpolated patch (px); smaller patches are ray-cast per pixel.
+const FINE: usize = 2;
 /// Largest interpolation error of the surface point at a block centre, in pixels of the local
 /// footprint; blocks beyond it are ray-cast per pixel.
 const INTERP_TOL_PX: f64 = 0.05;
 /// Texels per texture cell (per axis) of the precomputed texture tile.
 const TEXELS_PER_CELL: usize = 8;
-/// Texture cells per tile side: the texture repeats every `TILE_CELLS * texture_cell_m`.
-const TILE_CELLS: usize = 128;
+/// Texture cells per tile side: the texture repeats every `TILE_CELLS * texture_cell_m` (128 mm
+/// by default); the 512 x 512 tile (256 KiB) stays in L2 cache.
+const TILE_CELLS: usize = 64;
 /// Texels per tile side (a power of two, so that wrapping is a mask).
 const TILE: usize = TEXELS_PER_CELL * TILE_CELLS;
 const TILE_MASK: usize = TILE - 1;
@@ -101,13 +107,24 @@ pub struct Renderer {
     rng: ChaCha8Rng,
     /// Undistorted normalized ray (x/z, y/z) of every pixel centre, row-major.
     rays: Vec<[f64; 2]>,
-    /// Undistorted rays of the block corners (pixel (BLOCK gx, BLOCK gy)), row-major over
-    /// `(grid_w + 1) x (grid_h + 1)`; None where the undistortion did not converge.
-    grid_rays: Vec<Option<[f64; 2]>>,
+    /// Undistorted rays of the nodes (pixel (FINE i, FINE j)) of the sub-block grid, row-major
+    /// over `(BLOCK / FINE * grid_w + 1) x (BLOCK / FINE * grid_h + 1)`; None where the
+    /// undistortion did not converge.
+    fine_rays: Vec<Option<[f64; 2]>>,
+    /// The rays of the block corners (every `BLOCK / FINE`-th fine node, row-major over
+    /// `(grid_w + 1) x (grid_h + 1)`) followed by those of the block centres (row-major over
+    /// `grid_w x grid_h`), as separate x and y arrays (NaN where there is no ray, e.g. for
+    /// partial blocks): evaluated every frame in one vectorizable pass.
+    batch_x: Vec<f64>,
+    batch_y: Vec<f64>,
+    /// Per-frame scratch of that pass: d_z, u, v and the resulting nodes.
+    batch_dz: Vec<f64>,
+    batch_u: Vec<f64>,
+    batch_v: Vec<f64>,
+    batch_nodes: Vec<Node>,
+    /// Blocks per row and per column.
     grid_w: usize,
     grid_h: usize,
-    /// Surface point (texel units) of each block corner in the current frame.
-    grid_uv: Vec<Option<[f64; 2]>>,
     /// Texture tile: grey level `foam + amplitude * value_noise` at texel centres, row-major
     /// (index `TILE * b + a` for texel column a along O's x and row b along O's y).
     texture: Box<[u8; TILE * TILE]>,
@@ -192,21 +209,43 @@ impl Renderer {
             ));
         }
         let (grid_w, grid_h) = (w.div_ceil(BLOCK), h.div_ceil(BLOCK));
-        let mut gpx: Vector<Point2d> = Vector::with_capacity((grid_w + 1) * (grid_h + 1));
-        for gy in 0..=grid_h {
-            for gx in 0..=grid_w {
-                gpx.push(Point2d::new((gx * BLOCK) as f64, (gy * BLOCK) as f64));
+        let (fine_w, fine_h) = (grid_w * (BLOCK / FINE), grid_h * (BLOCK / FINE));
+        let mut fpx: Vector<Point2d> = Vector::with_capacity((fine_w + 1) * (fine_h + 1));
+        for j in 0..=fine_h {
+            for i in 0..=fine_w {
+                fpx.push(Point2d::new((i * FINE) as f64, (j * FINE) as f64));
             }
         }
-        let grid_rays: Vec<Option<[f64; 2]>> = undistort_all(&gpx, &K, &dist)?
+        let fine_rays: Vec<Option<[f64; 2]>> = undistort_all(&fpx, &K, &dist)?
             .into_iter()
             .map(|p| p.iter().all(|v| v.is_finite()).then_some(p))
             .collect();
-        if grid_rays.len() != (grid_w + 1) * (grid_h + 1) {
+        if fine_rays.len() != (fine_w + 1) * (fine_h + 1) {
             return Err(VisionError::InvalidCalibration(
                 "the distortion model cannot be inverted over the block grid".into(),
             ));
         }
+        let step = BLOCK / FINE;
+        let corner_rays = (0..(grid_w + 1) * (grid_h + 1)).map(|k| {
+            let (gx, gy) = (k % (grid_w + 1), k / (grid_w + 1));
+            fine_rays
+                .get(gy * step * (fine_w + 1) + gx * step)
+                .copied()
+                .flatten()
+        });
+        let centre_rays = (0..grid_w * grid_h).map(|k| {
+            let (x, y) = ((k % grid_w) * BLOCK, (k / grid_w) * BLOCK);
+            if x + BLOCK <= w && y + BLOCK <= h {
+                rays.get((y + BLOCK / 2) * w + x + BLOCK / 2).copied()
+            } else {
+                None
+            }
+        });
+        let (batch_x, batch_y): (Vec<f64>, Vec<f64>) = corner_rays
+            .chain(centre_rays)
+            .map(|r| r.map_or((f64::NAN, f64::NAN), |r| (r[0], r[1])))
+            .unzip();
+        let nb = batch_x.len();
         let r2_edge = rays
             .iter()
             .map(|p| p[0] * p[0] + p[1] * p[1])
@@ -233,10 +272,15 @@ impl Renderer {
             opts,
             rng,
             rays,
-            grid_rays,
+            fine_rays,
+            batch_x,
+            batch_y,
+            batch_dz: vec![0.0; nb],
+            batch_u: vec![0.0; nb],
+            batch_v: vec![0.0; nb],
+            batch_nodes: vec![Node::Miss; nb],
             grid_w,
             grid_h,
-            grid_uv: vec![None; (grid_w + 1) * (grid_h + 1)],
             texture,
             noise_bank,
             max_r2: r2_edge * 1.2 * 1.2,
@@ -287,10 +331,13 @@ impl Renderer {
         self.draw_surface(X_WC, top)?;
         self.draw_dots(X_WC, top, dots_W, dot_diameter_m)?;
         let src = if self.opts.blur_sigma_px > 0.0 {
+            // Kernel truncated at 2.5 sigma (5 taps for sigma 0.8: the dropped taps at 3.75 sigma
+            // weigh 0.04 %), not OpenCV's default 3 sigma (7 taps): half the time.
+            let k = 2 * (2.5 * self.opts.blur_sigma_px).ceil() as i32 + 1;
             imgproc::gaussian_blur(
                 &self.canvas,
                 &mut self.blurred,
-                Size::new(0, 0),
+                Size::new(k, k),
                 self.opts.blur_sigma_px,
                 self.opts.blur_sigma_px,
                 core::BORDER_REPLICATE,
@@ -340,116 +387,68 @@ impl Renderer {
             return Err(VisionError::InvalidInput("canvas size".into()));
         }
         let hz = top.size.z;
-        if X_OC.translation.vector.z <= hz {
+        let above = X_OC.translation.vector.z - hz;
+        if above <= 0.0 {
             // Below (or in) the plane of the top face: it cannot be seen.
             buf.fill(bg);
             return Ok(());
         }
         let texels_per_m = TEXELS_PER_CELL as f64 / self.opts.texture_cell_m;
-        let map = SurfaceMap::new(&X_OC, hz, texels_per_m);
-        let (lu, lv) = (top.size.x * texels_per_m, top.size.y * texels_per_m);
-        let inside = |q: &[f64; 2]| (0.0..=lu).contains(&q[0]) && (0.0..=lv).contains(&q[1]);
-        for (uv, ray) in self.grid_uv.iter_mut().zip(self.grid_rays.iter()) {
-            *uv = ray.and_then(|r| map.hit(r));
-        }
-        let tex = &*self.texture;
+        // A ray d = R_OC (x, y, 1) (|d| >= 1) sees the face only if its hit point is at most
+        // `far` away: t |d| <= far with t = -above / d_z, i.e. d_z <= -above / far.
+        let o = X_OC.translation.vector;
+        let far = [
+            (0.0, 0.0),
+            (top.size.x, 0.0),
+            (0.0, top.size.y),
+            (top.size.x, top.size.y),
+        ]
+        .iter()
+        .map(|&(x, y)| (Vector3::new(x, y, hz) - o).norm())
+        .fold(0.0_f64, f64::max);
+        let surf = Surf {
+            map: SurfaceMap::new(&X_OC, hz, texels_per_m, -0.5 * above / far),
+            rays: &self.rays,
+            fine_rays: &self.fine_rays,
+            fine_w1: self.grid_w * (BLOCK / FINE) + 1,
+            tex: &self.texture,
+            w,
+            bg,
+            lu: top.size.x * texels_per_m,
+            lv: top.size.y * texels_per_m,
+        };
+        surf.map.nodes(
+            &self.batch_x,
+            &self.batch_y,
+            &mut self.batch_dz,
+            &mut self.batch_u,
+            &mut self.batch_v,
+            &mut self.batch_nodes,
+        );
         let gw1 = self.grid_w + 1;
+        let (grid_nodes, centre_nodes) = self
+            .batch_nodes
+            .split_at(gw1 * (self.grid_h + 1).min(self.batch_nodes.len() / gw1));
         for by in 0..self.grid_h {
             for bx in 0..self.grid_w {
                 let (x0, y0) = (bx * BLOCK, by * BLOCK);
-                let corner = |dx: usize, dy: usize| {
-                    self.grid_uv
+                if x0 + BLOCK > w || y0 + BLOCK > h {
+                    // A partial block at the image's right or bottom edge.
+                    surf.exact(buf, x0, y0, (x0 + BLOCK).min(w), (y0 + BLOCK).min(h));
+                    continue;
+                }
+                let node = |dx: usize, dy: usize| {
+                    grid_nodes
                         .get((by + dy) * gw1 + bx + dx)
                         .copied()
-                        .flatten()
+                        .unwrap_or(Node::Miss)
                 };
-                let corners = (corner(0, 0), corner(1, 0), corner(0, 1), corner(1, 1));
-                let full = x0 + BLOCK <= w && y0 + BLOCK <= h;
-                let linear = match corners {
-                    (Some(a), Some(b), Some(c), Some(d)) if full => {
-                        let centre = self
-                            .rays
-                            .get((y0 + BLOCK / 2) * w + x0 + BLOCK / 2)
-                            .and_then(|r| map.hit(*r));
-                        centre
-                            .filter(|e| {
-                                // Squared distances (no sqrt per block).
-                                let sq = |x: f64, y: f64| x * x + y * y;
-                                let err2 = sq(
-                                    0.25 * (a[0] + b[0] + c[0] + d[0]) - e[0],
-                                    0.25 * (a[1] + b[1] + c[1] + d[1]) - e[1],
-                                );
-                                let footprint2 = sq(b[0] - a[0], b[1] - a[1])
-                                    .min(sq(c[0] - a[0], c[1] - a[1]))
-                                    / (BLOCK * BLOCK) as f64;
-                                err2 <= INTERP_TOL_PX * INTERP_TOL_PX * footprint2
-                            })
-                            .map(|_| (a, b, c, d))
-                    }
+                let corners = [node(0, 0), node(1, 0), node(0, 1), node(1, 1)];
+                let centre = match centre_nodes.get(by * self.grid_w + bx) {
+                    Some(Node::Hit(q)) => Some(*q),
                     _ => None,
                 };
-                let Some((a, b, c, d)) = linear else {
-                    // Exact ray cast per pixel.
-                    for y in y0..(y0 + BLOCK).min(h) {
-                        for x in x0..(x0 + BLOCK).min(w) {
-                            let i = y * w + x;
-                            let level = match self.rays.get(i).and_then(|r| map.hit(*r)) {
-                                Some(q) if inside(&q) => texel(tex, q[0], q[1]),
-                                _ => bg,
-                            };
-                            if let Some(v) = buf.get_mut(i) {
-                                *v = level;
-                            }
-                        }
-                    }
-                    continue;
-                };
-                let all_in = [a, b, c, d].iter().all(inside);
-                // The interpolated patch lies in the convex hull of its corners, so if they are
-                // all beyond one edge of the face, so is the whole block.
-                let all_out = [a, b, c, d].iter().all(|q| q[0] < 0.0)
-                    || [a, b, c, d].iter().all(|q| q[0] > lu)
-                    || [a, b, c, d].iter().all(|q| q[1] < 0.0)
-                    || [a, b, c, d].iter().all(|q| q[1] > lv);
-                let step = 1.0 / BLOCK as f64;
-                for j in 0..BLOCK {
-                    let row0 = (y0 + j) * w + x0;
-                    let Some(row) = buf.get_mut(row0..row0 + BLOCK) else {
-                        continue;
-                    };
-                    if all_out {
-                        row.fill(bg);
-                        continue;
-                    }
-                    let t = j as f64 * step;
-                    let l = [a[0] + t * (c[0] - a[0]), a[1] + t * (c[1] - a[1])];
-                    let r = [b[0] + t * (d[0] - b[0]), b[1] + t * (d[1] - b[1])];
-                    let (du, dv) = ((r[0] - l[0]) * step, (r[1] - l[1]) * step);
-                    let (mut u, mut v) = (l[0], l[1]);
-                    if all_in {
-                        // Fixed point (16 fractional bits) modulo the tile: wrapping u32
-                        // arithmetic is exact modulo 2^32 = 2^6 tiles.
-                        let (mut uf, mut vf) = (to_fixed(u), to_fixed(v));
-                        let (duf, dvf) = (step_fixed(du), step_fixed(dv));
-                        for p in row.iter_mut() {
-                            let a = (uf >> FRAC_BITS) as usize & TILE_MASK;
-                            let b = (vf >> FRAC_BITS) as usize & TILE_MASK;
-                            *p = tex[(b << TILE_BITS) | a];
-                            uf = uf.wrapping_add(duf);
-                            vf = vf.wrapping_add(dvf);
-                        }
-                    } else {
-                        for p in row.iter_mut() {
-                            *p = if inside(&[u, v]) {
-                                texel(tex, u, v)
-                            } else {
-                                bg
-                            };
-                            u += du;
-                            v += dv;
-                        }
-                    }
-                }
+                surf.patch(buf, x0, y0, BLOCK, corners, centre);
             }
         }
         Ok(())
@@ -547,6 +546,18 @@ impl Renderer {
     }
 }
 
+/// What the ray of one grid node sees of the top face's plane.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Node {
+    /// The surface point (texel units) where the ray meets the plane.
+    Hit([f64; 2]),
+    /// The ray passes so far above the plane's points near the face (d_z above half the
+    /// threshold for seeing it) that neither it nor any ray of a block around it sees the face.
+    Sky,
+    /// Neither (no ray, or a non-finite intersection).
+    Miss,
+}
+
 /// The map pixel -> top face (a homography on undistorted coordinates): for the normalized ray
 /// (x, y, 1) in C, `d_O = R_OC (x, y, 1)`, `t = (h - o_z) / d_z`, `p_O = o + t d_O` (m), returned
 /// in texel units; None if the ray does not descend onto the plane.
@@ -557,10 +568,12 @@ struct SurfaceMap {
     c2: Vector3<f64>,
     hz: f64,
     k: f64,
+    /// d_z above which a ray is [`Node::Sky`] (negative).
+    sky_dz: f64,
 }
 
 impl SurfaceMap {
-    fn new(X_OC: &Isometry3<f64>, hz: f64, texels_per_m: f64) -> SurfaceMap {
+    fn new(X_OC: &Isometry3<f64>, hz: f64, texels_per_m: f64, sky_dz: f64) -> SurfaceMap {
         let R = X_OC.rotation.to_rotation_matrix();
         let m = R.matrix();
         SurfaceMap {
@@ -570,6 +583,7 @@ impl SurfaceMap {
             c2: m.column(2).into_owned(),
             hz,
             k: texels_per_m,
+            sky_dz,
         }
     }
 
@@ -587,22 +601,246 @@ impl SurfaceMap {
             None
         }
     }
+
+    /// [`SurfaceMap::node`] of the rays (xs, ys) (NaN: no ray) in a branch-free, vectorizable
+    /// pass; dz, u, v are scratch of the same length.
+    fn nodes(
+        &self,
+        xs: &[f64],
+        ys: &[f64],
+        dz: &mut [f64],
+        u: &mut [f64],
+        v: &mut [f64],
+        out: &mut [Node],
+    ) {
+        let (a, b, c) = (self.c0, self.c1, self.c2);
+        let (num, k) = (self.hz - self.o.z, self.k);
+        for ((((x, y), dz), u), v) in xs
+            .iter()
+            .zip(ys)
+            .zip(dz.iter_mut())
+            .zip(u.iter_mut())
+            .zip(v.iter_mut())
+        {
+            let d = a.z * x + b.z * y + c.z;
+            let t = num / d;
+            *dz = d;
+            *u = (self.o.x + t * (a.x * x + b.x * y + c.x)) * k;
+            *v = (self.o.y + t * (a.y * x + b.y * y + c.y)) * k;
+        }
+        for (((n, dz), u), v) in out.iter_mut().zip(dz.iter()).zip(u.iter()).zip(v.iter()) {
+            *n = if *dz > self.sky_dz {
+                Node::Sky
+            } else if *dz < -1e-12 && u.is_finite() && v.is_finite() {
+                Node::Hit([*u, *v])
+            } else {
+                Node::Miss
+            };
+        }
+    }
+
+    #[inline]
+    fn node(&self, ray: Option<[f64; 2]>) -> Node {
+        let Some(r) = ray else {
+            return Node::Miss;
+        };
+        if self.c0.z * r[0] + self.c1.z * r[1] + self.c2.z > self.sky_dz {
+            return Node::Sky;
+        }
+        self.hit(r).map_or(Node::Miss, Node::Hit)
+    }
+}
+
+/// One frame's surface rendering context.
+struct Surf<'a> {
+    map: SurfaceMap,
+    rays: &'a [[f64; 2]],
+    fine_rays: &'a [Option<[f64; 2]>],
+    fine_w1: usize,
+    tex: &'a [u8; TILE * TILE],
+    w: usize,
+    bg: u8,
+    lu: f64,
+    lv: f64,
+}
+
+impl Surf<'_> {
+    #[inline]
+    fn inside(&self, q: &[f64; 2]) -> bool {
+        (0.0..=self.lu).contains(&q[0]) && (0.0..=self.lv).contains(&q[1])
+    }
+
+    /// The node at pixel (x, y), both multiples of FINE.
+    fn node(&self, x: usize, y: usize) -> Node {
+        let ray = self
+            .fine_rays
+            .get((y / FINE) * self.fine_w1 + x / FINE)
+            .copied()
+            .flatten();
+        self.map.node(ray)
+    }
+
+    /// Exact ray cast of the pixels x0..x1, y0..y1.
+    fn exact(&self, buf: &mut [u8], x0: usize, y0: usize, x1: usize, y1: usize) {
+        for y in y0..y1 {
+            for x in x0..x1 {
+                let i = y * self.w + x;
+                let level = match self.rays.get(i).and_then(|r| self.map.hit(*r)) {
+                    Some(q) if self.inside(&q) => texel(self.tex, q[0], q[1]),
+                    _ => self.bg,
+                };
+                if let Some(v) = buf.get_mut(i) {
+                    *v = level;
+                }
+            }
+        }
+    }
+
+    /// Renders the s x s patch at (x0, y0) (inside the image) whose corner nodes (x0, y0),
+    /// (x0 + s, y0), (x0, y0 + s), (x0 + s, y0 + s) are `c` and whose centre pixel's surface
+    /// point is `centre`: bilinear interpolation of the surface
+    /// point if it is within INTERP_TOL_PX of the exact one at the centre, else split in four
+    /// (down to FINE), else exact.
+    fn patch(
+        &self,
+        buf: &mut [u8],
+        x0: usize,
+        y0: usize,
+        s: usize,
+        c: [Node; 4],
+        centre: Option<[f64; 2]>,
+    ) {
+        if c.iter().all(|n| *n == Node::Sky) {
+            for y in y0..y0 + s {
+                if let Some(row) = buf.get_mut(y * self.w + x0..y * self.w + x0 + s) {
+                    row.fill(self.bg);
+                }
+            }
+            return;
+        }
+        if let [Node::Hit(a), Node::Hit(b), Node::Hit(cc), Node::Hit(d)] = c {
+            if let Some(e) = centre {
+                // Squared distances (no sqrt per block).
+                let sq = |x: f64, y: f64| x * x + y * y;
+                let err2 = sq(
+                    0.25 * (a[0] + b[0] + cc[0] + d[0]) - e[0],
+                    0.25 * (a[1] + b[1] + cc[1] + d[1]) - e[1],
+                );
+                let footprint2 = sq(b[0] - a[0], b[1] - a[1]).min(sq(cc[0] - a[0], cc[1] - a[1]))
+                    / (s * s) as f64;
+                if err2 <= INTERP_TOL_PX * INTERP_TOL_PX * footprint2 {
+                    self.interpolate(buf, x0, y0, s, [a, b, cc, d]);
+                    return;
+                }
+            }
+        }
+        if s > FINE {
+            let hs = s / 2;
+            let n = |x: usize, y: usize| self.node(x, y);
+            let top = n(x0 + hs, y0);
+            let left = n(x0, y0 + hs);
+            let mid = n(x0 + hs, y0 + hs);
+            let right = n(x0 + s, y0 + hs);
+            let bottom = n(x0 + hs, y0 + s);
+            let qs = hs / 2;
+            let ray =
+                |x: usize, y: usize| self.rays.get(y * self.w + x).and_then(|r| self.map.hit(*r));
+            let (xa, xb, ya, yb) = (x0 + qs, x0 + hs + qs, y0 + qs, y0 + hs + qs);
+            self.patch(buf, x0, y0, hs, [c[0], top, left, mid], ray(xa, ya));
+            self.patch(buf, x0 + hs, y0, hs, [top, c[1], mid, right], ray(xb, ya));
+            self.patch(buf, x0, y0 + hs, hs, [left, mid, c[2], bottom], ray(xa, yb));
+            self.patch(
+                buf,
+                x0 + hs,
+                y0 + hs,
+                hs,
+                [mid, right, bottom, c[3]],
+                ray(xb, yb),
+            );
+        } else {
+            self.exact(buf, x0, y0, x0 + s, y0 + s);
+        }
+    }
+
+    /// Bilinear interpolation of the surface point between the corners q (order as in
+    /// [`Surf::patch`]) over the s x s patch at (x0, y0), then nearest-texel lookup.
+    fn interpolate(&self, buf: &mut [u8], x0: usize, y0: usize, s: usize, q: [[f64; 2]; 4]) {
+        let [a, b, c, d] = q;
+        let all_in = q.iter().all(|p| self.inside(p));
+        // The interpolated patch lies in the convex hull of its corners, so if they are all
+        // beyond one edge of the face, so is the whole patch.
+        let all_out = q.iter().all(|p| p[0] < 0.0)
+            || q.iter().all(|p| p[0] > self.lu)
+            || q.iter().all(|p| p[1] < 0.0)
+            || q.iter().all(|p| p[1] > self.lv);
+        let inv = 1.0 / s as f64;
+        // Per row j: start a + j (c - a) / s, step (b - a) / s + j ((d - c) - (b - a)) / s^2.
+        let row_du = [(c[0] - a[0]) * inv, (c[1] - a[1]) * inv];
+        let du0 = [(b[0] - a[0]) * inv, (b[1] - a[1]) * inv];
+        let ddu = [
+            ((d[0] - c[0]) - (b[0] - a[0])) * inv * inv,
+            ((d[1] - c[1]) - (b[1] - a[1])) * inv * inv,
+        ];
+        // Fixed point (16 fractional bits) modulo the tile: wrapping u32 arithmetic is exact
+        // modulo 2^32 = 2^6 tiles.
+        let (su, sv) = (to_fixed(a[0]), to_fixed(a[1]));
+        let (ru, rv) = (step_fixed(row_du[0]), step_fixed(row_du[1]));
+        let (du, dv) = (step_fixed(du0[0]), step_fixed(du0[1]));
+        let (ddu_f, ddv_f) = (step_fixed(ddu[0]), step_fixed(ddu[1]));
+        for j in 0..s {
+            let row0 = (y0 + j) * self.w + x0;
+            let Some(row) = buf.get_mut(row0..row0 + s) else {
+                continue;
+            };
+            if all_out {
+                row.fill(self.bg);
+            } else if all_in {
+                let jj = j as u32;
+                let mut uf = su.wrapping_add(ru.wrapping_mul(jj));
+                let mut vf = sv.wrapping_add(rv.wrapping_mul(jj));
+                let duf = du.wrapping_add(ddu_f.wrapping_mul(jj));
+                let dvf = dv.wrapping_add(ddv_f.wrapping_mul(jj));
+                for p in row.iter_mut() {
+                    let ta = (uf >> FRAC_BITS) as usize & TILE_MASK;
+                    let tb = (vf >> FRAC_BITS) as usize & TILE_MASK;
+                    *p = self.tex[(tb << TILE_BITS) | ta];
+                    uf = uf.wrapping_add(duf);
+                    vf = vf.wrapping_add(dvf);
+                }
+            } else {
+                let t = j as f64;
+                let mut u = a[0] + t * row_du[0];
+                let mut v = a[1] + t * row_du[1];
+                let (du, dv) = (du0[0] + t * ddu[0], du0[1] + t * ddu[1]);
+                for p in row.iter_mut() {
+                    *p = if self.inside(&[u, v]) {
+                        texel(self.tex, u, v)
+                    } else {
+                        self.bg
+                    };
+                    u += du;
+                    v += dv;
+                }
+            }
+        }
+    }
 }
 
 /// Fractional bits of the fixed-point texel coordinates.
 const FRAC_BITS: u32 = 16;
 const TILE_BITS: u32 = TILE.trailing_zeros();
 
-/// Texel coordinate u >= 0 as fixed point modulo the tile.
+/// Texel coordinate u >= 0 as fixed point modulo 2^(32 - FRAC_BITS) texels (a multiple of the
+/// tile).
 #[inline]
 fn to_fixed(u: f64) -> u32 {
-    (u.rem_euclid(TILE as f64) * (1u32 << FRAC_BITS) as f64) as u32
+    (u * (1u32 << FRAC_BITS) as f64) as u64 as u32
 }
 
-/// Texel step (any sign) as a wrapping fixed-point increment.
+/// Texel step (any sign) as a wrapping fixed-point increment (truncated: error < 2^-16 texel).
 #[inline]
 fn step_fixed(d: f64) -> u32 {
-    (d * (1u32 << FRAC_BITS) as f64).round() as i64 as u32
+    (d * (1u32 << FRAC_BITS) as f64) as i64 as u32
 }
 
 /// Nearest texel of the tile at surface point (u, v) >= 0 in texel units (wraps periodically).
