@@ -12,8 +12,8 @@ object:
   pose: { translation: ["450 mm", "100 mm", 0], rpy: [0, 0, "-90 deg"] }   # x of O along -y of W
   markers:
     offset: "15 mm"     # dot row 15 mm on the +y side of the cut line
-    spacing: "6 mm"
-    diameter: "3 mm"
+    spacing: "10 mm"
+    diameter: "4 mm"
   material:             # dry-run only; no published toughness for the paper's foam
     toughness: "200 N/m"
     regions:
@@ -21,7 +21,7 @@ object:
     stiffness: "20 kPa"          # F = k w delta
     friction_shear: "1.5 kPa"    # tau_f of eq. 6
     contact_length: "10 mm"      # L of eq. 6 without pulling
-    pull_contact_reduction: 0.95
+    pull_contact_reduction: 0.6
     deformation_tolerance: "8 mm"
     pull_deformation: "3 mm"
     placement_error: { dx: "2 mm", dy: "2 mm", yaw: "1.5 deg" }
@@ -52,7 +52,7 @@ force:
 vision:
   k_p: "2 1/s"
   k_r: "1 1/s"
-  lookahead: ["6 mm", "12 mm", "18 mm", "24 mm", "30 mm"]
+  lookahead: ["10 mm", "20 mm", "30 mm", "40 mm"]
   min_points: 3
   camera_rate: "30 Hz"
   max_age: "0.2 s"

@@ -590,7 +590,10 @@ mod tests {
         for p in ["approach", "retract", "return", "done"] {
             assert!(!phase_in_material(Some(p)), "{p}");
         }
-        assert!(phase_in_material(None), "a recording without phases shows everything");
+        assert!(
+            phase_in_material(None),
+            "a recording without phases shows everything"
+        );
     }
 
     #[test]

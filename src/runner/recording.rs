@@ -102,8 +102,7 @@ impl RunRecorder {
         X_WC: &Isometry3<f64>,
     ) {
         let t = m.t_s;
-        if t >= self.next_terms {
-            self.next_terms = t + 1.0 / TERMS_RATE_HZ;
+        if due(t, TERMS_RATE_HZ, &mut self.next_terms) {
             if let Ok(v) = serde_json::to_value(terms) {
                 let mut v = v;
                 if let Some(o) = v.as_object_mut() {
@@ -151,8 +150,7 @@ impl RunRecorder {
                     .extend_from_slice(&terms.vision.cut_points_O);
             }
         }
-        if t >= self.next_tf {
-            self.next_tf = t + 1.0 / TF_RATE_HZ;
+        if due(t, TF_RATE_HZ, &mut self.next_tf) {
             let X_WO = plan.object.X_WO;
             let X_OT = X_WO.inverse() * X_WT;
             self.send(
@@ -199,8 +197,7 @@ impl RunRecorder {
                 path.push(xyz(&X_OT.translation.vector));
             }
         }
-        if t >= self.next_scene {
-            self.next_scene = t + 1.0 / SCENE_RATE_HZ;
+        if due(t, SCENE_RATE_HZ, &mut self.next_scene) {
             self.send_scene(t, terms.passage);
         }
     }
@@ -229,10 +226,9 @@ impl RunRecorder {
         jpeg: impl FnOnce() -> Option<Vec<u8>>,
         points_px: &[[f64; 2]],
     ) {
-        if t_s < self.next_image {
+        if !due(t_s, IMAGE_RATE_HZ, &mut self.next_image) {
             return;
         }
-        self.next_image = t_s + 1.0 / IMAGE_RATE_HZ;
         if let Some(bytes) = jpeg() {
             self.send(
                 Topic::CameraImage,
@@ -297,6 +293,19 @@ impl RunRecorder {
     }
 }
 
+/// Whether a stream decimated to `rate_hz` is due at `t_s`: once per slot of 1/rate_hz, slots
+/// counted from t = 0 (so the rate does not drift with the control period's rounding).
+/// `next_slot` holds the first slot not yet recorded.
+pub(crate) fn due(t_s: f64, rate_hz: f64, next_slot: &mut f64) -> bool {
+    let slot = (t_s * rate_hz + 1e-6).floor();
+    if slot >= *next_slot {
+        *next_slot = slot + 1.0;
+        true
+    } else {
+        false
+    }
+}
+
 /// Least-squares line through image points, as the two image points at its ends (for the
 /// annotation): the principal direction of the points' covariance.
 fn fit_image_line(points: &[[f64; 2]]) -> Option<([f64; 2], [f64; 2])> {
@@ -340,6 +349,21 @@ pub fn planned_curve_points(curve: &crate::trajectory::Curve, h: f64, n: usize) 
 #[cfg(test)]
 mod tests {
     use super::fit_image_line;
+
+    #[test]
+    fn decimation_keeps_exactly_one_sample_per_slot() {
+        let mut next = 0.0;
+        // 10 s of a 1 kHz loop with its accumulated rounding, decimated to 100 Hz.
+        let mut t = 0.0;
+        let mut n = 0;
+        for _ in 0..10_000 {
+            if super::due(t, 100.0, &mut next) {
+                n += 1;
+            }
+            t += 0.001;
+        }
+        assert_eq!(n, 1000);
+    }
 
     #[test]
     fn image_line_spans_collinear_points() {
