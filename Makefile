@@ -30,7 +30,8 @@ build: deps
 demo: build
 	$(BIN) validate $(PLAN)
 	$(BIN) plan $(PLAN)
-	$(BIN) dry-run $(PLAN) --out $(DEMO_DIR) --seed 1
+	@# exit 4 (all passages ran, the block not yet separated) is a result to look at, not a failure
+	$(BIN) dry-run $(PLAN) --out $(DEMO_DIR) --seed 1; rc=$$?; [ $$rc -eq 0 ] || [ $$rc -eq 4 ] || exit $$rc
 	$(BIN) report $(DEMO_DIR)/run.mcap --out $(DEMO_DIR)/report
 	@echo "recording: $(DEMO_DIR)/run.mcap   figures: $(DEMO_DIR)/report/index.html"
 
