@@ -269,9 +269,12 @@ fn loaded_plan_is_in_si_units() {
         r.X_B0.translation.z + r.joints.iter().map(|j| j.r).sum::<f64>() + r.X_NF.translation.z;
     assert!((z - 1.1785).abs() < 1e-12);
     assert!((r.qd_max[4] - 204f64.to_radians()).abs() < 1e-12);
-    // The puller base is rotated -90 deg about z: its x axis points along -y of W.
-    let x_axis = plan.calibration.cell.X_WB_puller.rotation * nalgebra::Vector3::x();
-    assert!((x_axis - nalgebra::Vector3::new(0.0, -1.0, 0.0)).norm() < 1e-12);
+    // The cutter base is rotated 180 deg about z: its x axis points along -x of W.
+    let x_axis = plan.calibration.cell.X_WB_cutter.rotation * nalgebra::Vector3::x();
+    assert!((x_axis - nalgebra::Vector3::new(-1.0, 0.0, 0.0)).norm() < 1e-12);
+    // The block is turned -90 deg about z: x of O points along -y of W.
+    let x_O = plan.object.X_WO.rotation * nalgebra::Vector3::x();
+    assert!((x_O - nalgebra::Vector3::new(0.0, -1.0, 0.0)).norm() < 1e-12);
     // The slab plan's descending coefficients arrive ascending.
     let slab = softcut::plan::load(&root().join("tasks/wave-slab.yaml"))
         .unwrap_or_else(|d| panic!("{d:#?}"));
@@ -326,7 +329,7 @@ fn warnings_do_not_fail_validation() {
     let cal = root().join("calibrations");
     let text = text
         .replace("../calibrations", &cal.to_string_lossy())
-        .replace("max_passages: 22", "max_passages: 12");
+        .replace("max_passages: 24", "max_passages: 12");
     let plan = dir.path().join("short.yaml");
     std::fs::write(&plan, &text).unwrap_or_else(|e| panic!("{e}"));
     let line = text
