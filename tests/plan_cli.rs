@@ -260,3 +260,29 @@ fn missing_and_invalid_plans_move_nothing() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("bad.yaml:2:"), "{err}");
 }
+
+#[test]
+fn a_closed_stdout_is_not_a_panic() {
+    use std::io::Read;
+    let mut child = softcut()
+        .args(["plan", "--format", "json"])
+        .arg(root().join("tasks/foam-block.yaml"))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn");
+    // Read a few bytes, then close the pipe as `| head -c 10` would.
+    let mut out = child.stdout.take().expect("stdout");
+    let mut buf = [0u8; 10];
+    let _ = out.read(&mut buf);
+    drop(out);
+    let mut err = String::new();
+    let _ = child
+        .stderr
+        .take()
+        .expect("stderr")
+        .read_to_string(&mut err);
+    let status = child.wait().expect("wait");
+    assert_ne!(status.code(), Some(101), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+}

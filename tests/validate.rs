@@ -273,8 +273,8 @@ fn loaded_plan_is_in_si_units() {
     let x_axis = plan.calibration.cell.X_WB_cutter.rotation * nalgebra::Vector3::x();
     assert!((x_axis - nalgebra::Vector3::new(-1.0, 0.0, 0.0)).norm() < 1e-12);
     // The block is turned -90 deg about z: x of O points along -y of W.
-    let x_O = plan.object.X_WO.rotation * nalgebra::Vector3::x();
-    assert!((x_O - nalgebra::Vector3::new(0.0, -1.0, 0.0)).norm() < 1e-12);
+    let x_of_o = plan.object.X_WO.rotation * nalgebra::Vector3::x();
+    assert!((x_of_o - nalgebra::Vector3::new(0.0, -1.0, 0.0)).norm() < 1e-12);
     // The slab plan's descending coefficients arrive ascending.
     let slab = softcut::plan::load(&root().join("tasks/wave-slab.yaml"))
         .unwrap_or_else(|d| panic!("{d:#?}"));

@@ -75,15 +75,38 @@ pub fn main() -> ExitCode {
             return ExitCode::from(code);
         }
     };
-    let code = match &cli.command {
+    // Last line of defence: softcut never exits through a panic (101). A closed stdout (`softcut
+    // plan --format json | head`) ends the command quietly with exit 2 (output not written); any
+    // other panic is reported as an internal error. Library code returns typed errors; this only
+    // catches what slipped through.
+    std::panic::set_hook(Box::new(|info| {
+        let msg = panic_message(info.payload());
+        if !msg.contains("Broken pipe") {
+            eprintln!(
+                "softcut: internal error: {msg} (at {:?}); please report it",
+                info.location()
+            );
+        }
+    }));
+    let outcome = std::panic::catch_unwind(|| match &cli.command {
         Command::Validate(args) => validate::run(args),
         Command::Schema(args) => schema::run(args),
         Command::Plan(args) => plan::run(args),
         Command::DryRun(args) => dry_run::run(args),
         Command::Report(args) => report::run(args),
         Command::Bench(args) => bench::run(args),
-    };
-    ExitCode::from(code)
+    });
+    ExitCode::from(outcome.unwrap_or(exit::USAGE))
+}
+
+fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    if let Some(s) = payload.downcast_ref::<&str>() {
+        (*s).to_string()
+    } else if let Some(s) = payload.downcast_ref::<String>() {
+        s.clone()
+    } else {
+        "unknown panic".to_string()
+    }
 }
 
 /// Load and validate a plan for a command that needs it; diagnostics go to stderr.
