@@ -161,12 +161,18 @@ impl FaultState {
                 }
             }
         }
-        // Remember the last good measurement for the dropout/freeze faults to hold.
-        let any_hold = self.faults.iter().any(|f| {
-            matches!(f.kind, FaultKind::WrenchDropout | FaultKind::JointFreeze) && f.active(t)
-        });
-        if !any_hold {
-            self.frozen = Some(m.clone());
+        // Remember the last good measurement for the dropout/freeze faults to hold (only when such
+        // a fault is configured, and without the camera frame, which no fault holds).
+        let holds =
+            |f: &FaultSpec| matches!(f.kind, FaultKind::WrenchDropout | FaultKind::JointFreeze);
+        if self.faults.iter().any(holds) && !self.faults.iter().any(|f| holds(f) && f.active(t)) {
+            self.frozen = Some(Measurements {
+                t_s: m.t_s,
+                cutter: m.cutter,
+                puller: m.puller,
+                wrench: m.wrench,
+                frame: None,
+            });
         }
         None
     }
