@@ -14,7 +14,7 @@ use crate::ik;
 use crate::kinematics::{self, Chain};
 use crate::plan::model::{Plan, DOF};
 use crate::qp::{JointLimits, QpInput, QpSettings, VelocityQp};
-use crate::trajectory::{desired_frame, Curve, Interpolation};
+use crate::trajectory::{cut_frame, desired_frame, run_out, Curve, Interpolation};
 
 /// Position error beyond which a stretch counts as unreachable (m).
 const TRACKING_TOLERANCE_M: f64 = 1e-3;
@@ -117,8 +117,12 @@ enum Segment {
         R_from: UnitQuaternion<f64>,
         R_to: UnitQuaternion<f64>,
     },
-    /// The cut along C at the passage depth, at the feed through r(t) (eq. 9).
-    Cut { depth_m: f64 },
+    /// The cut along C at the passage depth and on past its end by the run-out, at the feed
+    /// through r(t) (eq. 9) over D + run-out (`None`: the plan-wide interpolation over D).
+    Cut {
+        depth_m: f64,
+        interpolation: Option<Interpolation>,
+    },
 }
 
 /// The nominal path of passage k: approach, descend, cut, retract, return.
@@ -126,14 +130,15 @@ fn passage_segments(plan: &Plan, curve: &Curve, depth_m: f64) -> Vec<Segment> {
     let h = plan.object.size.z;
     let above = h + plan.passages.approach_height_m;
     let (x0, y0) = curve.point_at(0.0);
-    let (x1, y1) = curve.point_at(curve.length());
+    let theta = plan.cutting_angle_rad;
+    let run_out_m = run_out(depth_m, theta);
+    let (X_end, _) = cut_frame(curve, curve.length() + run_out_m, h - depth_m, theta);
+    let end_deep = X_end.translation.vector;
     let start_top = Vector3::new(x0, y0, above);
     let start_deep = Vector3::new(x0, y0, h - depth_m);
-    let end_deep = Vector3::new(x1, y1, h - depth_m);
-    let end_top = Vector3::new(x1, y1, above);
-    let theta = plan.cutting_angle_rad;
+    let end_top = Vector3::new(end_deep.x, end_deep.y, above);
     let R_start = desired_frame(curve, x0, h, theta).rotation;
-    let R_end = desired_frame(curve, x1, h, theta).rotation;
+    let R_end = X_end.rotation;
     vec![
         Segment::Travel {
             from: start_top,
@@ -141,7 +146,15 @@ fn passage_segments(plan: &Plan, curve: &Curve, depth_m: f64) -> Vec<Segment> {
             R_from: R_start,
             R_to: R_start,
         },
-        Segment::Cut { depth_m },
+        Segment::Cut {
+            depth_m,
+            interpolation: Interpolation::new(
+                plan.passages.interpolation,
+                curve.length() + run_out_m,
+                plan.passages.feed_m_s,
+            )
+            .ok(),
+        },
         Segment::Travel {
             from: end_deep,
             to: end_top,
@@ -191,11 +204,14 @@ fn segment_pose(
                 t >= dur,
             )
         }
-        Segment::Cut { depth_m } => {
-            let s = interpolation.distance(t).min(curve.length());
-            let x = curve.x_at(s);
-            let X = desired_frame(curve, x, plan.object.size.z - depth_m, theta);
-            (X, s, t >= interpolation.duration())
+        Segment::Cut {
+            depth_m,
+            interpolation: cut,
+        } => {
+            let interpolation = cut.as_ref().unwrap_or(interpolation);
+            let s = interpolation.distance(t);
+            let (X, _) = cut_frame(curve, s, plan.object.size.z - depth_m, theta);
+            (X, s.min(curve.length()), t >= interpolation.duration())
         }
     }
 }

@@ -351,6 +351,41 @@ pub fn desired_frame(curve: &Curve, x: f64, p_z: f64, theta: f64) -> Isometry3<f
     )
 }
 
+/// Margin the tool point runs past the point where the whole engaged edge has left the curve's
+/// end (m).
+pub const RUN_OUT_MARGIN_M: f64 = 5e-3;
+
+/// Run-out of a passage at `depth` below the top: how far the tool point continues past the
+/// curve's end, along the end tangent, so that the whole edge leaves the cut surface.
+///
+/// With the cutting angle theta > 0 the edge leans back from the tip (z_T of eq. 11 tilts
+/// forward), so at the curve's end the edge at the top surface still lies `depth tan(theta)`
+/// behind the tip; a tip that stops at the end leaves that wedge uncut. With theta <= 0 the tip
+/// is the last point of the edge to reach the end and only the margin is added.
+pub fn run_out(depth: f64, theta: f64) -> f64 {
+    let lean = if theta.is_finite() && theta > 0.0 {
+        theta.tan()
+    } else {
+        0.0
+    };
+    depth.max(0.0) * lean + RUN_OUT_MARGIN_M
+}
+
+/// X_OT^d at arc length `s` of a passage at height `p_z` (eq. 11): on the curve for s <= D, and
+/// beyond its end (the run-out) the end frame translated along the end tangent by s - D.
+/// Returns the pose and the curve's x at the (clamped) point.
+pub fn cut_frame(curve: &Curve, s: f64, p_z: f64, theta: f64) -> (Isometry3<f64>, f64) {
+    let D = curve.length();
+    if s <= D {
+        let x = curve.x_at(s);
+        return (desired_frame(curve, x, p_z, theta), x);
+    }
+    let x = curve.x_end();
+    let mut X = desired_frame(curve, x, p_z, theta);
+    X.translation.vector += curve.tangent(x) * (s - D);
+    (X, x)
+}
+
 /// z in O of the desired tool point for passage `k` (0-based): top surface h minus the scheduled
 /// depth (the schedule's last entry repeating, Section V).
 pub fn passage_z(plan: &model::Plan, k: usize) -> f64 {
@@ -509,6 +544,35 @@ impl Interpolation {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn run_out_clears_the_tilted_edge_and_continues_along_the_end_tangent() {
+        let spec = CurveSpec {
+            coefficients: vec![0.1, 0.2, -1.0],
+            x_start_m: 0.0,
+            x_end_m: 0.2,
+        };
+        let curve = Curve::new(&spec).expect("curve");
+        let theta = 0.3_f64;
+        // The edge's top at depth d trails the tip by d tan(theta) along x_T.
+        assert!((run_out(0.1, theta) - (0.1 * theta.tan() + RUN_OUT_MARGIN_M)).abs() < 1e-15);
+        assert_eq!(run_out(0.1, 0.0), RUN_OUT_MARGIN_M);
+        assert_eq!(run_out(0.1, -0.2), RUN_OUT_MARGIN_M);
+        let D = curve.length();
+        // Continuous at D, and beyond it a straight line along the end tangent y'(0.2) = -0.2.
+        let (at_end, _) = cut_frame(&curve, D, 0.05, theta);
+        let (before, _) = cut_frame(&curve, D - 1e-7, 0.05, theta);
+        assert!((at_end.translation.vector - before.translation.vector).norm() < 2e-7);
+        for ds in [0.001, 0.01, 0.04] {
+            let (X, x) = cut_frame(&curve, D + ds, 0.05, theta);
+            assert_eq!(x, 0.2);
+            let d = X.translation.vector - at_end.translation.vector;
+            let t = Vector3::new(1.0, -0.2, 0.0) / (1.0f64 + 0.04).sqrt();
+            assert!((d - t * ds).norm() < 1e-12, "{d}");
+            assert!(X.rotation.angle_to(&at_end.rotation) < 1e-12);
+        }
+    }
+
     use super::*;
 
     fn curve(c: Vec<f64>, b: f64, a: f64) -> Curve {

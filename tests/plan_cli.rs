@@ -142,16 +142,16 @@ fn paper_plan_is_feasible_and_its_samples_match_an_independent_fk() {
     let reported = v["curve_length_m"].as_f64().expect("curve_length_m");
     assert!((reported - length).abs() < 1e-9, "{reported} vs {length}");
     let passages = v["passages"].as_array().expect("passages");
-    assert_eq!(passages.len(), 20);
+    // The schedule has one depth, the full 100 mm, which every passage repeats.
+    assert_eq!(passages.len(), 1);
     for (k, p) in passages.iter().enumerate() {
         assert_eq!(p["index"], k);
         let depth = p["depth_m"].as_f64().expect("depth");
-        assert!(
-            (depth - 0.005 * (k + 1) as f64).abs() < 1e-12,
-            "passage {k}: {depth}"
-        );
-        // At least the cut itself: the curve at 10 mm/s.
-        assert!(p["duration_s"].as_f64().expect("duration") > length / 0.010);
+        assert!((depth - 0.100).abs() < 1e-12, "passage {k}: {depth}");
+        // At least the cut itself: the curve and the run-out past its end (100 mm tan 5 deg
+        // + 5 mm) at 10 mm/s.
+        let run_out = 0.100 * 5f64.to_radians().tan() + 0.005;
+        assert!(p["duration_s"].as_f64().expect("duration") > (length + run_out) / 0.010);
     }
     let margin = v["min_joint_margin_rad"].as_f64().expect("margin");
     assert!(margin >= 5f64.to_radians() - 1e-9, "{margin}");

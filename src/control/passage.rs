@@ -1,8 +1,11 @@
 //! Passages (paper Section V): approach above the curve start, descend to the passage depth, cut
 //! along the curve (slicing while the material resists), and when the tool point rises above the
-//! top of the object or the curve's end is reached, retract and return to the start for the next
-//! passage. Done when a passage reaches the end of the curve at the final depth, or after the
-//! maximum number of passages. Every transition is an [`Event`] with a reason.
+//! top of the object or the cut has run out past the curve's end, retract and return to the start
+//! for the next passage. The run-out ([`crate::trajectory::run_out`]) carries the tool point past
+//! the end along the end tangent until the whole tilted edge has left the cut surface. Done when a
+//! passage completes its run-out at the final depth with less than [`FINAL_DEPTH_TOL_M`] of lift
+//! (the edge then swept the whole cut surface in that one passage), or after the maximum number
+//! of passages. Every transition is an [`Event`] with a reason.
 //!
 //! The machine produces the desired tool pose X_OT* (before the vision correction) and its
 //! feed-forward twist V_ff in O. Slicing (eq. 16) is integrated into a lift along z_T of the tool:
@@ -14,14 +17,14 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3, Vector6};
 use serde::Serialize;
 
 use crate::plan::model::{PassageSpec, Plan};
-use crate::trajectory::{desired_frame, Curve, Interpolation, TrajectoryError};
+use crate::trajectory::{cut_frame, desired_frame, run_out, Curve, Interpolation, TrajectoryError};
 
 /// Distance of the tool point from a travel target under which the target counts as reached (m).
 pub const ARRIVE_TOL_M: f64 = 2e-3;
 /// Orientation error under which a travel target counts as reached (rad).
 pub const ARRIVE_TOL_RAD: f64 = 0.02;
-/// Largest slicing lift at the curve's end for the passage to count as at the final depth (m).
-pub const FINAL_DEPTH_TOL_M: f64 = 1e-3;
+/// Largest slicing lift at the end of the run-out for the passage to count as at the final depth (m).
+pub const FINAL_DEPTH_TOL_M: f64 = 2e-3;
 /// The phase shown as "slice" starts when the slicing speed of eq. 16 exceeds this (m/s) and ends
 /// when it falls below [`SLICE_LEAVE_M_S`]: a hysteresis so that sensor noise does not toggle the
 /// reported phase every few milliseconds. The slicing motion itself always follows eq. 16.
@@ -324,15 +327,18 @@ impl PassageMachine {
 
     fn cut_pose(&self, depth: f64) -> (Isometry3<f64>, Vector6<f64>, f64) {
         let s = self.interp.distance(self.cut_clock);
-        let x = self.curve.x_at(s);
-        let mut X = desired_frame(&self.curve, x, self.cut_z(depth), self.theta);
+        let (mut X, x) = cut_frame(&self.curve, s, self.cut_z(depth), self.theta);
         let z_T = X.rotation * Vector3::z();
         X.translation.vector += z_T * self.lift;
         let speed = self.interp.speed(self.cut_clock);
         let t = self.curve.tangent(x);
-        let d1 = self.curve.slope(x);
-        let n = (1.0 + d1 * d1).sqrt();
-        let w_z = speed * self.curve.second_derivative(x) / (n * n * n);
+        let w_z = if s < self.curve.length() {
+            let d1 = self.curve.slope(x);
+            let n = (1.0 + d1 * d1).sqrt();
+            speed * self.curve.second_derivative(x) / (n * n * n)
+        } else {
+            0.0 // the run-out is straight
+        };
         let v = t * speed;
         (X, Vector6::new(v.x, v.y, v.z, 0.0, 0.0, w_z), s)
     }
@@ -390,6 +396,14 @@ impl PassageMachine {
                 if self.arrived(X_OT) {
                     self.cut_clock = 0.0;
                     self.lift = 0.0;
+                    // The cut runs along C and on past its end by the run-out.
+                    if let Ok(interp) = Interpolation::new(
+                        self.spec.interpolation,
+                        self.curve.length() + run_out(depth, self.theta),
+                        self.spec.feed_m_s,
+                    ) {
+                        self.interp = interp;
+                    }
                     self.go(
                         t_s,
                         Phase::Cut,
@@ -441,13 +455,13 @@ impl PassageMachine {
                         self.go(
                             t_s,
                             Phase::Done,
-                            "curve end reached at the final depth".into(),
+                            "run-out past the curve end reached at the final depth".into(),
                             events,
                         );
                         self.finish = Some(Finish {
                             separated: true,
                             reason: format!(
-                                "passage {} reached the curve end at the final depth {:.1} mm",
+                                "passage {} cut past the curve end at the final depth {:.1} mm",
                                 self.passage + 1,
                                 depth * 1e3
                             ),
@@ -462,7 +476,7 @@ impl PassageMachine {
                             t_s,
                             &X_d,
                             format!(
-                                "curve end reached at depth {:.1} mm (lifted {:.1} mm): next passage",
+                                "past the curve end at depth {:.1} mm (lifted {:.1} mm): next passage",
                                 (depth + self.lift) * 1e3,
                                 -self.lift * 1e3
                             ),
@@ -556,6 +570,8 @@ mod tests {
     struct Run {
         events: Vec<Event>,
         setpoints: Vec<(f64, Phase, Setpoint)>,
+        /// The lift when each passage's cut ended (at the start of its retract).
+        lifts: Vec<f64>,
         m: PassageMachine,
     }
 
@@ -572,17 +588,23 @@ mod tests {
         let mut X = X0;
         let dt = 0.01;
         let mut setpoints = Vec::new();
+        let mut lifts = Vec::new();
         let mut t = 0.0;
         while t < max_t && m.finish().is_none() {
             t += dt;
             let z = zdot(m.phase(), m.s_m);
+            let before = m.phase();
             let sp = m.step(t, dt, &X, z, &mut events);
+            if before.cutting() && !m.phase().cutting() {
+                lifts.push(m.lift());
+            }
             X = sp.X_OT;
             setpoints.push((t, m.phase(), sp));
         }
         Run {
             events,
             setpoints,
+            lifts,
             m,
         }
     }
@@ -613,11 +635,27 @@ mod tests {
         let curve = Curve::new(&plan.curve).expect("curve");
         let h = plan.object.size.z;
         let mut n_cut = 0;
+        let D = curve.length();
+        let x_end = plan.curve.x_end_m;
+        let (p_end, t_end) = (
+            Vector3::new(x_end, curve.y(x_end), 0.0),
+            curve.tangent(x_end),
+        );
+        let mut beyond = 0;
         for (_, ph, sp) in &r.setpoints {
             if ph.cutting() {
                 n_cut += 1;
                 let p = sp.X_OT.translation.vector;
-                assert!((p.y - curve.y(p.x)).abs() < 1e-12);
+                if sp.s_m <= D {
+                    // on C
+                    assert!((p.y - curve.y(p.x)).abs() < 1e-12);
+                    assert!((curve.arc_length(p.x) - sp.s_m).abs() < 1e-9);
+                } else {
+                    // the run-out: on the end tangent, s - D past the end
+                    beyond += 1;
+                    let d = Vector3::new(p.x, p.y, 0.0) - p_end;
+                    assert!((d - t_end * (sp.s_m - D)).norm() < 1e-12, "{d}");
+                }
                 let z1 = h - 0.01;
                 let z2 = h - 0.02;
                 assert!(
@@ -625,13 +663,24 @@ mod tests {
                     "z = {}",
                     p.z
                 );
-                assert!((curve.arc_length(p.x) - sp.s_m).abs() < 1e-9);
             }
         }
-        // two passages of (D / v + ramp) each at dt = 0.01
-        let interp =
-            Interpolation::new(plan.passages.interpolation, curve.length(), 0.01).expect("i");
-        let expect = 2.0 * interp.duration() / 0.01;
+        assert!(beyond > 0);
+        // two passages, each over D + depth tan(theta) + 5 mm at 10 mm/s plus the ramp, dt = 0.01
+        let theta = plan.cutting_angle_rad;
+        let expect: f64 = [0.01, 0.02]
+            .iter()
+            .map(|d: &f64| {
+                Interpolation::new(
+                    plan.passages.interpolation,
+                    D + d * theta.tan() + 0.005,
+                    0.01,
+                )
+                .expect("i")
+                .duration()
+                    / 0.01
+            })
+            .sum();
         assert!((n_cut as f64 - expect).abs() <= 4.0, "{n_cut} vs {expect}");
     }
 
@@ -685,11 +734,8 @@ mod tests {
         }
         assert!(checked > 100);
         // slicing went along -z_T: the desired point rose by 0.002 m/s over 0.01 m of arc
-        assert!(
-            r.m.lift() < -0.0015 && r.m.lift() > -0.0025,
-            "lift {}",
-            r.m.lift()
-        );
+        let lift = r.lifts[0];
+        assert!(lift < -0.0015 && lift > -0.0025, "lift {lift}");
     }
 
     #[test]

@@ -379,7 +379,7 @@ pub fn dry_run(
         }
         if let Some(p) = log.entry(plan, out.terms.passage) {
             if out.terms.phase == "cut" || out.terms.phase == "slice" {
-                p.reached_s_m = p.reached_s_m.max(out.terms.s_m);
+                p.reached_s_m = p.reached_s_m.max(out.terms.s_m.min(curve_length));
                 p.peak_force_n = p.peak_force_n.max(-out.terms.resistive_force_n);
             }
         }
@@ -455,6 +455,7 @@ pub fn dry_run(
             pull: opts.pull,
         },
         peak_friction_force_n: truth.peak_friction_force_n,
+        mean_friction_force_n: truth.mean_friction_force_n,
         recording: mcap_path.display().to_string(),
     };
     let json = serde_json::to_value(&summary).unwrap_or(serde_json::Value::Null);
