@@ -81,7 +81,9 @@ pub struct MaterialSpec {
     pub friction_shear_pa: f64,
     /// Contact length L of each blade face with the material without pulling (m), eq. 6.
     pub contact_length_m: f64,
-    /// Fraction of the face contact removed by the nominal pull (0..1): L_eff = L (1 - r |f_p|/|f_p,nominal|).
+    /// Fraction of the face contact inside the cut that the nominal pull removes by opening the
+    /// cut (0..5: above 1 the cut is fully open at 1/r of the nominal pull); the faces at the crack
+    /// fronts stay in contact.
     pub pull_contact_reduction: f64,
     /// Indentation beyond which the whole block deforms (global-deformation defect).
     pub deformation_tolerance_m: f64,

@@ -210,7 +210,9 @@ pub struct MaterialFile {
     pub friction_shear: Pressure,
     /// Contact length L of each blade face without pulling (eq. 6).
     pub contact_length: Length,
-    /// Fraction (0..1) of the face contact removed by the nominal pull.
+    /// Fraction of the face contact inside the cut (behind the crack fronts) that the nominal
+    /// pull removes by opening the cut (0..5; above 1 the cut is fully open below the nominal
+    /// pull, at 1/r of it).
     pub pull_contact_reduction: f64,
     /// Indentation beyond which the whole block deforms.
     pub deformation_tolerance: Length,

@@ -246,8 +246,8 @@ fn check_plan(
         mat.pull_contact_reduction,
         0.0,
         true,
-        1.0,
-        "fraction",
+        5.0,
+        "contact reduction",
     );
     positive(
         s,

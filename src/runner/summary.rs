@@ -43,10 +43,12 @@ pub struct Summary {
     pub limit_violations: usize,
     pub dropped_log_messages: u64,
     pub per_passage: Vec<PassageSummary>,
-    /// Extensions (see README): the switches the run used, its seed, the peak friction force.
+    /// Extensions (see README): the switches the run used, its seed, the peak friction force
+    /// and the mean friction while the blade touched material.
     pub seed: u64,
     pub controllers: Controllers,
     pub peak_friction_force_n: f64,
+    pub mean_friction_force_n: f64,
     pub recording: String,
 }
 
@@ -96,8 +98,8 @@ impl Summary {
         );
         let _ = writeln!(
             s,
-            "  peak force        {:.2} N resistive, {:.2} N friction",
-            self.peak_resistive_force_n, self.peak_friction_force_n
+            "  peak force        {:.2} N resistive, {:.2} N friction ({:.2} N mean friction)",
+            self.peak_resistive_force_n, self.peak_friction_force_n, self.mean_friction_force_n
         );
         let _ = writeln!(
             s,

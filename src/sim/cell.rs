@@ -49,6 +49,8 @@ pub struct SimTruth {
     pub peak_resistive_force_n: f64,
     /// Largest face friction force (N).
     pub peak_friction_force_n: f64,
+    /// Mean face friction while the blade touches material (N).
+    pub mean_friction_force_n: f64,
     /// Deepest full-height front: arc length cut through the whole height (m).
     pub reached_s_m: f64,
     /// Current lateral shift of the block by the pull (m).
@@ -203,6 +205,7 @@ impl SimCell {
             cut_deviation_max_mm: max * 1e3,
             peak_resistive_force_n: self.material.peak_resistive_force(),
             peak_friction_force_n: self.material.peak_friction_force(),
+            mean_friction_force_n: self.material.mean_friction_force(),
             reached_s_m: self.material.reached_s(self.opts.bottom_tolerance_m),
             deformation_shift_m: self.deformation.shift(),
             pull_ratio: self.pull_ratio,
@@ -422,8 +425,10 @@ mod tests {
             "material resists the feed: f_x < 0"
         );
         assert!((w - 0.020).abs() < 1.5e-3, "w {w}");
-        // The front reached about 20 mm - R/(1.25 k) in the engaged rows.
-        let d_c = R / (1.25 * mat.stiffness_n_per_m2);
+        // The front reached about 20 mm - R/(1.25 k_sharp) in the engaged rows (a sharp crack:
+        // the rows were entered through their free face at the start).
+        let d_c = R
+            / (1.25 * mat.stiffness_n_per_m2 * crate::sim::material::PROPAGATION_STIFFNESS_FACTOR);
         let top_row = cell.material().fronts().len() - 1;
         assert!((cell.material().fronts()[top_row] - (0.02 - d_c)).abs() < 2e-4);
         assert!(!truth.separated);

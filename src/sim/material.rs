@@ -10,26 +10,33 @@
 //!   projected onto C: s_edge(z_j) and the lateral offset n(z_j) along the left normal (-y', 1)/N.
 //! - Engaged rows (s_edge > s_front, front < D) carry the indentation
 //!   delta = min(s_edge, D) - s_front and the elastic (Mahvash-Hayward 2001) force k delta dz; w = sum of dz over engaged rows.
-//! - Rupture (paper eqs. 3-5, Atkins 2004): a row ruptures when k delta reaches R/(1+xi^2), with
-//!   xi = |v_z|/v_x of the blade relative to M in T while v_x > 0 (xi = 0 otherwise, capped at
-//!   [`XI_MAX`]). The first rupture of a row in an engagement ("initiation", blunt crack) makes its
-//!   front jump to the edge and the force drop; while the row stays engaged the crack then
-//!   propagates continuously, keeping the critical indentation, so that steady cutting gives
-//!   F_x = R w/(1+xi^2) and F_z = xi F_x (the frictionless closed form). When the edge reaches the
-//!   end of the curve (s_edge >= D) a rupture tears the remaining ligament: the row's front goes to
-//!   D (otherwise the last R/k of every row could never be cut). A row whose edge falls back
-//!   more than [`RESET_GAP_M`] behind its front becomes blunt again.
+//! - Rupture (paper eqs. 3-5, Atkins 2004): a row ruptures when its contact force per unit length
+//!   k_row delta reaches R/(1+xi^2), with xi = |v_z|/v_x of the blade relative to M in T while
+//!   v_x > 0 (xi = 0 otherwise, capped at [`XI_MAX`]). A row never cut yet (front at 0) meets the
+//!   blade with the block's free face: crack initiation, loaded with the soft stiffness k (the
+//!   material's `stiffness`) over an indentation of up to R/k, after which the front jumps to the
+//!   edge and the force drops (Mahvash & Hayward 2001). A row that has been cut at all ends in a
+//!   sharp crack front, which runs with the edge: only a process zone ahead of it is loaded, with
+//!   the stiffness [`PROPAGATION_STIFFNESS_FACTOR`] k, and the front keeps R/(factor k (1+xi^2))
+//!   behind the edge, so that steady cutting gives F_x = R w/(1+xi^2) and F_z = xi F_x (the
+//!   frictionless closed form) whether the blade arrives at a front in this passage or a later
+//!   one. When the edge reaches the end of the curve (s_edge >= D) a rupture tears the remaining
+//!   ligament: the row's front goes to D.
 //! - Toughness R(s) is `material.toughness_n_per_m` except in `material.regions` (x in O mapped to
 //!   s through the planned curve; later regions override earlier ones); a row uses R at its front.
-//! - Friction (eq. 6): 2 L_eff tau_f w_c opposing the blade's motion in its plane (x_T, z_T), with
-//!   w_c the edge length in contact with material (engaged rows plus rows where the edge lies in the
-//!   cut already made), L_eff = L (1 - r min(1, |f_p|/|f_p,nominal|)). Below [`V_FRICTION`] the
-//!   friction is scaled down linearly (regularised Coulomb).
-//! - Global deformation (eq. 2's U, Reyssat 2012): the block deforms as a whole when the edge
-//!   pushes a sizeable part of it, so the measure is the indentation averaged over the engaged
-//!   edge but over no less than `min_engaged` (`SimOptions::deformation_min_engaged_m`, 5 mm):
-//!   delta_g = sum(delta dz) / max(w, min_engaged). A thin ligament (the last rows as the blade
-//!   slices out through the top) only deforms locally. An event is counted once per contact
+//! - Friction (eq. 6): 2 L tau_f w_c opposing the blade's motion in its plane (x_T, z_T), with
+//!   w_c the edge length whose faces touch material: the engaged rows in full, and the rows where
+//!   the edge lies in the cut already made weighted by 1 - min(1, r |f_p|/|f_p,nominal|): the
+//!   pull opens the cut behind the crack fronts (the "valley" of Section IV) so that the faces
+//!   there lose contact, while at the fronts they stay pressed (r = `pull_contact_reduction`;
+//!   r > 1 opens the cut fully already at 1/r of the nominal pull).
+//!   Below [`V_FRICTION`] the friction is scaled down linearly (regularised Coulomb).
+//! - Global deformation (eq. 2's U, Reyssat 2012): pressing deforms the whole block when the line
+//!   load on the engaged edge exceeds what its bulk holds. The measure is the indentation that
+//!   load would cause at the soft stiffness, delta_g = F_press / (k max(w, min_engaged)), with
+//!   `min_engaged` (`SimOptions::deformation_min_engaged_m`, 10 mm) so that a thin ligament (the
+//!   last rows as the blade slices out) only deforms locally. Steady pressing without slicing
+//!   gives delta_g = R/k; slicing lowers it by 1/(1+xi^2). An event is counted once per contact
 //!   episode, the first time delta_g exceeds `material.deformation_tolerance_m`; the episode ends
 //!   when the edge leaves uncut material (w = 0).
 //! - Cut deviation: each cell a row's front passes is recorded with the current lateral offset of
@@ -49,8 +56,10 @@ pub const XI_MAX: f64 = 20.0;
 pub const V_FEED_MIN: f64 = 1.0e-5;
 /// Relative speed at which face friction reaches its Coulomb value (m/s).
 pub const V_FRICTION: f64 = 1.0e-3;
-/// Distance the edge must fall back behind a row's front before that row is blunt again (m).
-pub const RESET_GAP_M: f64 = 1.0e-3;
+/// Contact stiffness ahead of a sharp crack front, relative to the blunt loading stiffness k of a
+/// free face: once a row's crack exists it runs with the edge, and only a process zone of
+/// R / (factor k) ahead of the edge is loaded.
+pub const PROPAGATION_STIFFNESS_FACTOR: f64 = 20.0;
 /// How far outside the block's footprint an edge point still counts (so that an edge leaving
 /// through an end face tears the last ligament) (m).
 pub const FOOTPRINT_MARGIN_M: f64 = 2.0e-3;
@@ -281,8 +290,6 @@ pub struct Material {
     dz: f64,
     /// Crack front per height row (s, m).
     front: Vec<f64>,
-    /// Whether each row is propagating a sharp crack (after its initiation).
-    sharp: Vec<bool>,
     /// Toughness per arc-length cell (N/m).
     toughness: Vec<f64>,
     dev_sum_sq: f64,
@@ -292,6 +299,8 @@ pub struct Material {
     deformation_events: usize,
     peak_resistive: f64,
     peak_friction: f64,
+    friction_sum: f64,
+    friction_ticks: usize,
     contact: ContactState,
 }
 
@@ -312,8 +321,7 @@ impl Material {
             pull_contact_reduction: non_negative(
                 "material.pull_contact_reduction",
                 m.pull_contact_reduction,
-            )?
-            .min(1.0),
+            )?,
             deformation_tolerance: positive(
                 "material.deformation_tolerance_m",
                 m.deformation_tolerance_m,
@@ -365,7 +373,6 @@ impl Material {
             ds,
             dz,
             front: vec![0.0; n_rows],
-            sharp: vec![false; n_rows],
             toughness,
             dev_sum_sq: 0.0,
             dev_count: 0,
@@ -374,6 +381,8 @@ impl Material {
             deformation_events: 0,
             peak_resistive: 0.0,
             peak_friction: 0.0,
+            friction_sum: 0.0,
+            friction_ticks: 0,
             contact: ContactState::default(),
         })
     }
@@ -428,30 +437,27 @@ impl Material {
         let h = self.size.z;
         let mut w = 0.0;
         let mut contact = 0.0;
+        let mut in_cut = 0.0;
         let mut delta_max: f64 = 0.0;
-        let mut delta_area = 0.0;
         let mut f_press = 0.0;
         let mut m_y = 0.0;
         let mut x_guess = f64::NAN;
         let finite_pose = tip.iter().all(|v| v.is_finite()) && e_M.iter().all(|v| v.is_finite());
         let crosses = finite_pose && e_M.z > 1e-6;
-        for (j, (front, sharp)) in self.front.iter_mut().zip(self.sharp.iter_mut()).enumerate() {
+        for (j, front) in self.front.iter_mut().enumerate() {
             let z = (j as f64 + 0.5) * self.dz;
             let u = if crosses { (z - tip.z) / e_M.z } else { -1.0 };
             if !(z < h && u >= 0.0 && u <= p.blade_length) {
-                *sharp = false;
                 continue;
             }
             let q = tip + e_M * u;
             let g = FOOTPRINT_MARGIN_M;
             if q.x < -g || q.x > self.size.x + g || q.y < -g || q.y > self.size.y + g {
-                *sharp = false;
                 continue;
             }
             let (xp, s_edge, lateral) = self.curve.project(&Vector2::new(q.x, q.y), x_guess);
             x_guess = xp;
             if !(s_edge.is_finite() && s_edge > 0.0) {
-                *sharp = false;
                 continue;
             }
             if *front < D && s_edge > *front {
@@ -459,15 +465,22 @@ impl Material {
                 let mut delta = edge - *front;
                 let i = ((*front / self.ds) as usize).min(self.toughness.len().saturating_sub(1));
                 let threshold = self.toughness.get(i).copied().unwrap_or(0.0) * slice_factor;
-                if p.stiffness * delta >= threshold {
+                // A row that has been cut at all ends in a sharp crack front; a row never cut
+                // meets the blade with the block's free face (initiation, blunt loading).
+                let sharp = *front > 0.0;
+                let k_row = if sharp {
+                    p.stiffness * PROPAGATION_STIFFNESS_FACTOR
+                } else {
+                    p.stiffness
+                };
+                if k_row * delta >= threshold {
                     // At the end of the cut (edge at or beyond D) the ligament left ahead of
                     // the edge has nothing behind it and tears through.
-                    let new_front = if *sharp && s_edge < D {
-                        (edge - threshold / p.stiffness).max(*front)
+                    let new_front = if sharp && s_edge < D {
+                        (edge - threshold / k_row).max(*front)
                     } else {
                         edge
                     };
-                    *sharp = true;
                     // Deviation of every cell centre the front passes.
                     let c0 = (*front / self.ds + 0.5).floor();
                     let c1 = (new_front / self.ds + 0.5).floor();
@@ -480,26 +493,25 @@ impl Material {
                     *front = new_front;
                     delta = edge - new_front;
                 }
-                let f_row = p.stiffness * delta * self.dz;
+                let f_row = k_row * delta * self.dz;
                 f_press += f_row;
                 m_y += u * f_row; // r = -u z_T, f = -f_row x_T: m = r x f = u f_row y_T
                 w += self.dz;
                 contact += self.dz;
                 delta_max = delta_max.max(delta);
-                delta_area += delta * self.dz;
-            } else {
-                if s_edge < *front - RESET_GAP_M {
-                    *sharp = false;
-                }
-                if s_edge <= *front && s_edge <= D {
-                    contact += self.dz;
-                }
+            } else if s_edge <= *front && s_edge <= D {
+                contact += self.dz;
+                in_cut += self.dz;
             }
         }
         let f_slice = xi * f_press;
-        let L_eff =
-            p.contact_length * (1.0 - p.pull_contact_reduction * pull_ratio.clamp(0.0, 1.0));
-        let f_fric_coulomb = 2.0 * L_eff * p.friction_shear * contact;
+        let open = if pull_ratio.is_finite() {
+            (p.pull_contact_reduction * pull_ratio.max(0.0)).min(1.0)
+        } else {
+            0.0
+        };
+        let touching = w + in_cut * (1.0 - open);
+        let f_fric_coulomb = 2.0 * p.contact_length * p.friction_shear * touching;
         let v_plane = Vector2::new(v_T.x, v_T.z);
         let speed = if v_plane.iter().all(|v| v.is_finite()) {
             v_plane.norm()
@@ -514,7 +526,9 @@ impl Material {
         };
         let fz_slice = if v_T.z > 0.0 { -f_slice } else { f_slice };
         let wrench_T = Vector6::new(-f_press + fric_x, 0.0, fz_slice + fric_z, 0.0, m_y, 0.0);
-        let delta_global = delta_area / w.max(p.min_engaged);
+        // The line load the edge puts on the block, as the indentation it would cause in the
+        // bulk: F / (k max(w, min_engaged)).
+        let delta_global = f_press / (p.stiffness * w.max(p.min_engaged));
         let state = ContactState {
             w_m: w,
             contact_m: contact,
@@ -536,6 +550,10 @@ impl Material {
         }
         self.peak_resistive = self.peak_resistive.max(-wrench_T.x);
         self.peak_friction = self.peak_friction.max(f_fric);
+        if contact > 0.0 && f_fric.is_finite() {
+            self.friction_sum += f_fric;
+            self.friction_ticks += 1;
+        }
         self.contact = state;
         state
     }
@@ -558,6 +576,15 @@ impl Material {
     /// Largest face friction seen (N).
     pub fn peak_friction_force(&self) -> f64 {
         self.peak_friction
+    }
+
+    /// Mean face friction over the ticks with the blade touching material (N).
+    pub fn mean_friction_force(&self) -> f64 {
+        if self.friction_ticks == 0 {
+            0.0
+        } else {
+            self.friction_sum / self.friction_ticks as f64
+        }
     }
 
     /// (RMS, max) lateral deviation of the cut from the planned curve over all cut cells (m).
@@ -757,9 +784,69 @@ pub(crate) mod tests {
             (no_pull.wrench_T.x + expected).abs() < 1e-9,
             "in the cut only friction"
         );
-        let expected_pull = expected * (1.0 - mat.pull_contact_reduction);
+        // in the cut only: the pull removes r of the contact (all of it for r >= 1)
+        let expected_pull = expected * (1.0 - mat.pull_contact_reduction.min(1.0));
         assert!((full_pull.f_friction_n - expected_pull).abs() < 1e-9);
         assert!(full_pull.f_friction_n < no_pull.f_friction_n);
+    }
+
+    #[test]
+    fn the_pull_opens_the_cut_but_not_the_faces_at_the_front() {
+        let mut plan = crate::sim::tests::test_plan();
+        plan.object.material.pull_contact_reduction = 1.25;
+        let mat = plan.object.material.clone();
+        let mut m = test_material(&plan);
+        // Cutting fresh material 20 mm deep at the full pull: the engaged rows rub in full.
+        let states = drive(&mut m, 0.1, 0.020, 0.0, 0.1, 0.01, 0.0, 1.0);
+        let (_, c) = states[states.len() / 2];
+        assert!((c.w_m - 0.020).abs() < 1.5e-3);
+        let engaged = 2.0 * mat.contact_length_m * mat.friction_shear_pa * c.w_m;
+        assert!((c.f_friction_n - engaged).abs() < 1e-9, "{c:?}");
+        // Back through the cut at 80 % of the nominal pull: r = 1.25 opens it fully.
+        let states = drive(&mut m, 0.1, 0.020, 0.0, 0.05, 0.01, 0.0, 0.8);
+        let (_, c) = states[states.len() / 2];
+        assert!(c.w_m == 0.0 && (c.contact_m - 0.020).abs() < 1.5e-3);
+        assert_eq!(c.f_friction_n, 0.0);
+        // At 40 % of it half the contact in the cut remains.
+        let states = drive(&mut m, 0.1, 0.020, 0.0, 0.05, 0.01, 0.0, 0.4);
+        let (_, c) = states[states.len() / 2];
+        let half = 0.5 * 2.0 * mat.contact_length_m * mat.friction_shear_pa * c.contact_m;
+        assert!((c.f_friction_n - half).abs() < 1e-9, "{c:?}");
+    }
+
+    #[test]
+    fn a_later_passage_finds_the_crack_front_sharp() {
+        let plan = crate::sim::tests::test_plan();
+        let mut m = test_material(&plan);
+        m.params.friction_shear = 0.0;
+        let (k, R) = (m.params.stiffness, plan.object.material.toughness_n_per_m);
+        let depth = 0.010;
+        // First passage: initiation through the free face at x = 0 needs the indentation R/k.
+        let first = drive(&mut m, 0.1, depth, 0.0, 0.05, 0.01, 0.0, 0.0);
+        let loaded = first
+            .iter()
+            .find(|(_, c)| c.f_press_n >= 0.99 * R * depth)
+            .map(|(x, _)| *x)
+            .expect("first rupture");
+        assert!((loaded - R / k).abs() < 1e-3, "initiation at {loaded}");
+        let front = m.fronts()[m.fronts().len() - 1];
+        // Second passage through the cut: the full propagation force R w is back within the
+        // process zone R/(20 k) of the old front, not after another R/k.
+        let second = drive(&mut m, 0.1, depth, 0.0, 0.07, 0.01, 0.0, 0.0);
+        let (x_full, _) = second
+            .iter()
+            .find(|(_, c)| c.f_press_n >= 0.99 * R * depth)
+            .expect("propagation");
+        let zone = R / (PROPAGATION_STIFFNESS_FACTOR * k);
+        assert!(
+            *x_full - front <= zone + 2e-5,
+            "full force {} mm past the old front {}",
+            (*x_full - front) * 1e3,
+            front * 1e3
+        );
+        // Pressing without slicing loads the block with the line load R > k * tolerance in both
+        // passages: one global-deformation episode each.
+        assert_eq!(m.deformation_events(), 2);
     }
 
     #[test]
@@ -796,11 +883,12 @@ pub(crate) mod tests {
                 .unwrap()
         };
         let R = plan.object.material.toughness_n_per_m;
-        // k = 30 kN/m^2: the front lags the edge by R/k = 10 mm outside, 20 mm inside the region,
-        // so the front is inside [0.05, 0.08) for edges in [0.07, 0.10).
+        // k = 30 kN/m^2: once initiated at the face, the sharp front lags the edge by
+        // R/(20 k) = 0.5 mm outside and 1 mm inside the region, so the front is inside
+        // [0.05, 0.08) for edges in about [0.0505, 0.081).
         assert!((m.params.stiffness - 30_000.0).abs() < 1e-9);
         assert!((f_at(0.04) - R * depth).abs() < 0.02 * R * depth);
-        assert!((f_at(0.09) - 600.0 * depth).abs() < 0.02 * 600.0 * depth);
+        assert!((f_at(0.065) - 600.0 * depth).abs() < 0.02 * 600.0 * depth);
         assert!((f_at(0.13) - R * depth).abs() < 0.02 * R * depth);
     }
 
@@ -848,7 +936,8 @@ pub(crate) mod tests {
         let D = m.curve().length();
         // Full-height blade (tip at the bottom), pressing along the whole curve, stopping at D.
         drive(&mut m, 0.1, h, 0.0, D - 0.001, 0.01, -0.01, 0.0);
-        let d_c = plan.object.material.toughness_n_per_m / (2.0 * m.params.stiffness);
+        let d_c = plan.object.material.toughness_n_per_m
+            / (2.0 * m.params.stiffness * PROPAGATION_STIFFNESS_FACTOR);
         assert!(!m.separated(1e-3));
         assert!((m.reached_s(1e-3) - (D - 0.001 - d_c)).abs() < 1e-4);
         drive(&mut m, 0.1, h, D - 0.001, D + 0.0005, 0.01, -0.01, 0.0);

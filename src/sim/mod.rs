@@ -44,13 +44,14 @@ pub struct SimOptions {
     /// a blade tilted by a 20 deg cutting angle still spans a 100 mm block at the last passage.
     pub blade_length_m: f64,
     /// Least engaged edge length over which the global-deformation indentation is averaged (m).
-    /// Default 5 mm (see `material`).
+    /// Default 10 mm (see `material`).
     pub deformation_min_engaged_m: f64,
     /// Arc-length cell size of the cut-surface grid (m). Default 0.5 mm.
     pub grid_ds_m: f64,
     /// Height row size of the cut-surface grid (m). Default 1 mm.
     pub grid_dz_m: f64,
-    /// Rows whose centre lies below this height are not required for separation (m). Default 1 mm.
+    /// Rows whose centre lies below this height are not required for separation (m). Default 2 mm,
+    /// matching the controller's own end test (`control::passage::FINAL_DEPTH_TOL_M`).
     pub bottom_tolerance_m: f64,
     /// Torque noise standard deviation = `noise_n` times this lever arm (m). Default 20 mm.
     pub torque_noise_lever_m: f64,
@@ -66,10 +67,10 @@ impl Default for SimOptions {
             pull: true,
             camera: true,
             blade_length_m: 0.120,
-            deformation_min_engaged_m: 0.005,
+            deformation_min_engaged_m: 0.010,
             grid_ds_m: 0.5e-3,
             grid_dz_m: 1.0e-3,
-            bottom_tolerance_m: 1.0e-3,
+            bottom_tolerance_m: 2.0e-3,
             torque_noise_lever_m: 0.020,
             deformation_lag_s: 0.2,
         }
