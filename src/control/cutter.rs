@@ -36,6 +36,9 @@ pub const JOINT_HISTORY: usize = 512;
 
 /// Time over which the pulling wrench f_p is ramped in from the start (s).
 pub const PULL_RAMP_S: f64 = 1.0;
+/// How long the supervisor may hold (after a hold reaction, or after a retract has taken the blade
+/// out) while the fault persists before it stops the run (s).
+pub const HOLD_ESCALATION_S: f64 = 2.0;
 
 #[derive(Debug, Clone, Default)]
 struct VisionState {
@@ -96,6 +99,8 @@ pub struct CutterController {
     last_cmd: Option<CutterCommand>,
     started: Option<f64>,
     holding: bool,
+    /// Since when the supervisor has been holding without a break (s).
+    hold_since: Option<f64>,
     t_cut_start: Option<f64>,
     stopped: Option<Finish>,
 }
@@ -188,6 +193,7 @@ impl CutterController {
             last_cmd: None,
             started: None,
             holding: false,
+            hold_since: None,
             t_cut_start: None,
             stopped: None,
         })
@@ -514,6 +520,7 @@ impl CutterController {
         }
         let Some(worst) = violations.into_iter().next() else {
             self.holding = false;
+            self.hold_since = None;
             self.commit(nominal);
             return TickOutput {
                 cutter: nominal,
@@ -533,6 +540,22 @@ impl CutterController {
         let retracting = worst.reaction == Reaction::Retract
             && self.machine.abort(t, &X_OT, &worst.reason, &mut events);
         self.holding = !retracting;
+        // A fault that outlasts its reaction (the blade is out, or holding, and the fault is
+        // still there) escalates to a stop instead of holding until the operator notices.
+        let since = *self.hold_since.get_or_insert(t);
+        if self.holding && t - since > HOLD_ESCALATION_S {
+            let v = Violation {
+                code: worst.code,
+                reaction: Reaction::Stop,
+                reason: format!(
+                    "{} (still there {:.1} s after the {:?} reaction)",
+                    worst.reason,
+                    t - since,
+                    worst.reaction
+                ),
+            };
+            return self.stop_output(t, v, puller, terms, events);
+        }
         events.push(Event {
             t_s: t,
             kind: EventKind::Safety,
