@@ -2,7 +2,7 @@
 # A thinner, longer slab: a quadratic arc (coefficients written highest power first), a steeper
 # cutting angle, a quintic interpolation and a gentler pull than the paper's experiment.
 version: 1
-description: Quadratic arc through a 300 x 150 x 60 mm slab, 30 deg blade, 5 N pull
+description: Quadratic arc through a 300 x 150 x 60 mm slab, 20 deg blade, 5 N pull
 
 object:
   size: ["300 mm", "150 mm", "60 mm"]
@@ -13,7 +13,7 @@ object:
     stiffness: "30 kPa"
     friction_shear: "2 kPa"
     contact_length: "8 mm"
-    pull_contact_reduction: 0.5
+    pull_contact_reduction: 1.25
     deformation_tolerance: "6 mm"
     pull_deformation: "2 mm"
     placement_error: { dx: "-2 mm", dy: "2 mm", yaw: "-1 deg" }
@@ -30,11 +30,11 @@ passages:
   interpolation: { kind: quintic }
   depths: ["4 mm", "8 mm", "12 mm", "16 mm", "20 mm", "25 mm", "30 mm", "35 mm", "40 mm", "45 mm",
            "50 mm", "55 mm", "60 mm"]
-  max_passages: 16
+  max_passages: 30
   approach_height: "25 mm"
   travel_speed: "40 mm/s"
 
-cutting_angle: "30 deg"
+cutting_angle: "15 deg"
 
 force: { k_z: "0.8 (mm/s)/N", filter_cutoff: "8 Hz", max_slice_speed: "15 mm/s" }
 

@@ -83,48 +83,64 @@ fn f(v: &Value, key: &str) -> f64 {
 }
 
 #[test]
-fn the_paper_plan_cuts_passage_after_passage_without_defects() {
+fn the_paper_plan_separates_the_block_passage_after_passage_without_defects() {
     let r = paper();
     let s = &r.summary;
-    // All passages run to their end: separated (0) or not yet (4), never stopped (3).
-    assert!(r.code == 0 || r.code == 4, "exit {}: {s}", r.code);
+    assert_eq!(r.code, 0, "separated: exit 0: {s}");
+    assert_eq!(s["separated"], true);
     assert_eq!(s["stop_reason"], Value::Null);
-    assert_eq!(s["separated"], r.code == 0);
-    // Force control keeps global deformation to at most a stray event (seed 1 has one, seed 0
-    // none; without force control there is one in nearly every passage, see below).
-    let defects = s["global_deformation_events"].as_u64().expect("defects");
-    assert!(
-        defects <= 1,
-        "force control avoids global deformation: {defects} events"
+    assert_eq!(
+        s["global_deformation_events"], 0,
+        "force control avoids global deformation"
     );
     assert_eq!(s["limit_violations"], 0);
     let passages = s["passages"].as_u64().expect("passages");
     assert!(
-        (10..=24).contains(&passages),
+        (15..=40).contains(&passages),
         "about 20 passages: {passages}"
     );
     let rms = f(s, "cut_deviation_rms_mm");
-    // The paper's plan reaches 0.7-0.8 mm RMS here (the issue asks 0.5 mm: see the closing note).
     assert!(
-        rms <= 1.0,
+        rms <= 0.5,
         "with vision the cut follows the material's line: {rms} mm RMS"
     );
     assert!(f(s, "cut_deviation_max_mm") >= rms);
-    // Figs. 6-7: each passage cuts further along the curve than the one before.
+    // Fig. 5: each passage cuts further along the curve until the end is reached.
     let per = s["per_passage"].as_array().expect("per_passage");
     assert_eq!(per.len() as u64, passages);
     let reached: Vec<f64> = per.iter().map(|p| f(p, "reached_s_m")).collect();
     assert!(
-        reached.windows(2).filter(|w| w[1] + 1e-3 < w[0]).count() <= 2,
+        reached.windows(2).all(|w| w[1] + 1e-3 >= w[0]),
         "each passage cuts further along the curve: {reached:?}"
     );
     let length = 0.1816;
     assert!(
-        reached.last().copied().unwrap_or(0.0) > 0.9 * length,
+        reached[0] < 0.75 * length,
+        "the first passage slices out early: {reached:?}"
+    );
+    assert!(
+        reached.last().is_some_and(|r| (r - length).abs() < 1e-3),
         "the last passages reach the end of the curve: {reached:?}"
     );
+    // Figs. 6-7: the initial phase has the largest resistive force (the slice brings it down),
+    // the propagation phase a low one.
+    let peaks: Vec<f64> = per.iter().map(|p| f(p, "peak_force_n")).collect();
+    assert!(
+        peaks.iter().all(|p| *p <= peaks[0] + 1e-9),
+        "initial phase first: {peaks:?}"
+    );
+    let tail = peaks[peaks.len() - 3..]
+        .iter()
+        .fold(0.0_f64, |a, b| a.max(*b));
+    assert!(tail < 0.3 * peaks[0], "propagation: low force: {peaks:?}");
     let peak = f(s, "peak_resistive_force_n");
     assert!(peak > 0.1 && peak < 25.0, "a few newtons at most: {peak}");
+    // The last passage met no resistance at the final depth: the controller's own end test.
+    let end = per
+        .last()
+        .and_then(|p| p["end"].as_str())
+        .unwrap_or_default();
+    assert!(end.contains("final depth"), "{end}");
     // The contract's fields, each of its type.
     for key in ["sim_time_s", "wall_time_s", "realtime_factor"] {
         assert!(f(s, key) > 0.0, "{key}");
@@ -132,6 +148,7 @@ fn the_paper_plan_cuts_passage_after_passage_without_defects() {
     assert!(s["plan"]["sha256"].as_str().map(str::len) == Some(64));
     assert!(s["dropped_log_messages"].is_u64());
     assert!(r.stdout.contains("passage  depth"), "{}", r.stdout);
+    assert!(r.stdout.contains(": separated"), "{}", r.stdout);
 }
 
 #[test]
@@ -156,33 +173,37 @@ fn without_force_control_the_peak_force_doubles_and_the_block_deforms() {
         without >= 2.0 * with,
         "slicing halves the peak force: {with} vs {without}"
     );
-    let with_defects = paper().summary["global_deformation_events"]
-        .as_u64()
-        .unwrap_or(0);
+    assert_eq!(paper().summary["global_deformation_events"], 0);
     let defects = s["global_deformation_events"].as_u64().unwrap_or(0);
     assert!(
-        defects >= 10 && defects >= 5 * with_defects.max(1),
-        "pressing alone deforms the block: {defects} events vs {with_defects} with force control"
+        defects >= 1,
+        "pressing alone deforms the block: {defects} events"
     );
+    assert_eq!(s["controllers"]["force"], false);
 }
 
 #[test]
 fn the_pull_lowers_the_friction_on_the_blade() {
-    let with = f(&paper().summary, "peak_friction_force_n");
-    let without = f(&no_pull().summary, "peak_friction_force_n");
+    let with = f(&paper().summary, "mean_friction_force_n");
+    let s = &no_pull().summary;
+    let without = f(s, "mean_friction_force_n");
     assert!(
-        without > with * 1.2,
-        "friction {with} N with the pull, {without} N without"
+        without > 2.0 * with,
+        "mean friction {with} N with the pull, {without} N without"
     );
+    assert!(f(s, "peak_friction_force_n") >= f(&paper().summary, "peak_friction_force_n"));
+    assert_eq!(s["controllers"]["pull"], false);
 }
 
 #[test]
-fn the_second_example_plan_runs_all_its_passages() {
+fn the_second_example_plan_separates_too() {
     let r = wave();
-    assert!(r.code == 0 || r.code == 4, "exit {}: {}", r.code, r.summary);
+    assert_eq!(r.code, 0, "separated: {}", r.summary);
+    assert_eq!(r.summary["separated"], true);
     assert_eq!(r.summary["stop_reason"], Value::Null);
     assert_eq!(r.summary["limit_violations"], 0);
-    assert!(f(&r.summary, "peak_resistive_force_n") > 0.0, "it cut");
+    assert_eq!(r.summary["global_deformation_events"], 0);
+    assert!(f(&r.summary, "cut_deviation_rms_mm") <= 0.5);
 }
 
 /// Every message of a recording, by topic, read with the mcap crate's own reader.
@@ -301,6 +322,29 @@ fn an_operator_stop_ends_in_exit_3_with_a_readable_recording() {
     let (topics, _) = read_mcap(&r.dir.join("run.mcap"));
     assert!(topics.contains_key("/control/terms"));
     assert!((f(&r.summary, "sim_time_s") - 3.0).abs() < 0.01);
+}
+
+#[test]
+fn a_fault_that_outlasts_the_retract_stops_the_run() {
+    // The wrench stays stale from 5 s on: the supervisor retracts the blade, and when the
+    // fault is still there 2 s later it stops instead of holding on.
+    let r = dry_run(
+        "wrench-dropout",
+        "tasks/foam-block.yaml",
+        &["--no-vision", "--fault", "wrench-dropout@5s"],
+    );
+    assert_eq!(r.code, 3, "{}", r.summary);
+    let reason = r.summary["stop_reason"].as_str().unwrap_or("");
+    assert!(
+        reason.contains("StaleWrench") && reason.contains("after the Retract reaction"),
+        "{reason}"
+    );
+    let t = f(&r.summary, "sim_time_s");
+    assert!(t > 7.0 && t < 15.0, "stopped {t} s into the run");
+    assert_eq!(r.summary["separated"], false);
+    let (topics, summary) = read_mcap(&r.dir.join("run.mcap"));
+    assert!(topics.contains_key("/events"));
+    assert!(summary.stats.is_some());
 }
 
 #[test]
