@@ -5,6 +5,7 @@
 //! never waits on disk: records go through the recorder's bounded queue.
 #![allow(non_snake_case)]
 
+pub mod camera;
 pub mod faults;
 pub mod recording;
 pub mod summary;
@@ -219,23 +220,22 @@ pub fn dry_run(
     };
     let mut sim =
         SimCell::new(plan, sim_opts, q0_c, q0_p).map_err(|e| RunError::Sim(e.to_string()))?;
-    let mut renderer =
+    let renderer =
         Renderer::new(&cal.camera, opts.seed).map_err(|e| RunError::Sim(e.to_string()))?;
     let top = TopSurface {
         X_WO: plan.object.X_WO,
         size: plan.object.size,
     };
     let dot_d = plan.object.markers.diameter_m;
-    let (w, h) = (cal.camera.width, cal.camera.height);
-    sim.set_camera(Box::new(move |X_WC, dots| {
-        renderer
-            .render(X_WC, &top, dots, dot_d)
-            .unwrap_or_else(|_| crate::cell::GrayImage {
-                width: w,
-                height: h,
-                data: vec![0; (w as usize) * (h as usize)],
-            })
-    }));
+    // Images are rendered on the camera thread and delivered one camera period after capture.
+    let mut camera = camera::CameraThread::spawn(
+        renderer,
+        top,
+        dot_d,
+        (cal.camera.width, cal.camera.height),
+        1.0 / plan.vision.camera_rate_hz,
+    );
+    sim.set_camera(camera.producer());
     let range = vision::diameter_range_px(&cal.camera, dot_d, (0.05, 1.0))
         .map_err(|e| RunError::Sim(e.to_string()))?;
     let mut detector =
@@ -320,9 +320,13 @@ pub fn dry_run(
             }
         };
         let t = m.t_s;
+        let captured = m.frame.as_ref().map(|f| f.t_s);
         if let Some(r) = faults.apply(&mut m) {
             stop_reason = Some(r);
             break;
+        }
+        if let Some(t_f) = captured {
+            camera.captured(t_f, m.frame.is_some());
         }
         if t > t_max {
             stop_reason = Some(format!("time limit of {t_max:.0} s reached"));
@@ -336,18 +340,18 @@ pub fn dry_run(
                 break;
             }
         }
-        // Vision pipeline on a new frame (OpenCV), then the pure controller.
+        // Vision pipeline (OpenCV) on the frames delivered now, then the pure controller.
         let mut vision_obs = None;
-        if let Some(frame) = &m.frame {
-            match detector.detect(&frame.image) {
+        for (t_f, image) in camera.deliver(t) {
+            match detector.detect(&image) {
                 Ok(points) => {
                     rec.frame(
-                        frame.t_s,
-                        || vision::encode_jpeg(&frame.image, recording::JPEG_QUALITY).ok(),
+                        t_f,
+                        || vision::encode_jpeg(&image, recording::JPEG_QUALITY).ok(),
                         &points,
                     );
                     vision_obs = Some(VisionObservation {
-                        t_s: frame.t_s,
+                        t_s: t_f,
                         points_px: points,
                     });
                 }
