@@ -9,9 +9,10 @@
 //! compare against.
 //!
 //! Two detection methods are available ([`DetectionMethod`]):
-//! - `Components` (default): one fixed threshold, `connectedComponentsWithStats`, shape filters
-//!   from the second moments of each component, then a grey-level weighted centroid with local
-//!   background removal over a window around the component (sub-pixel).
+//! - `Components` (default): one fixed threshold, the outer boundary of each 8-connected dark
+//!   component (`findContours`, filled back into a mask of its box with `drawContours`), shape
+//!   filters from the second moments of each component, then a grey-level weighted centroid with
+//!   local background removal over a window around the component (sub-pixel).
 //! - `Blob`: OpenCV `SimpleBlobDetector` tuned to two threshold levels and `minRepeatability = 1`
 //!   (its centre is the mean of binary contour centroids).
 //!
@@ -309,9 +310,7 @@ pub struct DotDetector {
     max_area_px: f64,
     params: DetectorParams,
     bin: Mat,
-    labels: Mat,
-    stats: Mat,
-    centroids: Mat,
+    contours: Vector<Vector<core::Point>>,
     blob: Option<core::Ptr<features2d::SimpleBlobDetector>>,
     keypoints: Vector<core::KeyPoint>,
 }
@@ -387,9 +386,7 @@ impl DotDetector {
             max_area_px,
             params,
             bin: Mat::default(),
-            labels: Mat::default(),
-            stats: Mat::default(),
-            centroids: Mat::default(),
+            contours: Vector::new(),
             blob,
             keypoints: Vector::new(),
         })
@@ -397,8 +394,8 @@ impl DotDetector {
 
     /// Dot centres in DISTORTED pixel coordinates, sub-pixel (eq. 17 step 1: image points of
     /// the marks). Components touching the border margin, too small or too large, too elongated
-    /// or not ellipse-shaped are rejected. Order: OpenCV label order (raster order of each dot's
-    /// first pixel) for `Components`, detector order for `Blob`.
+    /// or not ellipse-shaped are rejected. Order: raster order of each dot's
+    /// first pixel for `Components`, detector order for `Blob`.
     ///
     /// Note on bias: the centroid of a dot's image ellipse is not exactly the projection of the
     /// dot's centre (perspective); for dots a few mm wide seen from tens of cm the difference is
@@ -453,48 +450,76 @@ impl DotDetector {
             255.0,
             imgproc::THRESH_BINARY_INV,
         )?;
-        let n = imgproc::connected_components_with_stats(
-            &self.bin,
-            &mut self.labels,
-            &mut self.stats,
-            &mut self.centroids,
-            8,
-            core::CV_32S,
-        )?;
         let w = self.width as usize;
         let h = self.height as usize;
-        let labels: &[i32] = self.labels.data_typed::<i32>()?;
-        if labels.len() != w * h || data.len() != w * h {
-            return Err(VisionError::OpenCv("label image has the wrong size".into()));
+        if data.len() != w * h || self.bin.total() != w * h || !self.bin.is_continuous() {
+            return Err(VisionError::OpenCv(
+                "binary image has the wrong size".into(),
+            ));
         }
+        // The outer boundary of every dark component (8-connected), traced by OpenCV; only the
+        // boundaries are walked, so the large dark background costs its perimeter, not its area.
+        self.contours.clear();
+        imgproc::find_contours(
+            &self.bin,
+            &mut self.contours,
+            imgproc::RETR_EXTERNAL,
+            imgproc::CHAIN_APPROX_SIMPLE,
+            core::Point::new(0, 0),
+        )?;
+        let bin: &[u8] = self.bin.data_bytes()?;
         let margin = self.params.border_margin_px as i64;
         let cm = self.params.centroid_margin_px as i64;
-        let mut out = Vec::new();
-        for label in 1..n {
-            let stat = |c: i32| -> Result<i64, VisionError> {
-                Ok(*self.stats.at_2d::<i32>(label, c)? as i64)
-            };
-            let area = stat(imgproc::CC_STAT_AREA)? as f64;
-            if area < self.min_area_px || area > self.max_area_px {
+        // A component fits in a box of side at most this (the largest accepted dot, with room
+        // for the shape filters to judge it).
+        let max_side =
+            (2.0 * (self.max_area_px / std::f64::consts::FRAC_PI_4).sqrt()).ceil() as i64 + 2;
+        let mut found: Vec<((i64, i64), [f64; 2])> = Vec::new();
+        for idx in 0..self.contours.len() {
+            let contour = self.contours.get(idx)?;
+            let r = imgproc::bounding_rect(&contour)?;
+            let (l, t, bw, bh) = (r.x as i64, r.y as i64, r.width as i64, r.height as i64);
+            if bw < 1 || bh < 1 || bw > max_side || bh > max_side {
                 continue;
             }
-            let (l, t) = (stat(imgproc::CC_STAT_LEFT)?, stat(imgproc::CC_STAT_TOP)?);
-            let (bw, bh) = (
-                stat(imgproc::CC_STAT_WIDTH)?,
-                stat(imgproc::CC_STAT_HEIGHT)?,
-            );
+            if ((bw * bh) as f64) < self.min_area_px {
+                continue;
+            }
             if l < margin || t < margin || l + bw > w as i64 - margin || t + bh > h as i64 - margin
             {
                 continue;
             }
+            // The component's pixels: the filled outer boundary, where the image is dark.
+            let mut mask = Mat::zeros(bh as i32, bw as i32, core::CV_8UC1)?.to_mat()?;
+            imgproc::draw_contours(
+                &mut mask,
+                &self.contours,
+                idx as i32,
+                core::Scalar::all(255.0),
+                imgproc::FILLED,
+                imgproc::LINE_8,
+                &core::no_array(),
+                0,
+                core::Point::new(-r.x, -r.y),
+            )?;
+            let mask_px: &[u8] = mask.data_bytes()?;
+            let member = |row: i64, col: i64| -> bool {
+                if row < t || row >= t + bh || col < l || col >= l + bw {
+                    return false;
+                }
+                let m = mask_px.get(((row - t) * bw + (col - l)) as usize);
+                let b = bin.get(row as usize * w + col as usize);
+                matches!((m, b), (Some(&m), Some(&b)) if m != 0 && b != 0)
+            };
             // Second moments of the binary component: shape filters.
             let (mut s1x, mut s1y, mut sxx, mut syy, mut sxy, mut cnt) =
                 (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-            for r in t..t + bh {
-                let row = r as usize * w;
-                for c in l..l + bw {
-                    if labels.get(row + c as usize) == Some(&label) {
-                        let (x, y) = ((c - l) as f64, (r - t) as f64);
+            let mut first: Option<(i64, i64)> = None;
+            for row in t..t + bh {
+                for col in l..l + bw {
+                    if member(row, col) {
+                        first.get_or_insert((row, col));
+                        let (x, y) = ((col - l) as f64, (row - t) as f64);
                         s1x += x;
                         s1y += y;
                         sxx += x * x;
@@ -504,7 +529,10 @@ impl DotDetector {
                     }
                 }
             }
-            if cnt < 1.0 {
+            let Some(first) = first else {
+                continue;
+            };
+            if cnt < self.min_area_px || cnt > self.max_area_px {
                 continue;
             }
             let (mx, my) = (s1x / cnt, s1y / cnt);
@@ -527,16 +555,17 @@ impl DotDetector {
                 continue;
             }
             // Grey-weighted centroid over the bbox grown by the centroid margin, with the
-            // background level estimated on the window's perimeter.
+            // background level estimated on the window's perimeter; dark pixels of any other
+            // component in the window are left out.
             let x0 = (l - cm).max(0) as usize;
             let y0 = (t - cm).max(0) as usize;
             let x1 = ((l + bw + cm) as usize).min(w) - 1;
             let y1 = ((t + bh + cm) as usize).min(h) - 1;
             let (mut bg_sum, mut bg_n) = (0.0, 0.0);
-            for r in y0..=y1 {
-                for c in x0..=x1 {
-                    if r == y0 || r == y1 || c == x0 || c == x1 {
-                        if let Some(&v) = data.get(r * w + c) {
+            for row in y0..=y1 {
+                for col in x0..=x1 {
+                    if row == y0 || row == y1 || col == x0 || col == x1 {
+                        if let Some(&v) = data.get(row * w + col) {
                             bg_sum += v as f64;
                             bg_n += 1.0;
                         }
@@ -548,20 +577,20 @@ impl DotDetector {
             }
             let bg = bg_sum / bg_n;
             let (mut sw, mut swx, mut swy) = (0.0, 0.0, 0.0);
-            for r in y0..=y1 {
-                for c in x0..=x1 {
-                    let i = r * w + c;
-                    let (Some(&v), Some(&lab)) = (data.get(i), labels.get(i)) else {
+            for row in y0..=y1 {
+                for col in x0..=x1 {
+                    let i = row * w + col;
+                    let (Some(&v), Some(&b)) = (data.get(i), bin.get(i)) else {
                         continue;
                     };
-                    if lab != 0 && lab != label {
+                    if b != 0 && !member(row as i64, col as i64) {
                         continue;
                     }
                     let wgt = bg - v as f64;
                     if wgt > 0.0 {
                         sw += wgt;
-                        swx += wgt * c as f64;
-                        swy += wgt * r as f64;
+                        swx += wgt * col as f64;
+                        swy += wgt * row as f64;
                     }
                 }
             }
@@ -570,10 +599,12 @@ impl DotDetector {
             }
             let (u, v) = (swx / sw, swy / sw);
             if u.is_finite() && v.is_finite() {
-                out.push([u, v]);
+                found.push((first, [u, v]));
             }
         }
-        Ok(out)
+        // Raster order of each dot's first pixel, whatever order the boundaries were traced in.
+        found.sort_by_key(|(first, _)| *first);
+        Ok(found.into_iter().map(|(_, p)| p).collect())
     }
 }
 
