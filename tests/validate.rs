@@ -242,9 +242,10 @@ fn loaded_plan_is_in_si_units() {
         .unwrap_or_else(|d| panic!("{d:#?}"));
     assert_eq!(plan.name, "foam-block");
     assert!((plan.object.size - nalgebra::Vector3::new(0.2, 0.2, 0.1)).norm() < 1e-12);
-    assert!((plan.cutting_angle_rad - 20f64.to_radians()).abs() < 1e-12);
+    assert!((plan.cutting_angle_rad - 5f64.to_radians()).abs() < 1e-12);
     assert!((plan.passages.feed_m_s - 0.01).abs() < 1e-15);
-    assert_eq!(plan.passages.depths_m.len(), 20);
+    assert_eq!(plan.passages.depths_m.len(), 1);
+    assert!((plan.force.k_z - 6e-3).abs() < 1e-15, "6 (mm/s)/N");
     assert!(
         (plan.passages.depth(25) - 0.1).abs() < 1e-12,
         "last depth repeats"
@@ -327,9 +328,15 @@ fn warnings_do_not_fail_validation() {
     let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
     let text = std::fs::read_to_string(root().join("tasks/foam-block.yaml")).unwrap_or_default();
     let cal = root().join("calibrations");
+    // A schedule of 20 depths that 12 passages cannot all reach.
+    let depths: Vec<String> = (1..=20).map(|k| format!("\"{} mm\"", 5 * k)).collect();
     let text = text
         .replace("../calibrations", &cal.to_string_lossy())
-        .replace("max_passages: 24", "max_passages: 12");
+        .replace(
+            "depths: [\"100 mm\"]",
+            &format!("depths: [{}]", depths.join(", ")),
+        )
+        .replace("max_passages: 40", "max_passages: 12");
     let plan = dir.path().join("short.yaml");
     std::fs::write(&plan, &text).unwrap_or_else(|e| panic!("{e}"));
     let line = text
