@@ -103,13 +103,14 @@ impl RunData {
     }
 
     /// Passages of the initial cut: up to and including the passage of the run's peak resistive
-    /// force; the first passage when no force was recorded.
+    /// force (the most negative f_x: the material resists the feed with f_x < 0); the first
+    /// passage when no force was recorded.
     pub fn initial_passages(&self) -> Vec<u64> {
         let passages = self.passages();
         let peak = self
             .terms
             .iter()
-            .filter_map(|t| t.resistive_force_n.map(|f| (f, t.passage)))
+            .filter_map(|t| t.resistive_force_n.map(|f| (-f, t.passage)))
             .fold(None, |acc: Option<(f64, u64)>, (f, p)| match acc {
                 Some((fa, _)) if fa >= f => acc,
                 _ => Some((f, p)),
@@ -268,6 +269,8 @@ fn decimate<T: Copy>(v: &[T], n: usize) -> Vec<T> {
 }
 
 const MAX_POINTS: usize = 4000;
+/// Most passages drawn in one of Figs. 6-7.
+const MAX_PASSAGE_SERIES: usize = 10;
 const MM: f64 = 1e3;
 
 fn truncation_note(run: &RunData) -> &'static str {
@@ -333,7 +336,10 @@ pub fn fig5_svg(run: &RunData) -> String {
 pub fn force_z_svg(run: &RunData, title: &str, passages: &[u64]) -> String {
     let mut force = Vec::new();
     let mut z = Vec::new();
-    for (k, p) in passages.iter().enumerate() {
+    // At most MAX_PASSAGE_SERIES passages, evenly spread (first and last kept): more would not
+    // fit the legend and could not be told apart.
+    let shown = decimate(passages, MAX_PASSAGE_SERIES);
+    for (k, p) in shown.iter().enumerate() {
         let color = PALETTE.get(k % PALETTE.len()).copied().unwrap_or("#000000");
         let samples: Vec<&TermSample> = run
             .terms
@@ -438,7 +444,7 @@ pub fn index_html(run: &RunData, source: &Path) -> String {
         .collect();
     let _ = writeln!(
         o,
-        "<p>Initial cut (Fig. 6): passages {}; propagation (Fig. 7): passages {}. The initial cut ends with the passage of the run's peak resistive force.</p>",
+        "<p>Initial cut (Fig. 6): passages {}; propagation (Fig. 7): passages {}. The initial cut ends with the passage of the run's peak resistive force; each figure draws at most {MAX_PASSAGE_SERIES} of its passages, evenly spread.</p>",
         list(&initial),
         list(&propagation)
     );
@@ -599,10 +605,12 @@ mod tests {
     #[test]
     fn initial_cut_ends_with_the_passage_of_the_peak_force() {
         let mut run = RunData::default();
-        for (p, f) in [(3, 1.0), (4, 2.5), (5, 4.0), (6, 1.5), (7, 3.9)] {
+        // f_x < 0 while the material resists; a positive noise spike in passage 7 is no peak.
+        for (p, f) in [(3, -1.0), (4, -2.5), (5, -4.0), (6, -1.5), (7, -3.9)] {
             run.terms.push(sample(p, Some(f)));
             run.terms.push(sample(p, Some(f * 0.5)));
         }
+        run.terms.push(sample(7, Some(0.3)));
         assert_eq!(run.passages(), vec![3, 4, 5, 6, 7]);
         assert_eq!(run.initial_passages(), vec![3, 4, 5]);
         // No force recorded: the first passage alone.
@@ -611,6 +619,28 @@ mod tests {
         run.terms.push(sample(1, None));
         assert_eq!(run.initial_passages(), vec![1]);
         assert!(RunData::default().initial_passages().is_empty());
+    }
+
+    #[test]
+    fn figures_draw_at_most_ten_passages_first_and_last_included() {
+        let mut run = RunData::default();
+        for p in 0..30 {
+            let mut t = sample(p, Some(-1.0));
+            t.p_OT = Some([0.0, 0.0, 0.05]);
+            run.terms.push(t);
+            let mut t = sample(p, Some(-0.5));
+            t.s_m = Some(0.01);
+            t.p_OT = Some([0.01, 0.0, 0.05]);
+            run.terms.push(t);
+        }
+        let all: Vec<u64> = (0..30).collect();
+        let svg = force_z_svg(&run, "Fig. 7", &all);
+        let drawn: Vec<u64> = (0..30)
+            .filter(|p| svg.contains(&format!(">passage {p}<")))
+            .collect();
+        assert!(drawn.len() <= MAX_PASSAGE_SERIES, "{drawn:?}");
+        assert_eq!(drawn.first(), Some(&0));
+        assert_eq!(drawn.last(), Some(&29));
     }
 
     #[test]
