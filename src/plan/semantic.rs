@@ -483,7 +483,7 @@ fn check_plan(
                 "cutting angle {:.2} deg is outside 0..60 deg",
                 theta.to_degrees()
             ),
-            "the paper uses about 20 deg",
+            "theta is a rotation about y_T of 0 to 60 deg (the paper gives no value; tasks/foam-block.yaml uses 5 deg)",
         );
     }
     let fo = &f.force;
@@ -669,15 +669,27 @@ fn check_plan(
     }
     let deepest = pa.depths.iter().map(|d| d.0).fold(0.0, f64::max);
     if b < a && obj_ok && ok("curve") && ok("passages") {
+        // The deepest passage runs out past the curve's end along its tangent (the tilted edge
+        // must leave the cut surface): trajectory::run_out.
+        let slope: f64 = coefficients
+            .iter()
+            .enumerate()
+            .skip(1)
+            .map(|(k, c)| k as f64 * c * a.powi(k as i32 - 1))
+            .sum();
+        let run_out = crate::trajectory::run_out(deepest, theta);
+        let n = (1.0 + slope * slope).sqrt();
+        let end = Vector3::new(a, poly(&coefficients, a), height - deepest);
         let corners = [
             Vector3::new(b, poly(&coefficients, b), height + pa.approach_height.0),
-            Vector3::new(a, poly(&coefficients, a), height - deepest),
+            end,
+            end + Vector3::new(1.0 / n, slope / n, 0.0) * run_out,
         ];
         if corners
             .iter()
-            .any(|p| (0..3).any(|i| p[i] < wmin[i] || p[i] > wmax[i]))
+            .any(|p| (0..3).any(|i| !(p[i] >= wmin[i] && p[i] <= wmax[i])))
         {
-            s.error("limits.workspace", "the cut (from the approach height down to the deepest passage) leaves the workspace box", "widen the box or move the curve");
+            s.error("limits.workspace", "the cut (from the approach height down to the deepest passage, and its run-out past the curve's end) leaves the workspace box", "widen the box or move the curve");
         }
     }
 
