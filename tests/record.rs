@@ -99,7 +99,8 @@ fn attachments() -> Vec<Attachment> {
     ]
 }
 
-/// Synthetic resistive force: passage 1 holds the run's peak (the initial cut is passages 0 and 1).
+/// Synthetic resistance (N, > 0; the terms record f_x = -resistance): passage 1 holds the run's
+/// peak (the initial cut is passages 0 and 1).
 fn force(passage: u64, i: u64) -> f64 {
     let peak = [3.0, 6.0, 2.0][passage as usize % 3];
     peak * (i as f64 / TICKS as f64)
@@ -203,7 +204,7 @@ fn write_run(rec: &Recorder) -> BTreeMap<&'static str, u64> {
                 t,
                 json!({
                     "t_s": t, "passage": p, "phase": "cut", "s_m": s, "p_OT": p_OT,
-                    "resistive_force_n": f, "slicing_velocity_mps": -0.001,
+                    "resistive_force_n": -f, "slicing_velocity_mps": -0.001,
                     "vision": {"cut_points_O": [[p_OT[0], p_OT[1], 0.04], [p_OT[0] + 0.01, p_OT[1], 0.04]],
                                "dp_y": 0.0001, "dR": [0.0, 0.0, 0.001]},
                     "V_star": [0.01, 0.0, -0.001, 0.0, 0.0, 0.0],
@@ -709,7 +710,7 @@ fn report_figures_are_svg_with_the_runs_series() {
             (&in7[0], &in7[1])
         };
         let fdata: Vec<[f64; 2]> = (0..TICKS)
-            .map(|i| [sample(p, i).1 * 1e3, force(p, i)])
+            .map(|i| [sample(p, i).1 * 1e3, -force(p, i)])
             .collect();
         assert_affine(&fdata, &poly_points(force_poly));
         let zdata: Vec<[f64; 2]> = (0..TICKS)
