@@ -348,6 +348,25 @@ fn a_fault_that_outlasts_the_retract_stops_the_run() {
 }
 
 #[test]
+fn a_fault_that_retracts_two_passages_in_a_row_stops_the_run() {
+    // The camera is gone from 6 s on: vision goes stale in the first cut (retract), and again as
+    // soon as the second cut starts: that is no transient, the run stops.
+    let r = dry_run(
+        "camera-dropout",
+        "tasks/foam-block.yaml",
+        &["--fault", "camera-dropout@6s"],
+    );
+    assert_eq!(r.code, 3, "{}", r.summary);
+    let reason = r.summary["stop_reason"].as_str().unwrap_or("");
+    assert!(
+        reason.contains("StaleVision") && reason.contains("passages 1 and 2 in a row"),
+        "{reason}"
+    );
+    assert_eq!(r.summary["passages"], 2);
+    assert_eq!(r.summary["separated"], false);
+}
+
+#[test]
 fn a_seed_makes_a_run_exactly_repeatable() {
     let a = dry_run(
         "seed-a",

@@ -37,7 +37,8 @@ pub const JOINT_HISTORY: usize = 512;
 /// Time over which the pulling wrench f_p is ramped in from the start (s).
 pub const PULL_RAMP_S: f64 = 1.0;
 /// How long the supervisor may hold (after a hold reaction, or after a retract has taken the blade
-/// out) while the fault persists before it stops the run (s).
+/// out) while the fault persists before it stops the run (s). A fault that makes two passages in
+/// a row retract stops the run as well.
 pub const HOLD_ESCALATION_S: f64 = 2.0;
 
 #[derive(Debug, Clone, Default)]
@@ -101,6 +102,8 @@ pub struct CutterController {
     holding: bool,
     /// Since when the supervisor has been holding without a break (s).
     hold_since: Option<f64>,
+    /// The fault that last made a passage retract, and that passage.
+    last_retract: Option<(ViolationCode, usize)>,
     t_cut_start: Option<f64>,
     stopped: Option<Finish>,
 }
@@ -194,6 +197,7 @@ impl CutterController {
             started: None,
             holding: false,
             hold_since: None,
+            last_retract: None,
             t_cut_start: None,
             stopped: None,
         })
@@ -537,9 +541,29 @@ impl CutterController {
         let hold = self.supervisor.hold_command(&q, &self.qdot_prev);
         // Retract: the passage is abandoned and the machine leaves the material from the next
         // tick on; otherwise (hold, or a retract outside the material) the passage clock stops.
+        let passage = self.machine.passage();
         let retracting = worst.reaction == Reaction::Retract
             && self.machine.abort(t, &X_OT, &worst.reason, &mut events);
         self.holding = !retracting;
+        // The same fault retracting the next passage too is not transient: stop.
+        if retracting {
+            if let Some((code, p)) = self.last_retract {
+                if code == worst.code && passage == p + 1 {
+                    let v = Violation {
+                        code: worst.code,
+                        reaction: Reaction::Stop,
+                        reason: format!(
+                            "{} (it retracted passages {} and {} in a row)",
+                            worst.reason,
+                            p + 1,
+                            passage + 1
+                        ),
+                    };
+                    return self.stop_output(t, v, puller, terms, events);
+                }
+            }
+            self.last_retract = Some((worst.code, passage));
+        }
         // A fault that outlasts its reaction (the blade is out, or holding, and the fault is
         // still there) escalates to a stop instead of holding until the operator notices.
         let since = *self.hold_since.get_or_insert(t);
@@ -934,7 +958,7 @@ mod tests {
     }
 
     #[test]
-    fn no_vision_during_the_cut_retracts_each_passage_and_ends_unseparated() {
+    fn no_vision_during_the_cut_retracts_then_stops_when_the_next_passage_retracts_too() {
         let plan = short_plan();
         let mut c = CutterController::new(&plan).expect("controller");
         let h = plan.object.size.z;
@@ -963,8 +987,7 @@ mod tests {
             });
             if let Some(s) = &out.safety {
                 assert_eq!(s.code, ViolationCode::StaleVision);
-                assert_eq!(s.reaction, Reaction::Retract);
-                stale.push(out.terms.t_s);
+                stale.push((out.terms.t_s, s.reaction));
             }
             q = out.cutter.q_cmd;
             if out.finished.is_some() {
@@ -974,9 +997,15 @@ mod tests {
         }
         let f = finish.expect("finished");
         assert!(!f.separated);
-        assert!(f.reason.contains("maximum of 3"), "{f:?}");
-        // one stale-vision retract per passage, each max_age after its cut began
-        assert_eq!(stale.len(), 3, "{stale:?}");
+        assert!(f.reason.contains("passages 1 and 2 in a row"), "{f:?}");
+        // a stale-vision retract in the first passage, max_age after its cut began; the same
+        // fault in the second passage stops the run
+        let reactions: Vec<Reaction> = stale.iter().map(|s| s.1).collect();
+        assert_eq!(
+            reactions,
+            vec![Reaction::Retract, Reaction::Stop],
+            "{stale:?}"
+        );
     }
 
     proptest! {
