@@ -14,7 +14,9 @@ use crate::ik;
 use crate::kinematics::{self, Chain};
 use crate::plan::model::{Plan, DOF};
 use crate::qp::{JointLimits, QpInput, QpSettings, VelocityQp};
-use crate::trajectory::{cut_frame, desired_frame, run_out, Curve, Interpolation};
+use crate::trajectory::{
+    cut_frame, cut_interpolation, desired_frame, run_out, Curve, Interpolation,
+};
 
 /// Position error beyond which a stretch counts as unreachable (m).
 const TRACKING_TOLERANCE_M: f64 = 1e-3;
@@ -118,15 +120,19 @@ enum Segment {
         R_to: UnitQuaternion<f64>,
     },
     /// The cut along C at the passage depth and on past its end by the run-out, at the feed
-    /// through r(t) (eq. 9) over D + run-out (`None`: the plan-wide interpolation over D).
+    /// through r(t) (eq. 9) over D + run-out.
     Cut {
         depth_m: f64,
-        interpolation: Option<Interpolation>,
+        interpolation: Interpolation,
     },
 }
 
 /// The nominal path of passage k: approach, descend, cut, retract, return.
-fn passage_segments(plan: &Plan, curve: &Curve, depth_m: f64) -> Vec<Segment> {
+fn passage_segments(
+    plan: &Plan,
+    curve: &Curve,
+    depth_m: f64,
+) -> Result<Vec<Segment>, FeasibilityError> {
     let h = plan.object.size.z;
     let above = h + plan.passages.approach_height_m;
     let (x0, y0) = curve.point_at(0.0);
@@ -139,7 +145,7 @@ fn passage_segments(plan: &Plan, curve: &Curve, depth_m: f64) -> Vec<Segment> {
     let end_top = Vector3::new(end_deep.x, end_deep.y, above);
     let R_start = desired_frame(curve, x0, h, theta).rotation;
     let R_end = X_end.rotation;
-    vec![
+    Ok(vec![
         Segment::Travel {
             from: start_top,
             to: start_deep,
@@ -148,12 +154,8 @@ fn passage_segments(plan: &Plan, curve: &Curve, depth_m: f64) -> Vec<Segment> {
         },
         Segment::Cut {
             depth_m,
-            interpolation: Interpolation::new(
-                plan.passages.interpolation,
-                curve.length() + run_out_m,
-                plan.passages.feed_m_s,
-            )
-            .ok(),
+            interpolation: cut_interpolation(plan, curve, depth_m)
+                .map_err(|e| FeasibilityError::Curve(e.to_string()))?,
         },
         Segment::Travel {
             from: end_deep,
@@ -167,17 +169,11 @@ fn passage_segments(plan: &Plan, curve: &Curve, depth_m: f64) -> Vec<Segment> {
             R_from: R_end,
             R_to: R_start,
         },
-    ]
+    ])
 }
 
 /// The desired tool pose X_OT^d at time `t` into a segment, and whether the segment is over.
-fn segment_pose(
-    plan: &Plan,
-    curve: &Curve,
-    interpolation: &Interpolation,
-    seg: &Segment,
-    t: f64,
-) -> (Isometry3<f64>, f64, bool) {
+fn segment_pose(plan: &Plan, curve: &Curve, seg: &Segment, t: f64) -> (Isometry3<f64>, f64, bool) {
     let theta = plan.cutting_angle_rad;
     match *seg {
         Segment::Travel {
@@ -206,9 +202,8 @@ fn segment_pose(
         }
         Segment::Cut {
             depth_m,
-            interpolation: cut,
+            interpolation,
         } => {
-            let interpolation = cut.as_ref().unwrap_or(interpolation);
             let s = interpolation.distance(t);
             let (X, _) = cut_frame(curve, s, plan.object.size.z - depth_m, theta);
             (X, s.min(curve.length()), t >= interpolation.duration())
@@ -219,12 +214,6 @@ fn segment_pose(
 /// Check the whole plan kinematically.
 pub fn check(plan: &Plan) -> Result<Feasibility, FeasibilityError> {
     let curve = Curve::new(&plan.curve).map_err(|e| FeasibilityError::Curve(e.to_string()))?;
-    let interpolation = Interpolation::new(
-        plan.passages.interpolation,
-        curve.length(),
-        plan.passages.feed_m_s,
-    )
-    .map_err(|e| FeasibilityError::Curve(e.to_string()))?;
     let cal = &plan.calibration;
     let cutter: Chain<DOF> = Chain::new(&cal.cutter, cal.cell.X_WB_cutter, cal.cell.X_FT_cutter)
         .map_err(|e| FeasibilityError::Model(e.to_string()))?;
@@ -247,8 +236,8 @@ pub fn check(plan: &Plan) -> Result<Feasibility, FeasibilityError> {
     let mut min_manip = f64::INFINITY;
 
     // Start: IK to the approach pose above the curve start.
-    let first = passage_segments(plan, &curve, plan.passages.depth(0));
-    let (X_O_start, _, _) = segment_pose(plan, &curve, &interpolation, &first[0], 0.0);
+    let first = passage_segments(plan, &curve, plan.passages.depth(0))?;
+    let (X_O_start, _, _) = segment_pose(plan, &curve, &first[0], 0.0);
     let mut q = match ik::solve(
         &cutter,
         &mut qp,
@@ -278,11 +267,11 @@ pub fn check(plan: &Plan) -> Result<Feasibility, FeasibilityError> {
         let depth = plan.passages.depth(k);
         let t_start = t_total;
         let mut reported = false;
-        for seg in passage_segments(plan, &curve, depth) {
+        for seg in passage_segments(plan, &curve, depth)? {
             let mut t = 0.0;
             loop {
-                let (X_OTd, s, done) = segment_pose(plan, &curve, &interpolation, &seg, t);
-                let (X_OTd_next, _, _) = segment_pose(plan, &curve, &interpolation, &seg, t + dt);
+                let (X_OTd, s, done) = segment_pose(plan, &curve, &seg, t);
+                let (X_OTd_next, _, _) = segment_pose(plan, &curve, &seg, t + dt);
                 let (X_WT, J_W) = cutter.fk_jacobian(&q);
                 let X_OT = X_WO.inverse() * X_WT;
                 let J_O = kinematics::jacobian_in_frame(&R_OW, &J_W);

@@ -371,6 +371,20 @@ pub fn run_out(depth: f64, theta: f64) -> f64 {
     depth.max(0.0) * lean + RUN_OUT_MARGIN_M
 }
 
+/// r(t) of a passage at `depth` (eq. 9): the plan's interpolation over the curve and the run-out
+/// past its end, D + [`run_out`], at the plan's feed.
+pub fn cut_interpolation(
+    plan: &model::Plan,
+    curve: &Curve,
+    depth: f64,
+) -> Result<Interpolation, TrajectoryError> {
+    Interpolation::new(
+        plan.passages.interpolation,
+        curve.length() + run_out(depth, plan.cutting_angle_rad),
+        plan.passages.feed_m_s,
+    )
+}
+
 /// X_OT^d at arc length `s` of a passage at height `p_z` (eq. 11): on the curve for s <= D, and
 /// beyond its end (the run-out) the end frame translated along the end tangent by s - D.
 /// Returns the pose and the curve's x at the (clamped) point.

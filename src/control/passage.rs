@@ -17,7 +17,9 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3, Vector6};
 use serde::Serialize;
 
 use crate::plan::model::{PassageSpec, Plan};
-use crate::trajectory::{cut_frame, desired_frame, run_out, Curve, Interpolation, TrajectoryError};
+use crate::trajectory::{
+    cut_frame, cut_interpolation, desired_frame, Curve, Interpolation, TrajectoryError,
+};
 
 /// Distance of the tool point from a travel target under which the target counts as reached (m).
 pub const ARRIVE_TOL_M: f64 = 2e-3;
@@ -161,6 +163,7 @@ pub struct Setpoint {
 pub struct PassageMachine {
     curve: Curve,
     interp: Interpolation,
+    cut_interps: Vec<Interpolation>,
     theta: f64,
     h: f64,
     approach_z: f64,
@@ -185,9 +188,17 @@ impl PassageMachine {
             curve.length(),
             plan.passages.feed_m_s,
         )?;
+        // r(t) of each scheduled depth's cut, run-out included (the last one repeats).
+        let cut_interps = plan
+            .passages
+            .depths_m
+            .iter()
+            .map(|d| cut_interpolation(plan, &curve, *d))
+            .collect::<Result<Vec<_>, _>>()?;
         let h = plan.object.size.z;
         let id = Isometry3::identity();
         Ok(Self {
+            cut_interps,
             theta: plan.cutting_angle_rad,
             h,
             approach_z: h + plan.passages.approach_height_m,
@@ -397,12 +408,9 @@ impl PassageMachine {
                     self.cut_clock = 0.0;
                     self.lift = 0.0;
                     // The cut runs along C and on past its end by the run-out.
-                    if let Ok(interp) = Interpolation::new(
-                        self.spec.interpolation,
-                        self.curve.length() + run_out(depth, self.theta),
-                        self.spec.feed_m_s,
-                    ) {
-                        self.interp = interp;
+                    let k = self.passage.min(self.cut_interps.len().saturating_sub(1));
+                    if let Some(interp) = self.cut_interps.get(k) {
+                        self.interp = *interp;
                     }
                     self.go(
                         t_s,
