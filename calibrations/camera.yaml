@@ -12,3 +12,9 @@ distortion: [-0.05, 0.01, 0.0, 0.0, 0.0]
 # (The pose of the camera relative to the blade tip T is (60 mm, 0, -170 mm) at -8 deg, rotated by
 # 10 deg about y_T.)
 hand_eye: { translation: ["13.96 mm", 0, "20.26 mm"], rpy: [0, "7 deg", 0] }
+# Where `softcut run` reads frames from: a device index (0 = /dev/video0), a video file or image
+# sequence relative to this file (cut.avi, frames/frame_%04d.png), a stream URL (rtsp://, http://),
+# or softcut-sim://HOST:PORT (the simulated cell's camera, `softcut sim-cell`).
+source: 0
+# Exposure to frame available in memory: observations are time-stamped arrival - latency.
+latency: "30 ms"

@@ -325,6 +325,7 @@ pub(crate) mod fixture {
                         UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 0.15),
                     ),
                 },
+                camera_capture: Default::default(),
                 force_sensor: ForceSensorCalibration {
                     X_FS: Isometry3::translation(0.0, 0.0, 0.03),
                     counts_per_force: 1e6,

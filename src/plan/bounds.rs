@@ -842,6 +842,24 @@ fn build() -> Vec<Bound> {
         "a camera mounted on the flange: within 0.5 m of it on every axis",
     );
     add(k, "hand_eye.rpy[]", Some(Angle), "deg", -360.0, 360.0, TURN);
+    add(
+        k,
+        "source",
+        None,
+        "",
+        0.0,
+        99.0,
+        "a device index: /dev/video0 to /dev/video99",
+    );
+    add(
+        k,
+        "latency",
+        Some(Time),
+        "ms",
+        0.0,
+        1000.0,
+        "exposure to frame in memory: a camera delivers within a few frame times",
+    );
 
     // ---- force sensor (ATI Net F/T, ../shared/notes/netft-rdt.md)
     let f = ForceSensor;

@@ -7,6 +7,7 @@
 #![allow(non_snake_case)]
 
 use nalgebra::{Isometry3, Vector3, Vector6};
+use std::path::PathBuf;
 
 /// Number of joints of the arms softcut drives (KUKA LWR 4+). The kinematics module is generic;
 /// the controller, the QP and the cells use this.
@@ -313,6 +314,8 @@ pub struct Calibration {
     pub cutter: RobotModel,
     pub puller: RobotModel,
     pub camera: CameraCalibration,
+    /// Where the real run's frames come from (the camera file's `source` and `latency`).
+    pub camera_capture: CameraCapture,
     pub force_sensor: ForceSensorCalibration,
 }
 
@@ -383,6 +386,56 @@ pub struct CameraCalibration {
     pub distortion: [f64; 5],
     /// Pose of the camera frame C (OpenCV: z forward, x right, y down) in the cutter's flange F.
     pub X_FC: Isometry3<f64>,
+}
+
+/// Where the real run's camera frames come from (`source` of calibrations/camera.yaml).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum CameraSource {
+    /// An OS camera device by index (OpenCV `VideoCapture(index)`, V4L2 on Linux).
+    Device(u32),
+    /// A video file or an image sequence (`frame_%04d.png`), the calibration file's folder
+    /// already joined to a relative path.
+    File(PathBuf),
+    /// A network stream OpenCV opens by URL (`rtsp://`, `rtsps://`, `http://`, `https://`).
+    Url(String),
+    /// The simulated cell's camera stream (`softcut-sim://HOST:PORT`): `host:port`.
+    SimCell(String),
+}
+
+impl Default for CameraSource {
+    fn default() -> Self {
+        CameraSource::Device(0)
+    }
+}
+
+impl std::fmt::Display for CameraSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CameraSource::Device(i) => write!(f, "camera device {i}"),
+            CameraSource::File(p) => write!(f, "video file {}", p.display()),
+            CameraSource::Url(u) => write!(f, "stream {u}"),
+            CameraSource::SimCell(a) => write!(f, "softcut-sim://{a}"),
+        }
+    }
+}
+
+/// How the real run captures frames: the source and the camera's latency.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraCapture {
+    pub source: CameraSource,
+    /// Exposure to frame available in memory (s): a frame grabbed at local time t_grab was
+    /// exposed at t_grab - latency_s.
+    pub latency_s: f64,
+}
+
+impl Default for CameraCapture {
+    /// Device 0, 30 ms (a USB camera at 30 Hz delivers about a frame time after exposure).
+    fn default() -> Self {
+        CameraCapture {
+            source: CameraSource::default(),
+            latency_s: 0.03,
+        }
+    }
 }
 
 /// The force/torque sensor on the cutter.

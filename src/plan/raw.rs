@@ -512,6 +512,49 @@ pub struct CameraFile {
     pub distortion: [f64; 5],
     /// X_FC: camera frame (z forward, x right, y down) in the cutter's flange.
     pub hand_eye: Pose,
+    /// Where `softcut run` reads frames from (default: device 0).
+    #[serde(default)]
+    pub source: CameraSourceFile,
+    /// Exposure to frame available in memory (default 30 ms): the observation's time stamp is
+    /// the frame's arrival minus this.
+    #[serde(default = "default_camera_latency")]
+    pub latency: Time,
+}
+
+fn default_camera_latency() -> Time {
+    Time(0.03)
+}
+
+/// The camera's frame source as written: a device index, or a text that is a video file path
+/// (relative to the calibration file), a URL or the simulated cell's stream.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(untagged)]
+pub enum CameraSourceFile {
+    /// A device index (OpenCV `VideoCapture(index)`).
+    Device(i64),
+    /// A video file, an image sequence, a URL or `softcut-sim://HOST:PORT`.
+    Text(String),
+}
+
+impl Default for CameraSourceFile {
+    fn default() -> Self {
+        CameraSourceFile::Device(0)
+    }
+}
+
+impl JsonSchema for CameraSourceFile {
+    fn schema_name() -> Cow<'static, str> {
+        Cow::Borrowed("CameraSource")
+    }
+    fn json_schema(_: &mut SchemaGenerator) -> Schema {
+        json_schema!({
+            "description": "Where `softcut run` reads frames from: a device index (0), a video file or image sequence (`frame_%04d.png`) relative to this file, a URL (rtsp://, rtsps://, http://, https://), or softcut-sim://HOST:PORT (the simulated cell's camera stream). Default: 0.",
+            "anyOf": [
+                { "type": "integer" },
+                { "type": "string" }
+            ]
+        })
+    }
 }
 
 #[derive(Debug, Clone, Deserialize, JsonSchema)]

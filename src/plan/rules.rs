@@ -7,6 +7,7 @@ use nalgebra::Vector3;
 
 use super::bounds::{num, BIAS_FRACTION_OF_RANGE};
 use super::model::{self, CurveSpec, PassageSpec, DOF, MAX_RUN_S};
+use super::raw::CameraSourceFile;
 use super::Sink;
 
 /// Shortest curve a plan may cut (m): the vision look-ahead and the run-out are millimetres to
@@ -599,13 +600,16 @@ pub(crate) fn counts_cover_the_range(
     }
 }
 
+/// `host:port` with a non-empty host and a port 1..=65535.
+fn is_host_port(a: &str) -> bool {
+    a.rsplit_once(':')
+        .is_some_and(|(h, port)| !h.is_empty() && port.parse::<u16>().is_ok_and(|p| p > 0))
+}
+
 /// Each network address is host:port.
 pub(crate) fn network_addresses(s: &mut Sink, addresses: &[(&str, &str)]) {
     for (p, a) in addresses {
-        let ok = a
-            .rsplit_once(':')
-            .is_some_and(|(h, port)| !h.is_empty() && port.parse::<u16>().is_ok_and(|p| p > 0));
-        if !ok {
+        if !is_host_port(a) {
             s.error(
                 p,
                 format!("`{a}` is not a host:port address"),
@@ -613,4 +617,117 @@ pub(crate) fn network_addresses(s: &mut Sink, addresses: &[(&str, &str)]) {
             );
         }
     }
+}
+
+/// URL schemes OpenCV's `VideoCapture` opens as network streams (FFmpeg backend).
+pub const CAMERA_URL_SCHEMES: [&str; 4] = ["rtsp", "rtsps", "http", "https"];
+/// Scheme of the simulated cell's camera stream (`hw::camera::SimCameraFeed`).
+pub const SIM_CAMERA_SCHEME: &str = "softcut-sim";
+/// Longest camera source text (a path or a URL).
+pub const MAX_CAMERA_SOURCE_CHARS: usize = 4096;
+
+/// The camera's `source` is a device index (bounded by `plan::bounds`), a video file or image
+/// sequence (relative to the calibration file's folder), a stream URL OpenCV opens, or
+/// `softcut-sim://HOST:PORT`. A file that does not exist (yet) is a warning: only `softcut
+/// run` opens it. On an error the default source is returned (the sink has the error, so the
+/// model is not used).
+pub(crate) fn camera_source(s: &mut Sink, raw: &CameraSourceFile) -> model::CameraSource {
+    use model::CameraSource;
+    const P: &str = "source";
+    let text = match raw {
+        CameraSourceFile::Device(i) => {
+            return CameraSource::Device(u32::try_from(*i).unwrap_or(0));
+        }
+        CameraSourceFile::Text(t) => t.as_str(),
+    };
+    let allowed = "a device index (0), a video file relative to this file (cut.avi, \
+                   frames/frame_%04d.png), rtsp:// rtsps:// http:// https:// URLs, or \
+                   softcut-sim://HOST:PORT";
+    if text.trim().is_empty() {
+        s.error(P, "the camera source is empty", allowed);
+        return CameraSource::default();
+    }
+    if text.chars().count() > MAX_CAMERA_SOURCE_CHARS {
+        s.error(
+            P,
+            format!("the camera source is longer than {MAX_CAMERA_SOURCE_CHARS} characters"),
+            allowed,
+        );
+        return CameraSource::default();
+    }
+    if text.chars().any(char::is_control) {
+        s.error(P, "the camera source contains a control character", allowed);
+        return CameraSource::default();
+    }
+    if text.trim().chars().all(|c| c.is_ascii_digit()) {
+        s.error(
+            P,
+            format!("`{text}` is a quoted number: a file of that name is not meant"),
+            format!(
+                "write a device index without quotes: source: {}",
+                text.trim()
+            ),
+        );
+        return CameraSource::default();
+    }
+    if let Some((scheme, rest)) = text.split_once("://") {
+        let scheme = scheme.to_ascii_lowercase();
+        if scheme == SIM_CAMERA_SCHEME {
+            if !is_host_port(rest) {
+                s.error(
+                    P,
+                    format!("`{rest}` after {SIM_CAMERA_SCHEME}:// is not a host:port address"),
+                    "write e.g. \"softcut-sim://127.0.0.1:49950\"",
+                );
+            }
+            return CameraSource::SimCell(rest.to_string());
+        }
+        if CAMERA_URL_SCHEMES.contains(&scheme.as_str()) {
+            if rest.is_empty() || rest.starts_with('/') {
+                s.error(P, format!("`{text}` names no host"), allowed);
+            }
+            return CameraSource::Url(text.to_string());
+        }
+        s.error(
+            P,
+            format!("`{scheme}://` is not a camera source softcut opens"),
+            allowed,
+        );
+        return CameraSource::default();
+    }
+    let rel = std::path::Path::new(text);
+    let path = match s.file.parent() {
+        Some(dir) if rel.is_relative() => dir.join(rel),
+        _ => rel.to_path_buf(),
+    };
+    // An image sequence (`frame_%04d.png`) is a pattern: its folder must exist.
+    let sequence = path
+        .file_name()
+        .is_some_and(|n| n.to_string_lossy().contains('%'));
+    let probe = if sequence {
+        path.parent().map(|p| p.to_path_buf()).unwrap_or_default()
+    } else {
+        path.clone()
+    };
+    let exists = if probe.as_os_str().is_empty() {
+        true
+    } else {
+        probe.exists()
+    };
+    if !exists {
+        s.warning(
+            P,
+            format!(
+                "{} {} does not exist: `softcut run` cannot open it",
+                if sequence {
+                    "the image sequence's folder"
+                } else {
+                    "video file"
+                },
+                probe.display()
+            ),
+            "paths are relative to the camera calibration file",
+        );
+    }
+    CameraSource::File(path)
 }

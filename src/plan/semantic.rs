@@ -457,12 +457,16 @@ fn check_plan(
             workspace_max_O: wmax,
             max_sensor_age_s: li.max_sensor_age.0,
         },
-        calibration: Calibration {
-            cell: cell?,
-            cutter: cutter?,
-            puller: puller?,
-            camera: camera?,
-            force_sensor: force_sensor?.0,
+        calibration: {
+            let (camera, camera_capture) = camera?;
+            Calibration {
+                cell: cell?,
+                cutter: cutter?,
+                puller: puller?,
+                camera,
+                camera_capture,
+                force_sensor: force_sensor?.0,
+            }
         },
     })
 }
@@ -608,11 +612,16 @@ fn check_robot(s: &mut Sink, r: &raw::RobotFile) -> RobotModel {
     }
 }
 
-fn check_camera(s: &mut Sink, c: &raw::CameraFile) -> CameraCalibration {
+/// The camera's intrinsics and hand-eye pose, and how the real run captures its frames.
+fn check_camera(s: &mut Sink, c: &raw::CameraFile) -> (CameraCalibration, CameraCapture) {
     let (w, h) = (c.image.width, c.image.height);
     let k = &c.intrinsics;
     rules::principal_point_in_the_image(s, k.cx, k.cy, w, h);
-    CameraCalibration {
+    let capture = CameraCapture {
+        source: rules::camera_source(s, &c.source),
+        latency_s: c.latency.0,
+    };
+    let calibration = CameraCalibration {
         width: w,
         height: h,
         fx: k.fx,
@@ -621,7 +630,8 @@ fn check_camera(s: &mut Sink, c: &raw::CameraFile) -> CameraCalibration {
         cy: k.cy,
         distortion: c.distortion,
         X_FC: iso(&c.hand_eye),
-    }
+    };
+    (calibration, capture)
 }
 
 /// The force sensor's model and its range (force N, torque N m), which the plan's force limit

@@ -265,6 +265,7 @@ pub(crate) mod tests {
                     distortion: [0.0; 5],
                     X_FC: Isometry3::translation(0.05, 0.0, 0.05),
                 },
+                camera_capture: Default::default(),
                 force_sensor: ForceSensorCalibration {
                     X_FS: Isometry3::translation(0.0, 0.0, 0.02),
                     counts_per_force: 1e6,
