@@ -4,7 +4,8 @@ SHELL := /bin/bash
 
 # apt-get as root, through sudo otherwise.
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
-# System packages the build needs: OpenCV 4 headers and libraries, and libclang for the opencv crate's
+# System packages the build needs: OpenCV 4 headers and libraries (libopencv-dev also brings videoio,
+# the camera capture, with its FFmpeg and GStreamer backends), and libclang for the opencv crate's
 # binding generator.
 APT_PACKAGES := libopencv-dev clang libclang-dev pkg-config
 CARGO ?= cargo

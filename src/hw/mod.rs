@@ -15,6 +15,7 @@
 //! `../shared/notes/netft-rdt.md` (RDT). Doc comments cite the note section they implement; where
 //! a note is silent the choice made here is stated as such.
 
+pub mod camera;
 pub mod fri;
 pub mod netft;
 pub mod real_cell;
