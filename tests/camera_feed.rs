@@ -241,6 +241,52 @@ fn frame_and_ack_bytes_are_the_documented_layout() {
     ));
 }
 
+#[test]
+fn a_client_that_goes_away_is_a_typed_error_for_the_server() {
+    let mut server = SimCameraServer::bind("127.0.0.1:0").expect("bind");
+    let client = TcpStream::connect(server.local_addr().expect("addr")).expect("connect");
+    until("accept", || server.accept().expect("accept").then_some(()));
+    let img = GrayImage {
+        width: 2,
+        height: 2,
+        data: vec![1, 2, 3, 4],
+    };
+    let seq = server.send(0.1, &img).expect("send");
+    let mut half = client;
+    // The frame read, so that the close is an orderly one (with it unread, the kernel resets
+    // the connection: that is Disconnected, below).
+    let mut frame = [0u8; HEADER_LEN + 4];
+    half.set_read_timeout(Some(WAIT)).expect("timeout");
+    half.read_exact(&mut frame).expect("frame");
+    half.write_all(
+        &Ack {
+            seq,
+            detected: true,
+        }
+        .encode()[..5],
+    )
+    .expect("half an ack");
+    drop(half);
+    assert!(matches!(
+        server.wait_ack(seq, WAIT),
+        Err(CameraError::Protocol(ProtocolError::Truncated {
+            what: "ack",
+            got: 5,
+            want: 16
+        }))
+    ));
+    assert!(!server.is_connected());
+    let client = TcpStream::connect(server.local_addr().expect("addr")).expect("again");
+    until("accept", || server.accept().expect("accept").then_some(()));
+    let seq = server.send(0.2, &img).expect("send");
+    assert_eq!(seq, 1, "a new client starts at sequence 1");
+    drop(client);
+    assert!(matches!(
+        server.wait_ack(seq, WAIT),
+        Err(CameraError::Disconnected)
+    ));
+}
+
 /// A hand-written server that sends `bytes` to a `SimCameraFeed`, keeps the connection open
 /// (unless `close`), and returns what the feed reported when it ended, and what it acked.
 fn feed_refuses(bytes: &[u8], close: bool) -> (String, Vec<u8>) {
@@ -314,7 +360,7 @@ fn malformed_and_oversized_frames_are_refused() {
     half.extend_from_slice(&img.data[..1000]);
     let (why, _) = feed_refuses(&half, true);
     assert!(
-        why.contains("closed the stream inside a frame's pixels (1000 of 307200"),
+        why.contains("closed the stream in the middle of a frame's pixels (1000 of 307200"),
         "{why}"
     );
 

@@ -61,6 +61,9 @@ pub enum CameraError {
     /// [`SimCameraServer::send`] or `wait_ack` with no client connected.
     #[error("camera stream: no client is connected")]
     NotConnected,
+    /// The client closed or reset the connection (between acks, or with frames unread).
+    #[error("camera stream: the client closed the connection")]
+    Disconnected,
     /// The feed's thread could not be started.
     #[error("cannot start the camera thread: {0}")]
     Thread(String),

@@ -97,7 +97,7 @@ pub enum ProtocolError {
     AckNotSent { seq: u64, last_sent: u64 },
     #[error("ack for frame {got} after the ack for {previous}: acks must increase")]
     AckNotIncreasing { previous: u64, got: u64 },
-    #[error("the peer closed the stream inside a {what} ({got} of {want} bytes)")]
+    #[error("the peer closed the stream in the middle of a {what} ({got} of {want} bytes)")]
     Truncated {
         what: &'static str,
         got: usize,
@@ -262,6 +262,14 @@ fn io(context: &'static str) -> impl FnOnce(std::io::Error) -> CameraError {
     move |error| CameraError::Io { context, error }
 }
 
+/// The peer closed or reset the connection.
+fn gone(e: &std::io::Error) -> bool {
+    matches!(
+        e.kind(),
+        ErrorKind::ConnectionReset | ErrorKind::ConnectionAborted | ErrorKind::BrokenPipe
+    )
+}
+
 fn timed_out(e: &std::io::Error) -> bool {
     matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut)
 }
@@ -395,7 +403,11 @@ impl SimCameraServer {
             .and_then(|_| client.stream.write_all(&self.buf));
         if let Err(e) = sent {
             self.client = None;
-            return Err(io("send")(e));
+            return Err(if gone(&e) {
+                CameraError::Disconnected
+            } else {
+                io("send")(e)
+            });
         }
         self.last_sent = seq;
         Ok(seq)
@@ -471,9 +483,10 @@ impl SimCameraServer {
             };
             mode.map_err(io("ack"))?;
             match c.stream.read(&mut c.ack[c.ack_len..]) {
+                Ok(0) if c.ack_len == 0 => return Err(CameraError::Disconnected),
                 Ok(0) => {
                     return Err(ProtocolError::Truncated {
-                        what: "ack stream",
+                        what: "ack",
                         got: c.ack_len,
                         want: ACK_LEN,
                     }
@@ -492,6 +505,7 @@ impl SimCameraServer {
                         return Ok(None);
                     }
                 }
+                Err(e) if gone(&e) => return Err(CameraError::Disconnected),
                 Err(e) => return Err(io("ack")(e)),
             }
         }
