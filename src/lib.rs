@@ -16,6 +16,7 @@ pub mod record;
 pub mod report;
 pub mod runner;
 pub mod sim;
+pub mod sim_cell;
 pub mod trajectory;
 pub mod units;
 pub mod vision;

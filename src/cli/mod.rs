@@ -10,7 +10,9 @@ pub mod bench;
 pub mod dry_run;
 pub mod plan;
 pub mod report;
+pub mod run;
 pub mod schema;
+pub mod sim_cell;
 pub mod validate;
 
 /// Exit codes of the command-line contract.
@@ -37,7 +39,8 @@ pub mod exit {
     pub fn of_run_error(e: &RunError) -> u8 {
         match e {
             RunError::Infeasible(_) => INVALID,
-            RunError::Record(_) | RunError::Sim(_) => USAGE,
+            RunError::Record(_) | RunError::Sim(_) | RunError::Cell(_) => USAGE,
+            RunError::Stopped(_) => STOPPED,
         }
     }
 }
@@ -76,6 +79,11 @@ pub enum Command {
     Report(report::ReportArgs),
     /// Measure this machine against the control cycle.
     Bench(bench::BenchArgs),
+    /// Cut on a cell over the real protocols (KUKA FRI, ATI Net F/T, a camera).
+    Run(run::RunArgs),
+    /// Serve the simulated cell behind the real protocols on loopback, for `softcut run`.
+    #[command(name = "sim-cell")]
+    SimCell(sim_cell::SimCellArgs),
 }
 
 pub use schema::SchemaArgs;
@@ -115,6 +123,8 @@ pub fn main() -> ExitCode {
         Command::DryRun(args) => dry_run::run(args),
         Command::Report(args) => report::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::Run(args) => run::run(args),
+        Command::SimCell(args) => sim_cell::run(args),
     });
     ExitCode::from(outcome.unwrap_or(exit::USAGE))
 }

@@ -3,8 +3,8 @@ use crate::plan::{self, SchemaKind};
 
 #[derive(Debug, clap::Args)]
 pub struct SchemaArgs {
-    /// Which file kind: plan (default), robot, cell, camera, force-sensor.
-    #[arg(long, default_value = "plan", value_parser = ["plan", "robot", "cell", "camera", "force-sensor"])]
+    /// Which file kind: plan (default), robot, cell, camera, force-sensor, connection.
+    #[arg(long, default_value = "plan", value_parser = ["plan", "robot", "cell", "camera", "force-sensor", "connection"])]
     pub kind: String,
 }
 

@@ -18,14 +18,25 @@
 //!   `stop_hold_cycles` cutter cycles.
 //!
 //! # Fitness (safety)
-//! The sessions are configured to enter *and keep* readiness at quality PERFECT. Anything that
-//! makes an arm not ready (KRC back to MON, quality below PERFECT, drives off, a drive error, the
-//! wrong control mode, silence for `fri_timeout_cycles`), a Net F/T fault status, a failed restart
-//! or silence for `netft_timeout_cycles`, and a command the session refuses (not ready, joint step
-//! beyond `max_joint_step_rad`, non-finite, not expressible in the KRC's frames) is a
+//! The sessions enter readiness at quality PERFECT and keep it down to quality OK (one missed
+//! answer in ten: the KRC stays in command mode; the miss is counted). Anything that makes an
+//! arm not ready (KRC back to MON, quality below OK, drives off, a drive error, the wrong control
+//! mode, silence for `fri_timeout_cycles`) and a command the session refuses (not ready, joint
+//! step beyond `max_joint_step_rad`, non-finite, not expressible in the KRC's frames) is a
 //! [`CellError`] (`Timeout` for silence, `Device` otherwise). The first one is **latched**: every
 //! later `measure` / `command` fails with it (commands are answered with the hold), so a KRC that
 //! comes back to CMD never resumes a cut without a new [`RealCell::connect`].
+//!
+//! The force sensor is different: its silence, a fault status or a failed restart is *not* a
+//! cell error (the arms can still be commanded). The measurement then carries the last good
+//! sample with its old time, or none, and the controller's supervisor reacts to the stale or
+//! missing wrench by retracting and withdrawing the blade. The first such fault is kept
+//! ([`RealCell::netft_fault`]).
+//!
+//! # Clocks
+//! Every time in the [`Measurements`] is on the cell clock: the cutter KRC's timestamp of its
+//! last measurement, and for the puller's and the sensor's data the local receipt time mapped
+//! onto it ([`RealCell::cell_time`]). Timeouts are judged on the local monotonic clock.
 //!
 //! Until a session is ready it only mirrors (the session's rule): no cut command can leave before
 //! the MON -> CMD handshake at PERFECT, which [`RealCell::connect`] waits for.
@@ -157,8 +168,11 @@ impl RealCellConfig {
         c.timeout_cycles = self.fri_timeout_cycles;
         c.default_cycle_s = self.cycle_s;
         c.connect_timeout_s = connect_timeout_s;
+        // Command mode is entered at PERFECT only; once in it, a single missed or late answer
+        // (quality OK, the KRC stays in command mode) is counted, not a fault. Below OK the
+        // KRC itself falls back to monitor mode.
         c.enter_quality = Quality::Perfect;
-        c.keep_quality = Quality::Perfect;
+        c.keep_quality = Quality::Ok;
         c.max_joint_step_rad = Some(self.max_joint_step_rad);
         c
     }
@@ -345,6 +359,8 @@ struct Arm {
     cycle_s: f64,
     /// Local receipt time of the last accepted measurement.
     rx_s: Option<f64>,
+    /// The KRC's timestamp of the last accepted measurement (s): the cell clock.
+    krc_ts: Option<f64>,
     /// The last accepted measurement awaits its answer.
     pending: bool,
     prev: Option<(u16, Joints)>,
@@ -391,6 +407,7 @@ impl Arm {
             session,
             cycle_s,
             rx_s: None,
+            krc_ts: None,
             pending: false,
             prev: None,
             qdot: Joints::zeros(),
@@ -431,6 +448,7 @@ impl Arm {
         }
         self.prev = Some((r.seq, q));
         self.rx_s = Some(now);
+        self.krc_ts = Some(m.intf.timestamp_s);
         for e in &r.events {
             match e {
                 FriEvent::SequenceGap { .. } => self.gaps += 1,
@@ -689,6 +707,9 @@ pub struct RealCell {
     puller: Arm,
     netft: Sensor,
     fault: Option<(&'static str, String)>,
+    /// The force sensor's first fault (silence, a fault status, a failed restart): not a cell
+    /// error, the supervisor judges the wrench it then does not get.
+    netft_fault: Option<String>,
     cycles: u64,
     puller_idle: u64,
 }
@@ -745,6 +766,7 @@ impl RealCell {
             config,
             clock,
             fault: None,
+            netft_fault: None,
             cycles: 0,
             puller_idle: 0,
         };
@@ -866,55 +888,87 @@ impl RealCell {
         let m_G =
             X_GA.rotation * w.fixed_rows::<3>(3).into_owned() + X_GA.translation.vector.cross(&f_G);
         Some(WrenchSample {
-            t_s: self.puller.rx_s.unwrap_or(0.0),
+            t_s: self.cell_time(self.puller.rx_s.unwrap_or(0.0)),
             wrench_S: Vector6::new(f_G.x, f_G.y, f_G.z, m_G.x, m_G.y, m_G.z),
         })
+    }
+
+    /// The cell clock at a local time: the cutter KRC's timestamp of its last measurement plus
+    /// the local time since it arrived. Every time in [`Measurements`] is on this clock (the
+    /// puller's KRC and the sensor have clocks of their own, not synchronised with it).
+    pub fn cell_time(&self, local_s: f64) -> f64 {
+        match (self.cutter.krc_ts, self.cutter.rx_s) {
+            (Some(ts), Some(rx)) => ts + (local_s - rx),
+            _ => local_s,
+        }
+    }
+
+    /// The cell clock now.
+    pub fn now_cell(&self) -> f64 {
+        self.cell_time(self.now())
+    }
+
+    /// The force sensor's first fault, if any.
+    pub fn netft_fault(&self) -> Option<&str> {
+        self.netft_fault.as_deref()
     }
 
     fn measure_inner(&mut self) -> Result<Measurements, CellError> {
         self.cutter.wait(&self.clock, true, f64::INFINITY)?;
         self.puller.drain(&self.clock, true)?;
-        self.netft.drain(&self.clock, true)?;
         let now = self.now();
         self.puller.poll(now)?;
         self.puller
             .session
             .not_ready()
             .map_err(|why| device(PULLER, format!("not fit to command: {}", describe(&why))))?;
-        self.netft.poll(now, true)?;
-        let sample = *self
+        // The force sensor: silence, a fault status or a failed restart is not a cell error.
+        // The wrench is then stale or missing, and the supervisor reacts to that (retract,
+        // withdraw), which needs the arms still commanded. Socket errors are cell errors.
+        let netft = self
             .netft
-            .session
-            .latest()
-            .ok_or_else(|| device(NETFT, "no record".into()))?;
-        if !sample.status.is_ok() {
-            return Err(device(
-                NETFT,
-                format!("sensor fault, status {:#010x}", sample.status.0),
-            ));
+            .drain(&self.clock, true)
+            .and_then(|()| self.netft.poll(now, true));
+        match netft {
+            Err(e @ CellError::Io { .. }) => return Err(e),
+            Err(e) => {
+                self.netft_fault.get_or_insert_with(|| e.to_string());
+            }
+            Ok(()) => {}
         }
-        let state = |arm: &Arm| -> Result<JointState, CellError> {
+        let wrench = match self.netft.session.latest() {
+            Some(s) if s.status.is_ok() => Some(WrenchSample {
+                t_s: self.cell_time(s.t_s),
+                wrench_S: s.wrench_S,
+            }),
+            Some(s) => {
+                self.netft_fault
+                    .get_or_insert_with(|| format!("sensor fault, status {:#010x}", s.status.0));
+                None
+            }
+            None => None,
+        };
+        let state = |arm: &Arm, t_s: f64| -> Result<JointState, CellError> {
             let m = arm
                 .session
                 .measurement()
                 .ok_or_else(|| device(arm.name, "no measurement".into()))?;
             Ok(JointState {
-                t_s: arm.rx_s.unwrap_or(0.0),
+                t_s,
                 q: m.data.msr_jnt_pos,
                 qdot: arm.qdot,
             })
         };
-        let cutter = state(&self.cutter)?;
-        let puller = state(&self.puller)?;
+        let t_cutter = self.cutter.krc_ts.unwrap_or(now);
+        let t_puller = self.cell_time(self.puller.rx_s.unwrap_or(now));
+        let cutter = state(&self.cutter, t_cutter)?;
+        let puller = state(&self.puller, t_puller)?;
         self.cycles += 1;
         Ok(Measurements {
             t_s: cutter.t_s,
             cutter,
             puller,
-            wrench: Some(WrenchSample {
-                t_s: sample.t_s,
-                wrench_S: sample.wrench_S,
-            }),
+            wrench,
             puller_wrench: self.puller_wrench(),
             frame: None,
         })

@@ -914,6 +914,55 @@ fn build() -> Vec<Bound> {
         7000.0,
         "the Net F/T streams at up to 7000 Hz",
     );
+
+    // ---- cell connection
+    let n = SchemaKind::Connection;
+    add(
+        n,
+        "camera",
+        None,
+        "",
+        0.0,
+        99.0,
+        "a device index: /dev/video0 to /dev/video99",
+    );
+    add(
+        n,
+        "timeouts.fri",
+        Some(Time),
+        "ms",
+        2.0,
+        1000.0,
+        "at least two FRI cycles of 1 ms; a link silent for a second is lost",
+    );
+    add(
+        n,
+        "timeouts.netft",
+        Some(Time),
+        "ms",
+        2.0,
+        1000.0,
+        "the Net F/T streams at up to 7 kHz: silence of a second is a lost sensor",
+    );
+    add(
+        n,
+        "timeouts.connect",
+        Some(Time),
+        "s",
+        0.1,
+        600.0,
+        "the KRCs' start-up: friOpen, quality PERFECT, friStart take seconds, not minutes",
+    );
+    add(
+        n,
+        "simulated.answer_timeout",
+        Some(Time),
+        "ms",
+        1.0,
+        10000.0,
+        "a lock-step cycle waits for the answers at most this long (wall time)",
+    );
+
     t
 }
 
@@ -1063,6 +1112,29 @@ fn inline(node: &mut Json, defs: &Json) {
     }
 }
 
+/// The node with its `$ref` inlined, or, for an optional struct or list (`anyOf` of it and
+/// `null`), its one non-null branch, inlined: where a path's next key or item is found.
+fn optional_inner<'a>(node: &'a mut Json, defs: &Json) -> &'a mut Json {
+    inline(node, defs);
+    if node.get("properties").is_some() || node.get("items").is_some() {
+        return node;
+    }
+    let branch = node.get("anyOf").and_then(Json::as_array).and_then(|a| {
+        let real: Vec<usize> = (0..a.len())
+            .filter(|&i| a[i].get("type").and_then(Json::as_str) != Some("null"))
+            .collect();
+        (real.len() == 1).then(|| real[0])
+    });
+    match branch {
+        Some(i) => {
+            let b = &mut node["anyOf"][i];
+            inline(b, defs);
+            b
+        }
+        None => node,
+    }
+}
+
 fn json_number(x: f64) -> Json {
     if x.fract() == 0.0 && x.abs() < 1e15 {
         json!(x as i64)
@@ -1094,7 +1166,7 @@ fn set_range(node: &mut Json, defs: &Json, min: f64, max: f64) {
 fn annotate(root: &mut Json, defs: &Json, b: &Bound) {
     let mut node = root;
     for seg in segments(&b.path) {
-        inline(node, defs);
+        node = optional_inner(node, defs);
         let next = match seg {
             Segment::Key(k) => node.get_mut("properties").and_then(|p| p.get_mut(k)),
             Segment::Every => node.get_mut("items"),

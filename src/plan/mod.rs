@@ -10,6 +10,7 @@
 
 pub mod bounds;
 pub mod check;
+pub mod connection;
 pub mod model;
 pub mod raw;
 pub mod rules;
@@ -142,15 +143,17 @@ pub enum SchemaKind {
     Cell,
     Camera,
     ForceSensor,
+    Connection,
 }
 
 impl SchemaKind {
-    pub const ALL: [SchemaKind; 5] = [
+    pub const ALL: [SchemaKind; 6] = [
         SchemaKind::Plan,
         SchemaKind::Robot,
         SchemaKind::Cell,
         SchemaKind::Camera,
         SchemaKind::ForceSensor,
+        SchemaKind::Connection,
     ];
     /// Name on the command line and in `schema/<name>.schema.json`.
     pub fn name(self) -> &'static str {
@@ -160,6 +163,7 @@ impl SchemaKind {
             SchemaKind::Cell => "cell",
             SchemaKind::Camera => "camera",
             SchemaKind::ForceSensor => "force-sensor",
+            SchemaKind::Connection => "connection",
         }
     }
     pub fn from_name(name: &str) -> Option<SchemaKind> {
@@ -173,6 +177,7 @@ impl SchemaKind {
             SchemaKind::Cell => "cell calibration",
             SchemaKind::Camera => "camera calibration",
             SchemaKind::ForceSensor => "force sensor calibration",
+            SchemaKind::Connection => "cell connection",
         }
     }
 }
@@ -187,6 +192,7 @@ pub(crate) fn structural_schema(kind: SchemaKind) -> serde_json::Value {
         SchemaKind::Cell => generator.into_root_schema_for::<raw::CellFile>(),
         SchemaKind::Camera => generator.into_root_schema_for::<raw::CameraFile>(),
         SchemaKind::ForceSensor => generator.into_root_schema_for::<raw::ForceSensorFile>(),
+        SchemaKind::Connection => generator.into_root_schema_for::<connection::ConnectionFile>(),
     };
     schema.to_value()
 }

@@ -631,9 +631,10 @@ pub const MAX_CAMERA_SOURCE_CHARS: usize = 4096;
 /// `softcut-sim://HOST:PORT`. A file that does not exist (yet) is a warning: only `softcut
 /// run` opens it. On an error the default source is returned (the sink has the error, so the
 /// model is not used).
-pub(crate) fn camera_source(s: &mut Sink, raw: &CameraSourceFile) -> model::CameraSource {
+/// `P` is the field's path (`source` in the camera calibration, `camera` in a cell-connection
+/// file, whose relative paths are then relative to that file).
+pub(crate) fn camera_source(s: &mut Sink, P: &str, raw: &CameraSourceFile) -> model::CameraSource {
     use model::CameraSource;
-    const P: &str = "source";
     let text = match raw {
         CameraSourceFile::Device(i) => {
             return CameraSource::Device(u32::try_from(*i).unwrap_or(0));

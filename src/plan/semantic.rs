@@ -115,6 +115,7 @@ fn validate_path_unlimited(path: &Path) -> Outcome {
         SchemaKind::Cell => validate_cal(path, &mut reader, check_cell),
         SchemaKind::Camera => validate_cal(path, &mut reader, check_camera),
         SchemaKind::ForceSensor => validate_cal(path, &mut reader, check_force_sensor),
+        SchemaKind::Connection => validate_cal(path, &mut reader, super::connection::check),
     }
 }
 
@@ -483,6 +484,9 @@ impl CalFile for raw::RobotFile {
 impl CalFile for raw::CameraFile {
     const KIND: SchemaKind = SchemaKind::Camera;
 }
+impl CalFile for super::connection::ConnectionFile {
+    const KIND: SchemaKind = SchemaKind::Connection;
+}
 impl CalFile for raw::ForceSensorFile {
     const KIND: SchemaKind = SchemaKind::ForceSensor;
 }
@@ -618,7 +622,7 @@ fn check_camera(s: &mut Sink, c: &raw::CameraFile) -> (CameraCalibration, Camera
     let k = &c.intrinsics;
     rules::principal_point_in_the_image(s, k.cx, k.cy, w, h);
     let capture = CameraCapture {
-        source: rules::camera_source(s, &c.source),
+        source: rules::camera_source(s, "source", &c.source),
         latency_s: c.latency.0,
     };
     let calibration = CameraCalibration {
@@ -681,4 +685,21 @@ fn validate_cal<R: CalFile, M>(
     };
     let (_, diagnostics) = checked_cal(path, &bytes, check);
     Outcome::failed(diagnostics, false, std::mem::take(&mut reader.files))
+}
+
+/// Read and check a cell-connection file: the model (paths resolved against the file) and the
+/// file as read, or every diagnostic.
+pub(crate) fn load_connection(
+    path: &Path,
+) -> Result<(super::connection::Connection, SourceFile), Vec<Diagnostic>> {
+    let mut reader = Reader::default();
+    let bytes = match reader.read(path) {
+        Ok(b) => b.to_vec(),
+        Err(e) => return Err(vec![unreadable(path, e)]),
+    };
+    let (model, diagnostics) = checked_cal(path, &bytes, super::connection::check);
+    match (model, reader.files.pop()) {
+        (Some(m), Some(file)) => Ok((super::connection::resolved(m, path), file)),
+        _ => Err(diagnostics),
+    }
 }

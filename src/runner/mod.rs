@@ -7,6 +7,7 @@
 
 pub mod camera;
 pub mod faults;
+pub mod real;
 pub mod recording;
 pub mod summary;
 
@@ -74,6 +75,12 @@ pub enum RunError {
     Record(String),
     #[error("simulator: {0}")]
     Sim(String),
+    /// The cell could not be reached or configured (nothing moved).
+    #[error("{0}")]
+    Cell(String),
+    /// Stopped before the cut started (the arms held where they were, above the block).
+    #[error("{0}")]
+    Stopped(String),
 }
 
 /// The configurations both arms start from: the cutter above the curve start (the approach
@@ -133,14 +140,23 @@ fn without_frame(m: &Measurements) -> Measurements {
     }
 }
 
-/// Apply the injected faults to what the cell measured (edge, before the controller).
-struct FaultState {
+/// Apply the injected faults to what the cell measured (edge, before the controller); also
+/// what `softcut sim-cell` applies to what its devices send.
+pub struct FaultState {
     faults: Vec<FaultSpec>,
     frozen: Option<Measurements>,
 }
 
 impl FaultState {
-    fn apply(&mut self, m: &mut Measurements) -> Option<String> {
+    pub fn new(faults: Vec<FaultSpec>) -> Self {
+        FaultState {
+            faults,
+            frozen: None,
+        }
+    }
+
+    /// Applies the faults active at `m.t_s`; `Some(reason)` for an operator stop.
+    pub fn apply(&mut self, m: &mut Measurements) -> Option<String> {
         let t = m.t_s;
         let holds = |f: &FaultSpec| {
             matches!(
@@ -295,15 +311,21 @@ pub fn dry_run(
         1.0 / plan.vision.camera_rate_hz,
     );
     sim.set_camera(thread.producer());
-    let range = vision::diameter_range_px(&cal.camera, dot_d, (0.05, 1.0))
-        .map_err(|e| RunError::Sim(e.to_string()))?;
-    let detector =
-        DotDetector::new(&cal.camera, range).map_err(|e| RunError::Sim(e.to_string()))?;
+    let detector = dot_detector(plan).map_err(RunError::Sim)?;
     let mut eyes = camera::RenderedVision::new(thread, detector);
     let run = drive(
         &mut sim, &mut eyes, plan, plan_path, opts, q0_c, stop, progress,
     )?;
     Ok(run.summary(opts, wall0.elapsed().as_secs_f64()))
+}
+
+/// The dot detector of the plan's camera and markers: the same for the dry run's rendered
+/// images and a real camera's frames.
+pub fn dot_detector(plan: &Plan) -> Result<DotDetector, String> {
+    let cal = &plan.calibration;
+    let range = vision::diameter_range_px(&cal.camera, plan.object.markers.diameter_m, (0.05, 1.0))
+        .map_err(|e| e.to_string())?;
+    DotDetector::new(&cal.camera, range).map_err(|e| e.to_string())
 }
 
 /// Where a run's loop ended and what it saw, for the summary.
@@ -368,6 +390,7 @@ impl LoopEnd {
                 FinishKind::Withdrawn => "withdrawn",
                 FinishKind::Emergency => "emergency",
             }),
+            cell: None,
         }
     }
 }
@@ -440,10 +463,7 @@ pub fn drive<C: Cell + ?Sized>(
     let mut rec = RunRecorder::new(recorder, planned);
     rec.start(plan, curve_length);
 
-    let mut faults = FaultState {
-        faults: opts.faults.clone(),
-        frozen: None,
-    };
+    let mut faults = FaultState::new(opts.faults.clone());
     let mut log = PassageLog::default();
     let mut stop_reason: Option<String> = None;
     let mut limit_violations = 0usize;
@@ -457,6 +477,8 @@ pub fn drive<C: Cell + ?Sized>(
     let mut finish = None;
     let mut peak_measured = 0.0_f64;
     let mut recording_error: Option<String> = None;
+    // The run's clock starts at its first measurement (a real cell's clock has run before).
+    let mut t_first: Option<f64> = None;
     let robot = &cal.cutter;
     // SOFTCUT_TRACE=1 prints every controller event on stderr as it happens.
     let trace = std::env::var_os("SOFTCUT_TRACE").is_some_and(|v| v != "0");
@@ -492,10 +514,11 @@ pub fn drive<C: Cell + ?Sized>(
         if let Some(t_f) = captured {
             eyes.captured(t_f, m.frame.is_some());
         }
-        if t > t_max {
+        let t_run = t - *t_first.get_or_insert(t);
+        if t_run > t_max {
             controller.request_withdraw(t, &format!("time limit of {t_max:.0} s reached"));
         }
-        if t > t_hard {
+        if t_run > t_hard {
             stop_reason = Some(format!(
                 "emergency stop: the withdraw after the time limit of {t_max:.0} s did not end by {t_hard:.0} s"
             ));

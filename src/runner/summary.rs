@@ -70,6 +70,10 @@ pub struct Summary {
     /// How the run ended: "completed" (the plan's end, blade lifted out), "withdrawn" (stopped,
     /// blade lifted out first) or "emergency" (stopped where the arm was).
     pub end: Option<&'static str>,
+    /// A run on a cell reached over the protocols (`softcut run`): protocol statistics and the
+    /// loop's timing. Absent from a dry run.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cell: Option<super::real::CellReport>,
 }
 
 /// Which controllers were on.
@@ -101,7 +105,12 @@ impl Summary {
             (None, false) => "NOT separated".to_string(),
         };
         let on = |b: bool| if b { "on" } else { "off" };
-        let _ = writeln!(s, "dry-run {}: {verdict}", self.plan.file);
+        let what = if self.cell.is_some() {
+            "run"
+        } else {
+            "dry-run"
+        };
+        let _ = writeln!(s, "{what} {}: {verdict}", self.plan.file);
         let _ = writeln!(
             s,
             "  controllers       force {}, vision {}, pull {}   (seed {})",
@@ -111,21 +120,52 @@ impl Summary {
             self.seed
         );
         let _ = writeln!(s, "  passages          {}", self.passages);
-        let _ = writeln!(
-            s,
-            "  time              {:.1} s simulated in {:.1} s ({:.0}x real time)",
-            self.sim_time_s, self.wall_time_s, self.realtime_factor
-        );
-        let _ = writeln!(
-            s,
-            "  peak force        {:.2} N resistive, {:.2} N friction ({:.2} N mean friction)",
-            self.peak_resistive_force_n, self.peak_friction_force_n, self.mean_friction_force_n
-        );
-        let _ = writeln!(
-            s,
-            "  cut deviation     {:.2} mm RMS, {:.2} mm max (in the material)",
-            self.cut_deviation_rms_mm, self.cut_deviation_max_mm
-        );
+        match &self.cell {
+            None => {
+                let _ = writeln!(
+                    s,
+                    "  time              {:.1} s simulated in {:.1} s ({:.0}x real time)",
+                    self.sim_time_s, self.wall_time_s, self.realtime_factor
+                );
+                let _ = writeln!(
+                    s,
+                    "  peak force        {:.2} N resistive, {:.2} N friction ({:.2} N mean friction)",
+                    self.peak_resistive_force_n,
+                    self.peak_friction_force_n,
+                    self.mean_friction_force_n
+                );
+                let _ = writeln!(
+                    s,
+                    "  cut deviation     {:.2} mm RMS, {:.2} mm max (in the material)",
+                    self.cut_deviation_rms_mm, self.cut_deviation_max_mm
+                );
+            }
+            Some(c) => {
+                let _ = writeln!(
+                    s,
+                    "  time              {:.1} s on the cell's clock, {:.1} s wall",
+                    self.sim_time_s, self.wall_time_s
+                );
+                let _ = writeln!(
+                    s,
+                    "  peak force        {:.2} N resistive (measured; friction and the cut's deviation are not measurable on a cell)",
+                    self.peak_resistive_force_n
+                );
+                let _ = writeln!(
+                    s,
+                    "  cell              {} cycles, {} missed; answer latency p50 {:.0} us, p99 {:.0} us, max {:.0} us; jitter p99 {:.0} us",
+                    c.cycles,
+                    c.missed_cycles,
+                    c.answer_latency_us.p50,
+                    c.answer_latency_us.p99,
+                    c.answer_latency_us.max,
+                    c.cycle_jitter_us.p99
+                );
+                if let Some(f) = &c.netft_fault {
+                    let _ = writeln!(s, "  force sensor      {f}");
+                }
+            }
+        }
         let _ = writeln!(
             s,
             "  defects           {} global deformation, {} limit violations",

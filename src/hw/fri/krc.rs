@@ -207,6 +207,13 @@ impl KrcModel {
         self.commands_applied
     }
 
+    /// The measured joint position of the next measurements (msrJntPos), for a model whose
+    /// tracking is not ideal (`softcut sim-cell` measures its simulated arm). The commanded
+    /// position (cmdJntPos + FRI offset) is left as commanded.
+    pub fn set_msr_jnt_pos(&mut self, q: &Joints) {
+        self.msr.data.msr_jnt_pos = *q;
+    }
+
     /// Drive power bits (e.g. 0 = drives off: the model drops to MON).
     pub fn set_power(&mut self, power: u16) {
         self.msr.robot.power = power;
