@@ -25,7 +25,8 @@ use opencv::{imgcodecs, imgproc, videoio};
 use softcut::cell::GrayImage;
 use softcut::hw::camera::sim_stream::{Ack, FrameHeader, HEADER_LEN};
 use softcut::hw::camera::{
-    open_feed, CameraError, CaptureFeed, FeedOptions, ProtocolError, SimCameraFeed, SimCameraServer,
+    open_feed, CameraError, CameraFeed, CaptureFeed, FeedOptions, ProtocolError, SimCameraFeed,
+    SimCameraServer,
 };
 use softcut::plan::model::{CameraCalibration, CameraCapture, CameraSource};
 use softcut::runner::camera::{Seen, VisionFeed};
@@ -467,12 +468,14 @@ fn capture_matches_direct_detection(png: bool) {
     let t0 = Instant::now();
     let mut feed =
         open_feed(&capture, &cam, detector(&cam), FeedOptions::default()).expect("open the file");
+    // What the loop holds: the feed as a plain VisionFeed.
+    let eyes: &mut dyn VisionFeed = &mut *feed;
     let mut seen: Vec<(usize, f64, f64)> = Vec::new();
     let mut worst_px: f64 = 0.0;
     let mut end = None;
     until("the end of the file", || {
         let t = 3.0 + t0.elapsed().as_secs_f64();
-        for r in feed.ready(t) {
+        for r in eyes.ready(t) {
             match r {
                 Ok(s) => {
                     // The frame whose direct detection it matches, every dot within a pixel.
@@ -522,7 +525,16 @@ fn capture_matches_direct_detection(png: bool) {
             "frame {k}: grabbed after t0"
         );
     }
-    assert!(feed.ready(1e3).is_empty(), "nothing after the end");
+    assert!(eyes.ready(1e3).is_empty(), "nothing after the end");
+    let stats = feed.stats();
+    assert!(feed.ended());
+    assert_eq!(
+        stats.detected,
+        images.len() as u64,
+        "every frame detected once"
+    );
+    assert_eq!(stats.errors, 0);
+    assert_eq!(stats.taken, seen.len() as u64);
 }
 
 #[test]

@@ -9,7 +9,7 @@ use opencv::imgproc;
 use opencv::prelude::*;
 use opencv::videoio::{self, VideoCapture};
 
-use super::{CameraError, Detected, EndGuard, Slot, Stamp, StopFlag};
+use super::{CameraError, Detected, EndGuard, FeedStats, Slot, Stamp, StopFlag};
 use crate::plan::model::CameraSource;
 use crate::runner::camera::{Seen, VisionFeed};
 use crate::vision::{self, DotDetector};
@@ -115,14 +115,13 @@ impl CaptureFeed {
             _thread: thread,
         })
     }
+}
 
-    /// The feed's counters.
-    pub fn stats(&self) -> super::FeedStats {
+impl super::CameraFeed for CaptureFeed {
+    fn stats(&self) -> FeedStats {
         self.slot.stats()
     }
-
-    /// True once the capture thread has ended (its reason is the next `Err` of `ready`).
-    pub fn ended(&self) -> bool {
+    fn ended(&self) -> bool {
         self.slot.ended()
     }
 }

@@ -85,6 +85,15 @@ impl Default for FeedOptions {
     }
 }
 
+/// A camera feed of the real cell: a [`VisionFeed`] the loop takes observations from (as
+/// `&mut dyn VisionFeed`, by upcasting), whose counters go to the run's statistics.
+pub trait CameraFeed: VisionFeed + Send {
+    /// The feed's counters so far.
+    fn stats(&self) -> FeedStats;
+    /// True once the feed's thread has ended (its reason is the next `Err` of `ready`).
+    fn ended(&self) -> bool;
+}
+
 /// Opens the camera feed of `capture.source` with its own thread. `camera` gives the frame size
 /// the calibration (and `detector`) expect: the simulated stream refuses larger frames. The
 /// latency is applied to captured frames; the simulated stream carries exposure times.
@@ -93,7 +102,7 @@ pub fn open_feed(
     camera: &CameraCalibration,
     detector: DotDetector,
     options: FeedOptions,
-) -> Result<Box<dyn VisionFeed + Send>, CameraError> {
+) -> Result<Box<dyn CameraFeed>, CameraError> {
     match &capture.source {
         CameraSource::SimCell(addr) => Ok(Box::new(SimCameraFeed::connect(
             addr,

@@ -576,13 +576,13 @@ impl SimCameraFeed {
             _thread: thread,
         })
     }
+}
 
-    pub fn stats(&self) -> FeedStats {
+impl super::CameraFeed for SimCameraFeed {
+    fn stats(&self) -> FeedStats {
         self.slot.stats()
     }
-
-    /// True once the reading thread has ended (its reason is the next `Err` of `ready`).
-    pub fn ended(&self) -> bool {
+    fn ended(&self) -> bool {
         self.slot.ended()
     }
 }
