@@ -408,6 +408,17 @@ impl Default for CameraSource {
     }
 }
 
+impl CameraSource {
+    /// The source a text names (a connection file's or a command line's camera), a relative
+    /// path joined to `base`: see [`super::rules::parse_camera_source`].
+    pub fn parse(
+        text: &str,
+        base: &std::path::Path,
+    ) -> Result<CameraSource, super::rules::SourceProblem> {
+        super::rules::parse_camera_source(text, base)
+    }
+}
+
 impl std::fmt::Display for CameraSource {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {

@@ -626,11 +626,109 @@ pub const SIM_CAMERA_SCHEME: &str = "softcut-sim";
 /// Longest camera source text (a path or a URL).
 pub const MAX_CAMERA_SOURCE_CHARS: usize = 4096;
 
-/// The camera's `source` is a device index (bounded by `plan::bounds`), a video file or image
-/// sequence (relative to the calibration file's folder), a stream URL OpenCV opens, or
-/// `softcut-sim://HOST:PORT`. A file that does not exist (yet) is a warning: only `softcut
-/// run` opens it. On an error the default source is returned (the sink has the error, so the
-/// model is not used).
+/// What is wrong with a camera source text, and what is allowed instead.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SourceProblem {
+    pub message: String,
+    pub help: String,
+}
+
+impl std::fmt::Display for SourceProblem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} ({})", self.message, self.help)
+    }
+}
+
+impl std::error::Error for SourceProblem {}
+
+/// What a camera source may be, for messages.
+pub const CAMERA_SOURCE_ALLOWED: &str = "a device index (0), a video file relative to this file \
+     (cut.avi, frames/frame_%04d.png), rtsp:// rtsps:// http:// https:// URLs, or \
+     softcut-sim://HOST:PORT";
+
+/// The camera source a text names (a calibration's `source`, a connection file's or a command
+/// line's camera): digits only are a device index within the camera table's `source` row of
+/// `plan::bounds`, `softcut-sim://HOST:PORT` the simulated cell's stream, an `rtsp://`,
+/// `rtsps://`, `http://` or `https://` URL a stream, anything else a video file or image
+/// sequence, a relative path joined to `base` (the folder of the file that names it).
+pub fn parse_camera_source(
+    text: &str,
+    base: &std::path::Path,
+) -> Result<model::CameraSource, SourceProblem> {
+    use model::CameraSource;
+    let problem = |message: String, help: &str| SourceProblem {
+        message,
+        help: help.to_string(),
+    };
+    let allowed = CAMERA_SOURCE_ALLOWED;
+    if text.trim().is_empty() {
+        return Err(problem("the camera source is empty".into(), allowed));
+    }
+    if text.chars().count() > MAX_CAMERA_SOURCE_CHARS {
+        return Err(problem(
+            format!("the camera source is longer than {MAX_CAMERA_SOURCE_CHARS} characters"),
+            allowed,
+        ));
+    }
+    if text.chars().any(char::is_control) {
+        return Err(problem(
+            "the camera source contains a control character".into(),
+            allowed,
+        ));
+    }
+    let digits = text.trim();
+    if digits.chars().all(|c| c.is_ascii_digit()) {
+        let bound = super::bounds::table()
+            .iter()
+            .find(|b| b.kind == super::SchemaKind::Camera && b.path == "source");
+        let (lo, hi) = bound.map_or((0.0, 99.0), |b| (b.min, b.max));
+        return match digits.parse::<u32>() {
+            Ok(i) if (lo..=hi).contains(&f64::from(i)) => Ok(CameraSource::Device(i)),
+            _ => Err(problem(
+                format!(
+                    "device index {digits} is outside {} to {}",
+                    num(lo),
+                    num(hi)
+                ),
+                "a device index: /dev/video0 to /dev/video99",
+            )),
+        };
+    }
+    if let Some((scheme, rest)) = text.split_once("://") {
+        let scheme = scheme.to_ascii_lowercase();
+        if scheme == SIM_CAMERA_SCHEME {
+            if !is_host_port(rest) {
+                return Err(problem(
+                    format!("`{rest}` after {SIM_CAMERA_SCHEME}:// is not a host:port address"),
+                    "write e.g. \"softcut-sim://127.0.0.1:49950\"",
+                ));
+            }
+            return Ok(CameraSource::SimCell(rest.to_string()));
+        }
+        if CAMERA_URL_SCHEMES.contains(&scheme.as_str()) {
+            if rest.is_empty() || rest.starts_with('/') {
+                return Err(problem(format!("`{text}` names no host"), allowed));
+            }
+            return Ok(CameraSource::Url(text.to_string()));
+        }
+        return Err(problem(
+            format!("`{scheme}://` is not a camera source softcut opens"),
+            allowed,
+        ));
+    }
+    let rel = std::path::Path::new(text);
+    Ok(CameraSource::File(if rel.is_relative() {
+        base.join(rel)
+    } else {
+        rel.to_path_buf()
+    }))
+}
+
+/// The camera's `source` is a device index (bounded by `plan::bounds`), or a text
+/// [`parse_camera_source`] reads (relative to the calibration file's folder); a quoted number
+/// is refused (a device index is written without quotes). A file that does not exist (yet) is
+/// a warning: only `softcut run` opens it. On an error the default source is returned (the sink
+/// has the error, so the model is not used).
 pub(crate) fn camera_source(s: &mut Sink, raw: &CameraSourceFile) -> model::CameraSource {
     use model::CameraSource;
     const P: &str = "source";
@@ -640,26 +738,8 @@ pub(crate) fn camera_source(s: &mut Sink, raw: &CameraSourceFile) -> model::Came
         }
         CameraSourceFile::Text(t) => t.as_str(),
     };
-    let allowed = "a device index (0), a video file relative to this file (cut.avi, \
-                   frames/frame_%04d.png), rtsp:// rtsps:// http:// https:// URLs, or \
-                   softcut-sim://HOST:PORT";
-    if text.trim().is_empty() {
-        s.error(P, "the camera source is empty", allowed);
-        return CameraSource::default();
-    }
-    if text.chars().count() > MAX_CAMERA_SOURCE_CHARS {
-        s.error(
-            P,
-            format!("the camera source is longer than {MAX_CAMERA_SOURCE_CHARS} characters"),
-            allowed,
-        );
-        return CameraSource::default();
-    }
-    if text.chars().any(char::is_control) {
-        s.error(P, "the camera source contains a control character", allowed);
-        return CameraSource::default();
-    }
-    if text.trim().chars().all(|c| c.is_ascii_digit()) {
+    let quoted_number = !text.trim().is_empty() && text.trim().chars().all(|c| c.is_ascii_digit());
+    if quoted_number {
         s.error(
             P,
             format!("`{text}` is a quoted number: a file of that name is not meant"),
@@ -670,35 +750,14 @@ pub(crate) fn camera_source(s: &mut Sink, raw: &CameraSourceFile) -> model::Came
         );
         return CameraSource::default();
     }
-    if let Some((scheme, rest)) = text.split_once("://") {
-        let scheme = scheme.to_ascii_lowercase();
-        if scheme == SIM_CAMERA_SCHEME {
-            if !is_host_port(rest) {
-                s.error(
-                    P,
-                    format!("`{rest}` after {SIM_CAMERA_SCHEME}:// is not a host:port address"),
-                    "write e.g. \"softcut-sim://127.0.0.1:49950\"",
-                );
-            }
-            return CameraSource::SimCell(rest.to_string());
+    let base = s.file.parent().map(|p| p.to_path_buf()).unwrap_or_default();
+    let path = match parse_camera_source(text, &base) {
+        Ok(CameraSource::File(path)) => path,
+        Ok(other) => return other,
+        Err(p) => {
+            s.error(P, p.message, p.help);
+            return CameraSource::default();
         }
-        if CAMERA_URL_SCHEMES.contains(&scheme.as_str()) {
-            if rest.is_empty() || rest.starts_with('/') {
-                s.error(P, format!("`{text}` names no host"), allowed);
-            }
-            return CameraSource::Url(text.to_string());
-        }
-        s.error(
-            P,
-            format!("`{scheme}://` is not a camera source softcut opens"),
-            allowed,
-        );
-        return CameraSource::default();
-    }
-    let rel = std::path::Path::new(text);
-    let path = match s.file.parent() {
-        Some(dir) if rel.is_relative() => dir.join(rel),
-        _ => rel.to_path_buf(),
     };
     // An image sequence (`frame_%04d.png`) is a pattern: its folder must exist.
     let sequence = path
@@ -730,4 +789,45 @@ pub(crate) fn camera_source(s: &mut Sink, raw: &CameraSourceFile) -> model::Came
         );
     }
     CameraSource::File(path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use model::CameraSource;
+    use std::path::{Path, PathBuf};
+
+    #[test]
+    fn a_camera_source_text_names_one_source_or_says_what_is_wrong() {
+        let base = Path::new("/cell/calibrations");
+        let ok = |t: &str| parse_camera_source(t, base).unwrap_or_else(|e| panic!("{t}: {e}"));
+        assert_eq!(ok("0"), CameraSource::Device(0));
+        assert_eq!(ok(" 99 "), CameraSource::Device(99));
+        assert_eq!(
+            ok("softcut-sim://127.0.0.1:49950"),
+            CameraSource::SimCell("127.0.0.1:49950".into())
+        );
+        assert_eq!(
+            ok("RTSP://10.0.0.5/1"),
+            CameraSource::Url("RTSP://10.0.0.5/1".into())
+        );
+        assert_eq!(
+            ok("clips/cut.avi"),
+            CameraSource::File(PathBuf::from("/cell/calibrations/clips/cut.avi"))
+        );
+        assert_eq!(
+            ok("/data/frame_%04d.png"),
+            CameraSource::File(PathBuf::from("/data/frame_%04d.png"))
+        );
+        let bad = |t: &str| parse_camera_source(t, base).expect_err(t).message;
+        assert!(bad("100").contains("device index 100 is outside 0 to 99"));
+        assert!(bad("99999999999").contains("outside 0 to 99"));
+        assert!(bad("  ").contains("empty"));
+        assert!(bad("softcut-sim://localhost").contains("not a host:port"));
+        assert!(bad("softcut-sim://h:0").contains("not a host:port"));
+        assert!(bad("http:///x").contains("names no host"));
+        assert!(bad("ftp://cam/1").contains("`ftp://` is not a camera source"));
+        assert!(bad("a\u{7}.avi").contains("control character"));
+        assert!(bad(&"a".repeat(MAX_CAMERA_SOURCE_CHARS + 1)).contains("longer than 4096"));
+    }
 }
