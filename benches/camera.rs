@@ -67,7 +67,7 @@ fn bench(c: &mut Criterion) {
     c.bench_function("sim_camera_lock_step_frame_640x480", |b| {
         b.iter(|| {
             t += 1.0 / 30.0;
-            let seq = server.send(t, &img).unwrap_or(0);
+            let seq = server.send(t, &img).ok().flatten().unwrap_or(0);
             let acked = server
                 .wait_ack(seq, Duration::from_secs(5))
                 .unwrap_or(false);

@@ -103,7 +103,7 @@ fn streamed_frames_give_the_dots_of_the_rendered_images_and_are_readable_at_thei
         assert!(want.len() >= 5, "frame {k}: {} dots", want.len());
         total_dots += want.len();
         let t = 0.5 + k as f64 / 30.0;
-        let seq = server.send(t, img).expect("send");
+        let seq = server.send(t, img).expect("send").expect("a client");
         assert_eq!(seq, k as u64 + 1);
         assert!(
             server.wait_ack(seq, WAIT).expect("ack"),
@@ -151,7 +151,7 @@ fn frame_and_ack_bytes_are_the_documented_layout() {
         height: 3,
         data: (0..12).map(|i| 20 * i as u8).collect(),
     };
-    assert_eq!(server.send(1.5, &img).expect("send"), 1);
+    assert_eq!(server.send(1.5, &img).expect("send"), Some(1));
     let mut b = vec![0u8; HEADER_LEN + 12];
     client.read_exact(&mut b).expect("frame");
     assert_eq!(&b[0..4], &[0x53, 0x43, 0x46, 0x52], "magic SCFR");
@@ -192,7 +192,7 @@ fn frame_and_ack_bytes_are_the_documented_layout() {
         }))
     ));
     // A refused frame (status 1) is counted; an ack for an unsent frame drops the client.
-    assert_eq!(server.send(1.6, &img).expect("send"), 2);
+    assert_eq!(server.send(1.6, &img).expect("send"), Some(2));
     client.read_exact(&mut b).expect("frame 2");
     assert_eq!(&b[8..16], &[2, 0, 0, 0, 0, 0, 0, 0]);
     let refused = Ack {
@@ -204,7 +204,7 @@ fn frame_and_ack_bytes_are_the_documented_layout() {
     client.write_all(&refused).expect("ack 2");
     assert!(server.wait_ack(2, WAIT).expect("ack 2"));
     assert_eq!(server.refused(), 1);
-    assert_eq!(server.send(1.7, &img).expect("send"), 3);
+    assert_eq!(server.send(1.7, &img).expect("send"), Some(3));
     client
         .write_all(
             &Ack {
@@ -222,8 +222,10 @@ fn frame_and_ack_bytes_are_the_documented_layout() {
         }))
     ));
     assert!(!server.is_connected());
+    // With no client, a frame is not sent, and there is no ack to wait for.
+    assert!(matches!(server.send(1.8, &img), Ok(None)));
     assert!(matches!(
-        server.send(1.8, &img),
+        server.wait_ack(3, Duration::ZERO),
         Err(CameraError::NotConnected)
     ));
     // Frames the server must not send.
@@ -252,7 +254,7 @@ fn a_client_that_goes_away_is_a_typed_error_for_the_server() {
         height: 2,
         data: vec![1, 2, 3, 4],
     };
-    let seq = server.send(0.1, &img).expect("send");
+    let seq = server.send(0.1, &img).expect("send").expect("a client");
     let mut half = client;
     // The frame read, so that the close is an orderly one (with it unread, the kernel resets
     // the connection: that is Disconnected, below).
@@ -277,15 +279,108 @@ fn a_client_that_goes_away_is_a_typed_error_for_the_server() {
         }))
     ));
     assert!(!server.is_connected());
+    // A new client is taken by the next send itself (the kernel completed its connection
+    // before connect returned), and starts at sequence 1.
     let client = TcpStream::connect(server.local_addr().expect("addr")).expect("again");
-    until("accept", || server.accept().expect("accept").then_some(()));
     let seq = server.send(0.2, &img).expect("send");
-    assert_eq!(seq, 1, "a new client starts at sequence 1");
+    assert_eq!(seq, Some(1), "a new client starts at sequence 1");
+    let seq = 1;
     drop(client);
     assert!(matches!(
         server.wait_ack(seq, WAIT),
         Err(CameraError::Disconnected)
     ));
+}
+
+/// The frame stream `softcut sim-cell` drives (its trait, as the lead wrote it), and the
+/// adapter onto `SimCameraServer` it needs: what `hw::camera`'s module docs promise.
+trait FrameStream {
+    fn send(&mut self, t_s: f64, image: &GrayImage) -> std::io::Result<Option<u32>>;
+    fn wait_ack(&mut self, seq: u32, timeout: Duration) -> std::io::Result<bool>;
+}
+
+impl FrameStream for SimCameraServer {
+    fn send(&mut self, t_s: f64, image: &GrayImage) -> std::io::Result<Option<u32>> {
+        SimCameraServer::send(self, t_s, image)?
+            .map(|seq| u32::try_from(seq).map_err(std::io::Error::other))
+            .transpose()
+    }
+    fn wait_ack(&mut self, seq: u32, timeout: Duration) -> std::io::Result<bool> {
+        Ok(SimCameraServer::wait_ack(self, u64::from(seq), timeout)?)
+    }
+}
+
+#[test]
+fn the_run_and_sim_cell_wiring_carries_the_plan_s_dots_and_says_when_the_client_left() {
+    let plan = softcut::plan::load(&common::root().join("tasks/foam-block.yaml")).expect("plan");
+    let cam = plan.calibration.camera.clone();
+    // The plan's own detector, built as the dry run builds it (its markers' diameter).
+    let range = vision::diameter_range_px(
+        &cam,
+        plan.object.markers.diameter_m,
+        softcut::hw::camera::DOT_DEPTH_RANGE_M,
+    )
+    .expect("range");
+    let mut direct = DotDetector::new(&cam, range).expect("detector");
+    let images = frames(&cam, 4);
+    let mut server = SimCameraServer::bind("127.0.0.1:0").expect("bind");
+    let stream: &mut dyn FrameStream = &mut server;
+    assert_eq!(
+        stream
+            .send(0.1, &images[0])
+            .expect("no client: nothing sent"),
+        None
+    );
+    // The plan's source is device 0; a connection file's camera overrides it.
+    let addr = server.local_addr().expect("addr");
+    let source =
+        CameraSource::parse(&format!("softcut-sim://{addr}"), Path::new(".")).expect("source");
+    assert_eq!(source, CameraSource::SimCell(addr.to_string()));
+    let feed = softcut::hw::camera::open_plan_feed(
+        &plan,
+        Some(&source),
+        FeedOptions {
+            connect_timeout: WAIT,
+        },
+    )
+    .expect("connect");
+    // What the loop holds: a plain VisionFeed (the summary may keep the CameraFeed instead).
+    let mut eyes: Box<dyn VisionFeed> = feed;
+    let stream: &mut dyn FrameStream = &mut server;
+    for (k, img) in images.iter().enumerate() {
+        let t = 1.0 + k as f64 / 30.0;
+        let seq = stream.send(t, img).expect("send");
+        assert_eq!(seq, Some(k as u32 + 1), "the send took the client itself");
+        assert!(stream.wait_ack(k as u32 + 1, WAIT).expect("ack"));
+        let got = eyes.ready(50.0);
+        assert_eq!(got.len(), 1, "frame {k}: {got:?}");
+        let seen = got[0].as_ref().expect("an observation");
+        assert_eq!(seen.t_s, t);
+        let want = direct.detect(img).expect("direct");
+        assert!(want.len() >= 5, "frame {k}: {} dots", want.len());
+        assert_eq!(seen.points_px, want, "frame {k}");
+    }
+    // The run ends: its feed is dropped, the next frame or its ack is a ConnectionAborted.
+    drop(eyes);
+    let err = until("the client's departure", || {
+        match stream.send(2.0, &images[0]) {
+            Err(e) => Some(e),
+            Ok(None) => panic!("the client was dropped without an error"),
+            Ok(Some(seq)) => match stream.wait_ack(seq, Duration::from_millis(200)) {
+                Err(e) => Some(e),
+                Ok(acked) => {
+                    assert!(!acked, "a dropped feed acknowledged frame {seq}");
+                    None
+                }
+            },
+        }
+    });
+    assert_eq!(
+        err.kind(),
+        std::io::ErrorKind::ConnectionAborted,
+        "{err}: the client closed the connection"
+    );
+    assert!(!server.is_connected());
 }
 
 /// A hand-written server that sends `bytes` to a `SimCameraFeed`, keeps the connection open

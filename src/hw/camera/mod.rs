@@ -22,6 +22,29 @@
 //! it when it takes it, at cell time `t_s`: `t_exposure = t_s - (now - t_grab) - latency_s`
 //! (the calibration's `latency`). The simulated stream carries the exposure time in cell
 //! seconds already.
+//!
+//! # Wiring
+//! `softcut run` (the loop's side):
+//! - [`open_plan_feed`]`(&Plan, Option<&CameraSource>, FeedOptions) -> Result<Box<dyn
+//!   CameraFeed>, CameraError>`: the plan's camera calibration, its `source` or the one given
+//!   (a connection file's camera, read by [`CameraSource::parse`]`(text, folder)`), a
+//!   [`DotDetector`] for the plan's markers as the dry run builds it.
+//!   [`FeedOptions::connect_timeout`] bounds reaching the simulated cell and opening a URL.
+//! - A [`CameraFeed`] is a [`VisionFeed`]: `Box<dyn CameraFeed>` coerces to `Box<dyn
+//!   VisionFeed>` (or lend `&mut *feed` as `&mut dyn VisionFeed`) and keeps `stats()` for the
+//!   summary. [`open_feed`] is the same with an explicit capture, calibration and detector.
+//!
+//! `softcut sim-cell` (the server's side), [`SimCameraServer`]:
+//! - `bind(addr) -> Result<SimCameraServer, CameraError>` once (the `HOST:PORT` of a
+//!   [`CameraSource::SimCell`]);
+//! - `send(t_exposure_s, &GrayImage) -> Result<Option<u64>, CameraError>` per frame: it takes
+//!   a waiting client itself, `Ok(None)` when none is connected;
+//! - `wait_ack(seq, timeout) -> Result<bool, CameraError>` in lock-step: `Ok(false)` when the
+//!   ack did not come in time.
+//!
+//! [`CameraError`] converts into [`std::io::Error`] (`?` in an `io::Result` function) with a
+//! kind that says what happened: `NotConnected`, `ConnectionAborted` (the client left),
+//! `InvalidData` (not the protocol), an I/O error's own kind.
 #![allow(non_snake_case)]
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -30,8 +53,9 @@ use std::time::{Duration, Instant};
 
 use crate::cell::GrayImage;
 use crate::plan::model::{CameraCalibration, CameraCapture, CameraSource};
+use crate::plan::Plan;
 use crate::runner::camera::{Seen, VisionFeed};
-use crate::vision::DotDetector;
+use crate::vision::{self, DotDetector};
 
 mod capture;
 pub mod sim_stream;
@@ -67,6 +91,26 @@ pub enum CameraError {
     /// The feed's thread could not be started.
     #[error("cannot start the camera thread: {0}")]
     Thread(String),
+    /// No dot detector for the plan's camera and markers.
+    #[error("cannot detect the plan's dots: {0}")]
+    Detector(String),
+}
+
+impl From<CameraError> for std::io::Error {
+    fn from(e: CameraError) -> Self {
+        use std::io::ErrorKind;
+        let kind = match &e {
+            CameraError::Io { error, .. } => error.kind(),
+            CameraError::Protocol(_) => ErrorKind::InvalidData,
+            CameraError::NotConnected => ErrorKind::NotConnected,
+            CameraError::Disconnected => ErrorKind::ConnectionAborted,
+            CameraError::Connect { .. } => ErrorKind::ConnectionRefused,
+            CameraError::Open { .. } | CameraError::Thread(_) | CameraError::Detector(_) => {
+                ErrorKind::Other
+            }
+        };
+        std::io::Error::new(kind, e)
+    }
 }
 
 /// What [`open_feed`] needs besides the source.
@@ -117,6 +161,32 @@ pub fn open_feed(
             options.connect_timeout,
         )?)),
     }
+}
+
+/// Depths along the optical axis (m) the plan's dots are looked for at: the dry run's.
+pub const DOT_DEPTH_RANGE_M: (f64, f64) = (0.05, 1.0);
+
+/// The run's camera feed: [`open_feed`] of the plan's camera calibration and capture, its
+/// `source` replaced by `source` when one is given (a connection file's camera), with a
+/// [`DotDetector`] sized for the plan's markers at [`DOT_DEPTH_RANGE_M`].
+pub fn open_plan_feed(
+    plan: &Plan,
+    source: Option<&CameraSource>,
+    options: FeedOptions,
+) -> Result<Box<dyn CameraFeed>, CameraError> {
+    let cal = &plan.calibration;
+    let detector = vision::diameter_range_px(
+        &cal.camera,
+        plan.object.markers.diameter_m,
+        DOT_DEPTH_RANGE_M,
+    )
+    .and_then(|range| DotDetector::new(&cal.camera, range))
+    .map_err(|e| CameraError::Detector(e.to_string()))?;
+    let mut capture = cal.camera_capture.clone();
+    if let Some(s) = source {
+        capture.source = s.clone();
+    }
+    open_feed(&capture, &cal.camera, detector, options)
 }
 
 /// When a frame was exposed: in the thread's monotonic clock (mapped to cell time when the loop

@@ -285,7 +285,8 @@ struct Client {
 
 /// The sim-cell side: listens, accepts one client (a new one replaces it, and the sequence
 /// restarts at 1), sends frames and reads their acks. Nothing here blocks longer than the
-/// timeout it is given ([`FRAME_TIMEOUT`] for a write).
+/// timeout it is given ([`FRAME_TIMEOUT`] for a write). `send` takes a waiting client itself:
+/// a caller needs only [`Self::bind`], [`Self::send`] and [`Self::wait_ack`].
 pub struct SimCameraServer {
     listener: TcpListener,
     client: Option<Client>,
@@ -353,9 +354,16 @@ impl SimCameraServer {
         self.refused
     }
 
-    /// Sends one frame exposed at `t_exposure_s` (cell clock); returns its sequence. A write
-    /// that fails or takes longer than [`FRAME_TIMEOUT`] drops the client.
-    pub fn send(&mut self, t_exposure_s: f64, image: &GrayImage) -> Result<u64, CameraError> {
+    /// Sends one frame exposed at `t_exposure_s` (cell clock) and returns its sequence; first
+    /// takes a waiting connection (as [`Self::accept`]), and sends nothing (`Ok(None)`) when no
+    /// client is connected. A frame the protocol cannot carry is refused before anything is
+    /// sent; a write that fails or takes longer than [`FRAME_TIMEOUT`] drops the client
+    /// ([`CameraError::Disconnected`] when it closed or reset the connection).
+    pub fn send(
+        &mut self,
+        t_exposure_s: f64,
+        image: &GrayImage,
+    ) -> Result<Option<u64>, CameraError> {
         let (w, h) = (image.width, image.height);
         if !t_exposure_s.is_finite() {
             return Err(ProtocolError::NonFiniteTime(t_exposure_s).into());
@@ -384,8 +392,9 @@ impl SimCameraServer {
             }
             .into());
         }
+        self.accept()?;
         let Some(client) = self.client.as_mut() else {
-            return Err(CameraError::NotConnected);
+            return Ok(None);
         };
         let seq = self.last_sent + 1;
         let header = FrameHeader {
@@ -410,12 +419,13 @@ impl SimCameraServer {
             });
         }
         self.last_sent = seq;
-        Ok(seq)
+        Ok(Some(seq))
     }
 
     /// Waits up to `timeout` (zero: only what already arrived) until frame `seq` is
     /// acknowledged. `Ok(false)` when it was not in time; an ack that is not the protocol, or
-    /// a client that closed, is an error (and drops the client).
+    /// a client that closed, is an error (and drops the client); with no client connected,
+    /// [`CameraError::NotConnected`].
     pub fn wait_ack(&mut self, seq: u64, timeout: Duration) -> Result<bool, CameraError> {
         if seq <= self.last_acked {
             return Ok(true);
