@@ -320,15 +320,7 @@ pub trait FrameStream {
 
 impl FrameStream for crate::hw::camera::SimCameraServer {
     fn send(&mut self, t_s: f64, image: &crate::cell::GrayImage) -> Result<Option<u64>, String> {
-        use crate::hw::camera::CameraError;
-        if !self.accept().map_err(|e| e.to_string())? {
-            return Ok(None);
-        }
-        match crate::hw::camera::SimCameraServer::send(self, t_s, image) {
-            Ok(seq) => Ok(Some(seq)),
-            Err(CameraError::NotConnected | CameraError::Disconnected) => Ok(None),
-            Err(e) => Err(e.to_string()),
-        }
+        crate::hw::camera::SimCameraServer::send(self, t_s, image).map_err(|e| e.to_string())
     }
     fn wait_ack(&mut self, seq: u64, timeout: Duration) -> Result<bool, String> {
         crate::hw::camera::SimCameraServer::wait_ack(self, seq, timeout).map_err(|e| e.to_string())

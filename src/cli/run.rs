@@ -241,17 +241,10 @@ fn camera_feed(
     plan: &crate::plan::model::Plan,
     conn: &crate::plan::connection::Connection,
 ) -> Result<Box<dyn VisionFeed>, String> {
-    use crate::hw::camera::{open_feed, FeedOptions};
-    let cal = &plan.calibration;
-    let mut capture = cal.camera_capture.clone();
-    if let Some(source) = &conn.camera {
-        capture.source = source.clone();
-    }
-    let detector = crate::runner::dot_detector(plan)?;
+    use crate::hw::camera::{open_plan_feed, FeedOptions};
     let options = FeedOptions {
         connect_timeout: std::time::Duration::from_secs_f64(conn.connect_timeout_s),
     };
-    let feed = open_feed(&capture, &cal.camera, detector, options)
-        .map_err(|e| format!("{} ({})", e, capture.source))?;
+    let feed = open_plan_feed(plan, conn.camera.as_ref(), options).map_err(|e| e.to_string())?;
     Ok(feed)
 }

@@ -311,21 +311,13 @@ pub fn dry_run(
         1.0 / plan.vision.camera_rate_hz,
     );
     sim.set_camera(thread.producer());
-    let detector = dot_detector(plan).map_err(RunError::Sim)?;
+    let detector =
+        crate::hw::camera::plan_detector(plan).map_err(|e| RunError::Sim(e.to_string()))?;
     let mut eyes = camera::RenderedVision::new(thread, detector);
     let run = drive(
         &mut sim, &mut eyes, plan, plan_path, opts, q0_c, stop, progress,
     )?;
     Ok(run.summary(opts, wall0.elapsed().as_secs_f64()))
-}
-
-/// The dot detector of the plan's camera and markers: the same for the dry run's rendered
-/// images and a real camera's frames.
-pub fn dot_detector(plan: &Plan) -> Result<DotDetector, String> {
-    let cal = &plan.calibration;
-    let range = vision::diameter_range_px(&cal.camera, plan.object.markers.diameter_m, (0.05, 1.0))
-        .map_err(|e| e.to_string())?;
-    DotDetector::new(&cal.camera, range).map_err(|e| e.to_string())
 }
 
 /// Where a run's loop ended and what it saw, for the summary.
