@@ -34,7 +34,7 @@ use crate::record::{fox, Attachment, RecordMeta, Recorder};
 use crate::sim::camera::{Renderer, TopSurface};
 use crate::sim::{SimCell, SimOptions};
 use crate::trajectory::{desired_frame, Curve};
-use crate::vision::{self, DotDetector};
+use crate::vision;
 use recording::RunRecorder;
 
 /// Capacity of the recorder's queue (messages).
