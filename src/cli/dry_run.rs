@@ -1,12 +1,11 @@
 //! `softcut dry-run PLAN`: the whole cut on the simulated cell.
 
-use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use super::{exit, Format};
-use crate::runner::{self, Progress, RunOptions};
+use crate::runner::{self, RunOptions};
 
 #[derive(Debug, clap::Args)]
 pub struct DryRunArgs {
@@ -84,9 +83,9 @@ pub fn run(args: &DryRunArgs) -> u8 {
         command_line,
         sources,
     };
-    let mut bar = ProgressBar::new(std::io::stderr().is_terminal());
-    let result = runner::dry_run(&plan, &args.plan, &opts, &stop, &mut |p| bar.update(p));
-    bar.finish();
+    let mut progress = super::progress::Reporter::stderr();
+    let result = runner::dry_run(&plan, &args.plan, &opts, &stop, &mut |p| progress.update(p));
+    progress.finish();
     match result {
         Ok(summary) => {
             let json = serde_json::to_string_pretty(&summary).unwrap_or_else(|_| "{}".into());
@@ -112,41 +111,6 @@ pub fn run(args: &DryRunArgs) -> u8 {
         Err(e) => {
             eprintln!("error: {e}");
             exit::of_run_error(&e)
-        }
-    }
-}
-
-/// Progress on stderr when it is a terminal; silent otherwise.
-struct ProgressBar {
-    bar: Option<indicatif::ProgressBar>,
-}
-
-impl ProgressBar {
-    fn new(terminal: bool) -> Self {
-        let bar = terminal.then(|| {
-            let b = indicatif::ProgressBar::new(1000);
-            if let Ok(style) = indicatif::ProgressStyle::with_template(
-                "{spinner} passage {prefix} [{bar:30}] {percent:>3}% of the curve  {msg}",
-            ) {
-                b.set_style(style.progress_chars("=> "));
-            }
-            b
-        });
-        ProgressBar { bar }
-    }
-    fn update(&mut self, p: &Progress) {
-        if let Some(b) = &self.bar {
-            b.set_prefix(format!("{}/{}", p.passage + 1, p.max_passages));
-            b.set_position((p.cut_fraction.clamp(0.0, 1.0) * 1000.0) as u64);
-            b.set_message(format!(
-                "sim {:.1} s, {:.0}x real time",
-                p.sim_time_s, p.realtime_factor
-            ));
-        }
-    }
-    fn finish(&mut self) {
-        if let Some(b) = self.bar.take() {
-            b.finish_and_clear();
         }
     }
 }

@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 pub mod bench;
 pub mod dry_run;
 pub mod plan;
+pub mod progress;
 pub mod report;
 pub mod schema;
 pub mod validate;
@@ -59,6 +60,13 @@ pub enum Format {
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
+    /// Print nothing on stderr but errors (no progress, no notes).
+    #[arg(short, long, global = true)]
+    pub quiet: bool,
+    /// Print every controller event of a run as it happens (phase changes, vision lost and
+    /// recovered, supervisor reactions); the same as SOFTCUT_TRACE=1.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count, conflicts_with = "quiet")]
+    pub verbose: u8,
 }
 
 #[derive(Debug, Subcommand)]
@@ -95,6 +103,11 @@ pub fn main() -> ExitCode {
             return ExitCode::from(code);
         }
     };
+    progress::set_verbosity(progress::verbosity_of(
+        cli.quiet,
+        cli.verbose,
+        std::env::var_os(progress::TRACE_ENV).as_deref(),
+    ));
     // Last line of defence: softcut never exits through a panic (101). A closed stdout (`softcut
     // plan --format json | head`) ends the command quietly with exit 2 (output not written); any
     // other panic is reported as an internal error. Library code returns typed errors; this only

@@ -55,14 +55,31 @@ pub struct RunOptions {
     pub sources: Vec<crate::plan::SourceFile>,
 }
 
-/// Progress of a run, for the terminal.
+/// Progress of a run, for the command line (which alone decides what to print): handed to the
+/// callback of [`drive`] every 100 ms of wall time and on every tick with controller events.
+/// Passages are numbered from 0 here as everywhere (summary.json's `index`, the recording).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Progress {
+pub struct Progress<'a> {
+    /// The passage the machine is in (0-based).
     pub passage: usize,
     pub max_passages: usize,
+    /// Phase of the passage machine ("approach", "descend", "cut", "slice", "retract", ...).
+    pub phase: &'a str,
+    /// Where the blade is along the curve in this passage, as a share of its length (0..1).
     pub cut_fraction: f64,
+    /// The blade's arc length along the curve in this passage (m).
+    pub s_m: f64,
+    pub curve_length_m: f64,
+    /// Arc length cut through the whole height, when the cell knows it (the simulated one).
+    pub through_s_m: Option<f64>,
     pub sim_time_s: f64,
+    /// Wall time since the loop started (s).
+    pub wall_time_s: f64,
     pub realtime_factor: f64,
+    /// The controller's events of this tick (empty on a periodic update).
+    pub events: &'a [crate::control::Event],
+    /// Every passage so far (reached arc length, peak force, how it ended).
+    pub passages: &'a [PassageSummary],
 }
 
 /// Why a run could not be carried out.
@@ -458,8 +475,6 @@ pub fn drive<C: Cell + ?Sized>(
     let mut peak_measured = 0.0_f64;
     let mut recording_error: Option<String> = None;
     let robot = &cal.cutter;
-    // SOFTCUT_TRACE=1 prints every controller event on stderr as it happens.
-    let trace = std::env::var_os("SOFTCUT_TRACE").is_some_and(|v| v != "0");
 
     loop {
         let mut m = match cell.measure() {
@@ -542,11 +557,6 @@ pub fn drive<C: Cell + ?Sized>(
         };
         let out = controller.tick(&input);
         rec.events(&out.events);
-        if trace {
-            for e in &out.events {
-                eprintln!("{:>9.3} s  {:?}: {}", e.t_s, e.kind, e.reason);
-            }
-        }
         for e in &out.events {
             if let EventKind::Phase { passage, from, to } = &e.kind {
                 if from.in_material() && !to.in_material() {
@@ -562,6 +572,27 @@ pub fn drive<C: Cell + ?Sized>(
                 p.peak_force_n = p.peak_force_n.max(-out.terms.resistive_force_n);
                 peak_measured = peak_measured.max(-out.terms.resistive_force_n);
             }
+        }
+        // The command line hears of every event on the tick it happens, and of the run's state
+        // every 100 ms of wall time.
+        if !out.events.is_empty() || Instant::now() >= next_progress {
+            next_progress = Instant::now() + std::time::Duration::from_millis(100);
+            let wall = wall0.elapsed().as_secs_f64();
+            let s = out.terms.s_m.clamp(0.0, curve_length);
+            progress(&Progress {
+                passage: out.terms.passage,
+                max_passages: plan.passages.max_passages,
+                phase: &out.terms.phase,
+                cut_fraction: s / curve_length.max(1e-9),
+                s_m: s,
+                curve_length_m: curve_length,
+                through_s_m: cell.material_truth().map(|t| t.reached_s_m),
+                sim_time_s: t,
+                wall_time_s: wall,
+                realtime_factor: if wall > 0.0 { t / wall } else { 0.0 },
+                events: &out.events,
+                passages: &log.passages,
+            });
         }
         if let Some(s) = &out.safety {
             rec.safety(t, s);
@@ -594,25 +625,6 @@ pub fn drive<C: Cell + ?Sized>(
         if let Err(e) = cell.command(&out.cutter, &out.puller) {
             stop_reason = Some(format!("emergency stop: the cell refused the command: {e}"));
             break;
-        }
-        if Instant::now() >= next_progress {
-            next_progress = Instant::now() + std::time::Duration::from_millis(100);
-            let wall = wall0.elapsed().as_secs_f64();
-            let reached = match cell.material_truth() {
-                Some(truth) => truth.reached_s_m,
-                None => log
-                    .passages
-                    .iter()
-                    .map(|p| p.reached_s_m)
-                    .fold(0.0, f64::max),
-            };
-            progress(&Progress {
-                passage: out.terms.passage,
-                max_passages: plan.passages.max_passages,
-                cut_fraction: reached / curve_length.max(1e-9),
-                sim_time_s: t,
-                realtime_factor: if wall > 0.0 { t / wall } else { 0.0 },
-            });
         }
     }
     let _ = cell.stop();

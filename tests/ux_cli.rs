@@ -1,0 +1,121 @@
+//! What a user sees, through the real binary: progress when stderr is a pipe, `-q` and `-v`,
+//! one numbering of passages, build identity, help, completions, exit codes, paths.
+
+mod common;
+
+use std::process::Output;
+
+use common::{root, softcut};
+use serde_json::Value;
+
+/// `softcut [pre...] dry-run tasks/foam-block.yaml --out <tmp> --seed 1 --fault stop@16s [extra...]`
+/// with stderr a pipe (never a terminal under the test harness); the environment given. Passage 0
+/// of the paper's plan ends at about 14 s, so the stop withdraws in passage 1.
+fn short_run(name: &str, pre: &[&str], env: &[(&str, &str)]) -> (Output, Value) {
+    let dir = std::env::temp_dir().join(format!("softcut-ux-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut cmd = softcut();
+    cmd.args(pre)
+        .arg("dry-run")
+        .arg(root().join("tasks/foam-block.yaml"))
+        .arg("--out")
+        .arg(&dir)
+        .args(["--seed", "1", "--fault", "stop@16s"])
+        .env_remove("SOFTCUT_TRACE")
+        .env_remove("SOFTCUT_HEARTBEAT_S");
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    let out = cmd.output().expect("softcut runs");
+    let summary = std::fs::read_to_string(dir.join("summary.json"))
+        .map(|t| serde_json::from_str(&t).expect("summary.json is JSON"))
+        .unwrap_or_else(|e| {
+            panic!(
+                "{name}: no summary.json ({e}); stderr: {}",
+                String::from_utf8_lossy(&out.stderr)
+            )
+        });
+    let _ = std::fs::remove_dir_all(&dir);
+    (out, summary)
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn piped_run_prints_a_line_per_passage_and_a_heartbeat() {
+    // Heartbeat 0: one on every update (the first comes on the first tick), so the test does not
+    // depend on how fast the machine is.
+    let (out, summary) = short_run("piped", &[], &[("SOFTCUT_HEARTBEAT_S", "0")]);
+    assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
+    let err = stderr(&out);
+    let lines: Vec<&str> = err.lines().collect();
+    assert_eq!(
+        lines.first().copied(),
+        Some("passage 0 of 0-39 started at depth 100.0 mm (sim 0.0 s)"),
+        "{err}"
+    );
+    assert!(
+        lines.iter().any(|l| l.starts_with("still running... [")
+            && l.contains(" s elapsed] passage 0: ")
+            && l.contains(" of 182 mm along the curve")),
+        "{err}"
+    );
+    // The end-of-passage line says what summary.json says about that passage.
+    let p0 = &summary["per_passage"][0];
+    assert_eq!(p0["index"], 0);
+    let want = format!(
+        "passage 0 ended: reached {:.1} of 181.6 mm, peak resistive force {:.2} N: {}",
+        p0["reached_s_m"].as_f64().unwrap() * 1e3,
+        p0["peak_force_n"].as_f64().unwrap(),
+        p0["end"].as_str().unwrap()
+    );
+    assert!(lines.contains(&want.as_str()), "{want:?} not in:\n{err}");
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.starts_with("passage 1 of 0-39 started at depth 100.0 mm (sim ")),
+        "{err}"
+    );
+    // Not verbose: no event dumps, no transitions.
+    assert!(!err.contains("Phase {"), "{err}");
+    assert!(!err.contains("approach -> descend"), "{err}");
+}
+
+#[test]
+fn quiet_prints_nothing_on_stderr_and_the_result_on_stdout() {
+    let (out, summary) = short_run("quiet", &["-q"], &[("SOFTCUT_HEARTBEAT_S", "0")]);
+    assert_eq!(out.status.code(), Some(3));
+    assert_eq!(stderr(&out), "");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("passages          2"), "{text}");
+    assert_eq!(summary["passages"], 2);
+}
+
+#[test]
+fn verbose_and_its_old_spelling_print_readable_events() {
+    for (name, pre, env) in [
+        ("verbose", &["-v"][..], &[][..]),
+        ("trace", &[][..], &[("SOFTCUT_TRACE", "1")][..]),
+    ] {
+        let (out, _) = short_run(name, pre, env);
+        let err = stderr(&out);
+        // Approach -> descend of passage 0, with the time and the reason, no Debug dump.
+        let line = err
+            .lines()
+            .find(|l| l.contains("passage 0: approach -> descend: "))
+            .unwrap_or_else(|| panic!("{name}: no transition line in:\n{err}"));
+        let t: f64 = line
+            .split(" s ")
+            .next()
+            .and_then(|t| t.trim().parse().ok())
+            .unwrap_or_else(|| panic!("{name}: {line:?} does not start with the time"));
+        assert!((0.0..14.0).contains(&t), "{name}: {line}");
+        assert!(
+            err.contains("passage 0: cut -> retract: tool point rose above the top"),
+            "{name}: {err}"
+        );
+        assert!(!err.contains("Phase {"), "{name}: {err}");
+    }
+}
