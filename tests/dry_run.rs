@@ -320,7 +320,7 @@ fn a_fault_that_retracts_two_passages_in_a_row_stops_the_run() {
     assert_eq!(r.code, 3, "{}", r.summary);
     let reason = r.summary["stop_reason"].as_str().unwrap_or("");
     assert!(
-        reason.contains("StaleVision") && reason.contains("passages 1 and 2 in a row"),
+        reason.contains("StaleVision") && reason.contains("passages 0 and 1 in a row"),
         "{reason}"
     );
     assert_eq!(r.summary["passages"], 2);

@@ -119,3 +119,43 @@ fn verbose_and_its_old_spelling_print_readable_events() {
         assert!(!err.contains("Phase {"), "{name}: {err}");
     }
 }
+
+#[test]
+fn one_numbering_of_passages_in_lines_reasons_summary_and_recording() {
+    let dir = std::env::temp_dir().join(format!("softcut-ux-{}-numbering", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = softcut()
+        .args(["-v", "dry-run"])
+        .arg(root().join("tasks/foam-block.yaml"))
+        .arg("--out")
+        .arg(&dir)
+        .args(["--seed", "1", "--fault", "stop@16s"])
+        .output()
+        .expect("softcut runs");
+    let err = stderr(&out);
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    // Two passages: index 0 (cut, then retracted) and 1 (stopped on its way back to the start).
+    let idx: Vec<u64> = summary["per_passage"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["index"].as_u64().unwrap())
+        .collect();
+    assert_eq!(idx, [0, 1]);
+    // The controller's reason names the passage it starts by the same number.
+    assert!(
+        err.contains("passage 1: retract -> return: return to the start for passage 1"),
+        "{err}"
+    );
+    // The recording's events and terms count the same way.
+    let events = common::topic_messages(&dir.join("run.mcap"), "/events");
+    let text: Vec<String> = events.iter().map(|(_, v)| v.to_string()).collect();
+    assert!(
+        text.iter()
+            .any(|t| t.contains("return to the start for passage 1")),
+        "{text:?}"
+    );
+    assert!(!text.iter().any(|t| t.contains("passage 2")), "{text:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -674,9 +674,7 @@ impl CutterController {
                         reaction: Reaction::Withdraw,
                         reason: format!(
                             "{} (it retracted passages {} and {} in a row)",
-                            worst.reason,
-                            p + 1,
-                            passage + 1
+                            worst.reason, p, passage
                         ),
                     };
                     self.begin_withdraw(t, &X_OT_planned, &reported, &mut events);
@@ -1285,7 +1283,7 @@ mod tests {
         let f = finish.expect("finished");
         assert!(!f.separated);
         assert_eq!(f.kind, FinishKind::Withdrawn);
-        assert!(f.reason.contains("passages 1 and 2 in a row"), "{f:?}");
+        assert!(f.reason.contains("passages 0 and 1 in a row"), "{f:?}");
         // a stale-vision retract in the first passage, max_age after its cut began; the same
         // fault in the second passage withdraws: the retract finishes, then the run ends
         let reactions: Vec<Reaction> = stale.iter().map(|s| s.1).collect();

@@ -554,7 +554,7 @@ impl PassageMachine {
                             kind: FinishKind::Completed,
                             reason: format!(
                                 "passage {} cut past the curve end at the final depth {:.1} mm",
-                                self.passage + 1,
+                                self.passage,
                                 depth * 1e3
                             ),
                         });
@@ -600,7 +600,7 @@ impl PassageMachine {
                         self.go(
                             t_s,
                             Phase::Return,
-                            format!("return to the start for passage {}", self.passage + 1),
+                            format!("return to the start for passage {}", self.passage),
                             events,
                         );
                     }
