@@ -159,3 +159,98 @@ fn one_numbering_of_passages_in_lines_reasons_summary_and_recording() {
     assert!(!text.iter().any(|t| t.contains("passage 2")), "{text:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `git` in the project, for the build identity's independent truth (None without git).
+fn git(args: &[&str]) -> Option<String> {
+    let out = std::process::Command::new("git")
+        .args(args)
+        .current_dir(root())
+        .output()
+        .ok()?;
+    out.status
+        .success()
+        .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
+}
+
+/// The commit and dirty flag git reports now for the files that go into the binary (the test
+/// binary was built from this tree; build.rs asks the same question of the same files).
+fn git_identity() -> (String, String) {
+    match git(&["rev-parse", "HEAD"]) {
+        Some(head) => {
+            let dirty = git(&[
+                "--no-optional-locks",
+                "status",
+                "--porcelain",
+                "--untracked-files=normal",
+                "--",
+                "src",
+                "tasks",
+                "Cargo.toml",
+                "Cargo.lock",
+                "build.rs",
+            ])
+            .map(|s| if s.is_empty() { "false" } else { "true" })
+            .unwrap_or("unknown");
+            (head, dirty.to_string())
+        }
+        None => ("unknown".into(), "unknown".into()),
+    }
+}
+
+#[test]
+fn version_names_the_commit_the_dirty_flag_and_the_profile() {
+    let out = softcut().arg("--version").output().unwrap();
+    assert_eq!(out.status.code(), Some(0));
+    let text = String::from_utf8_lossy(&out.stdout);
+    let (head, dirty) = git_identity();
+    assert!(head.len() == 40 || head == "unknown", "{head}");
+    // The tests run the release build (`cargo test --release`); a debug build says so.
+    let profile = if cfg!(debug_assertions) {
+        "debug"
+    } else {
+        "release"
+    };
+    assert_eq!(
+        text.trim_end(),
+        format!(
+            "softcut {} (commit {head}, dirty: {dirty}, {profile} build)",
+            env!("CARGO_PKG_VERSION")
+        )
+    );
+}
+
+#[test]
+fn the_recording_names_the_binary_that_wrote_it() {
+    let dir = std::env::temp_dir().join(format!("softcut-ux-{}-identity", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = softcut()
+        .args(["-q", "dry-run"])
+        .arg(root().join("tasks/foam-block.yaml"))
+        .arg("--out")
+        .arg(&dir)
+        .args(["--fault", "stop@0.5s"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
+    let bytes = std::fs::read(dir.join("run.mcap")).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let run = summary
+        .metadata_indexes
+        .iter()
+        .map(|i| mcap::read::metadata(&bytes, i).unwrap())
+        .find(|m| m.name == "softcut.run")
+        .expect("softcut.run metadata");
+    let (head, dirty) = git_identity();
+    assert_eq!(run.metadata["git_commit"], head);
+    assert_eq!(run.metadata["git_dirty"], dirty);
+    assert_eq!(
+        run.metadata["build_profile"],
+        if cfg!(debug_assertions) {
+            "debug"
+        } else {
+            "release"
+        }
+    );
+    assert_eq!(run.metadata["softcut_version"], env!("CARGO_PKG_VERSION"));
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -54,7 +54,7 @@ pub enum Format {
 #[derive(Debug, Parser)]
 #[command(
     name = "softcut",
-    version,
+    version = crate::build_info::LONG_VERSION,
     about = "Force/vision robotic cutting of soft materials, from reviewed cut plans"
 )]
 pub struct Cli {

@@ -449,7 +449,7 @@ impl Recorder {
             .compression(Some(mcap::Compression::Zstd))
             .chunk_size(Some(1 << 20))
             .profile("")
-            .library(format!("softcut {}", meta.softcut_version))
+            .library(format!("softcut {}", crate::build_info::short()))
             .create(BufWriter::new(guarded))
             .map_err(fail)?;
         let mut channels = [0u16; TOPIC_COUNT];
@@ -642,6 +642,10 @@ impl Drop for PanicGuard {
 fn run_metadata(meta: &RecordMeta) -> BTreeMap<String, String> {
     let mut m = BTreeMap::new();
     m.insert("softcut_version".into(), meta.softcut_version.clone());
+    // Which binary wrote the file (the recorder is always this binary).
+    m.insert("git_commit".into(), crate::build_info::GIT_COMMIT.into());
+    m.insert("git_dirty".into(), crate::build_info::GIT_DIRTY.into());
+    m.insert("build_profile".into(), crate::build_info::PROFILE.into());
     m.insert("plan_file".into(), meta.plan_file.clone());
     m.insert("plan_sha256".into(), meta.plan_sha256.clone());
     m.insert(
