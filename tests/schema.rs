@@ -123,12 +123,14 @@ fn schema_rejects_what_validate_rejects_structurally() {
     for ok in [
         serde_json::json!(0.2),
         serde_json::json!("200 mm"),
-        serde_json::json!("-1.5e-2 m"),
+        serde_json::json!("+1.5e-2 m"),
         serde_json::json!("3cm"),
     ] {
         assert!(v.is_valid(&ok), "{ok}");
     }
     for bad in [
+        // The bound is positive: the pattern refuses the sign (the value is checked by validate).
+        serde_json::json!("-1.5e-2 m"),
         serde_json::json!("20 deg"),
         serde_json::json!("mm"),
         serde_json::json!("1 2 mm"),
@@ -217,4 +219,137 @@ fn the_schemas_carry_the_bounds_of_every_number() {
             kind.name()
         );
     }
+}
+
+/// Walk the `properties` of a schema (references resolved), calling `f(path, node)` for each.
+fn each_property(root: &Value, node: &Value, path: &str, f: &mut dyn FnMut(&str, &Value)) {
+    let node = match node.get("$ref").and_then(Value::as_str) {
+        Some(r) => root
+            .pointer(r.trim_start_matches('#'))
+            .unwrap_or(&Value::Null),
+        None => node,
+    };
+    if let Some(props) = node.get("properties").and_then(Value::as_object) {
+        for (k, v) in props {
+            let p = if path.is_empty() {
+                k.clone()
+            } else {
+                format!("{path}.{k}")
+            };
+            f(&p, v);
+            each_property(root, v, &p, f);
+        }
+    }
+    for key in ["items", "allOf", "anyOf", "oneOf"] {
+        match node.get(key) {
+            Some(Value::Array(a)) => a.iter().for_each(|x| each_property(root, x, path, f)),
+            Some(x @ Value::Object(_)) => each_property(root, x, &format!("{path}[]"), f),
+            _ => {}
+        }
+    }
+}
+
+#[test]
+fn every_field_is_described_and_each_schema_has_an_id() {
+    for kind in SchemaKind::ALL {
+        let schema = plan::schema_json(kind);
+        assert_eq!(
+            schema["$id"],
+            format!("urn:softcut:schema:{}:1", kind.name()),
+            "{}",
+            kind.name()
+        );
+        let mut undescribed = Vec::new();
+        let mut count = 0;
+        each_property(&schema, &schema, "", &mut |p, v| {
+            count += 1;
+            let d = v.get("description").and_then(Value::as_str).unwrap_or("");
+            if d.trim().len() < 8 {
+                undescribed.push(p.to_string());
+            }
+        });
+        assert!(count > 5, "{}: {count} fields", kind.name());
+        assert!(
+            undescribed.is_empty(),
+            "{}: fields without a description: {undescribed:#?}",
+            kind.name()
+        );
+        // A quantity's description names its units.
+        each_property(&schema, &schema, "", &mut |p, v| {
+            if v.get("x-unit").is_some() {
+                let d = v["description"].as_str().unwrap_or("");
+                assert!(d.contains("units: "), "{}: {p}: {d}", kind.name());
+            }
+        });
+    }
+}
+
+#[test]
+fn defaults_in_the_schema_are_valid_values_and_what_the_loader_assumes() {
+    // Each default validates against its own field's schema.
+    let mut seen = 0;
+    for kind in SchemaKind::ALL {
+        let schema = plan::schema_json(kind);
+        each_property(&schema, &schema, "", &mut |p, v| {
+            if let Some(d) = v.get("default") {
+                seen += 1;
+                let mut sub = v.clone();
+                if let Some(o) = sub.as_object_mut() {
+                    // Resolve the field's references against the root.
+                    o.insert("definitions".into(), schema["definitions"].clone());
+                }
+                let val = jsonschema::draft7::new(&sub).unwrap_or_else(|e| panic!("{p}: {e}"));
+                assert!(
+                    val.is_valid(d),
+                    "{}: {p}: default {d} is not valid",
+                    kind.name()
+                );
+            }
+        });
+    }
+    assert!(seen >= 5, "{seen} defaults");
+    // The force sensor's range: omitted, the loader takes the schema's default (65 N, 5 N m).
+    let schema = plan::schema_json(SchemaKind::ForceSensor);
+    assert_eq!(
+        schema["properties"]["range"]["default"],
+        serde_json::json!({"force": 65, "torque": 5})
+    );
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    for d in ["tasks", "calibrations"] {
+        std::fs::create_dir_all(dir.path().join(d)).unwrap_or_else(|e| panic!("{e}"));
+        for e in std::fs::read_dir(root().join(d)).unwrap_or_else(|e| panic!("{e}")) {
+            let e = e.unwrap_or_else(|e| panic!("{e}"));
+            let text = std::fs::read_to_string(e.path()).unwrap_or_default();
+            let text: Vec<&str> = text.lines().filter(|l| !l.starts_with("range:")).collect();
+            std::fs::write(
+                dir.path().join(d).join(e.file_name()),
+                text.join("\n") + "\n",
+            )
+            .unwrap_or_else(|e| panic!("{e}"));
+        }
+    }
+    let cal = std::fs::read_to_string(dir.path().join("calibrations/force-sensor.yaml"))
+        .unwrap_or_default();
+    assert!(!cal.contains("range:") || cal.contains("# Measuring range"));
+    let plan =
+        plan::load(&dir.path().join("tasks/foam-block.yaml")).unwrap_or_else(|d| panic!("{d:?}"));
+    let r = &plan.calibration.force_sensor;
+    assert_eq!((r.range_force_n, r.range_torque_nm), (65.0, 5.0));
+}
+
+#[test]
+fn a_negative_rate_written_with_its_unit_fails_the_schema() {
+    let schema = plan::schema_json(SchemaKind::Plan);
+    let validator = jsonschema::draft7::new(&schema).unwrap_or_else(|e| panic!("{e}"));
+    let mut paper = yaml_as_json("tasks/foam-block.yaml");
+    paper["vision"]["camera_rate"] = serde_json::json!("-30 Hz");
+    assert!(
+        !validator.is_valid(&paper),
+        "camera_rate: \"-30 Hz\" passes"
+    );
+    paper["vision"]["camera_rate"] = serde_json::json!("30 Hz");
+    assert!(validator.is_valid(&paper));
+    // A field whose bound allows negative values keeps the sign (the workspace box in O).
+    paper["limits"]["workspace"]["min"] = serde_json::json!(["-50 mm", "-50 mm", "-10 mm"]);
+    assert!(validator.is_valid(&paper));
 }

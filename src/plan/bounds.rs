@@ -1067,11 +1067,27 @@ fn set_range(node: &mut Json, defs: &Json, min: f64, max: f64) {
         node.get("type").and_then(Json::as_str),
         Some("number") | Some("integer")
     );
-    if let (true, Json::Object(o)) = (numeric, node) {
-        o.insert("minimum".into(), json_number(min));
-        o.insert("maximum".into(), json_number(max));
+    if numeric {
+        if let Json::Object(o) = node {
+            o.insert("minimum".into(), json_number(min));
+            o.insert("maximum".into(), json_number(max));
+        }
+        return;
+    }
+    // A string with a unit: its value is range-checked by `softcut validate`; the schema can
+    // still refuse a sign the bound excludes (`camera_rate: "-30 Hz"`).
+    if min >= 0.0 {
+        if let Some(Json::String(p)) = node.get_mut("pattern") {
+            if let Some(rest) = p.strip_prefix(SIGNED_NUMBER) {
+                *p = format!("{UNSIGNED_NUMBER}{rest}");
+            }
+        }
     }
 }
+
+/// How a quantity's pattern begins (`units::Dimension::pattern`), and that start without `-`.
+const SIGNED_NUMBER: &str = r"^\s*[-+]?";
+const UNSIGNED_NUMBER: &str = r"^\s*\+?";
 
 fn annotate(root: &mut Json, defs: &Json, b: &Bound) {
     let mut node = root;
@@ -1102,7 +1118,8 @@ fn annotate(root: &mut Json, defs: &Json, b: &Bound) {
     };
     if let Json::Object(o) = node {
         let d = match o.get("description").and_then(Json::as_str) {
-            Some(d) => format!("{d} {text}"),
+            Some(d) if d.ends_with('.') => format!("{d} {text}"),
+            Some(d) => format!("{d}. {text}"),
             None => text,
         };
         o.insert("description".into(), Json::String(d));
@@ -1157,7 +1174,96 @@ pub(crate) fn annotate_schema(kind: SchemaKind, schema: &mut Json) {
     {
         annotate(schema, &defs, b);
     }
+    for (k, path, text, default) in FIELD_HELP {
+        if *k != kind {
+            continue;
+        }
+        let Some(node) = node_at(schema, &defs, path) else {
+            continue;
+        };
+        inline(node, &defs);
+        if let Json::Object(o) = node {
+            let d = match o.get("description").and_then(Json::as_str) {
+                Some(d) if text.is_empty() => d.to_string(),
+                Some(d) => format!("{text} {d}"),
+                None => (*text).to_string(),
+            };
+            o.insert("description".into(), Json::String(d));
+            if let Some(v) = default.and_then(|t| serde_json::from_str::<Json>(t).ok()) {
+                o.insert("default".into(), v);
+            }
+        }
+    }
     drop_unused_definitions(schema);
+    if let Json::Object(o) = schema {
+        // An identity of its own, so that an editor keeps the schema of a plan copied out of
+        // the repository (a URN: no server is implied).
+        o.insert(
+            "$id".into(),
+            Json::String(format!("urn:softcut:schema:{}:1", kind.name())),
+        );
+    }
+}
+
+/// Descriptions (with the unit) and defaults of the fields whose type says nothing by itself:
+/// (kind, path, description, default as JSON). Prepended to what the type and the bound say.
+const FIELD_HELP: &[(SchemaKind, &str, &str, Option<&str>)] = &[
+    (SchemaKind::Plan, "version", "File format version: 1.", None),
+    (SchemaKind::Robot, "version", "File format version: 1.", None),
+    (SchemaKind::Cell, "version", "File format version: 1.", None),
+    (SchemaKind::Camera, "version", "File format version: 1.", None),
+    (SchemaKind::ForceSensor, "version", "File format version: 1.", None),
+    (SchemaKind::Plan, "calibration", "The calibration files this plan uses, as paths relative to the plan file.", None),
+    (SchemaKind::Plan, "calibration.cell", "Cell calibration file (bases, tools, control period, addresses): a path relative to the plan.", None),
+    (SchemaKind::Plan, "calibration.cutter", "Robot file (MDH table, limits) of the arm carrying the blade: a path relative to the plan.", None),
+    (SchemaKind::Plan, "calibration.puller", "Robot file (MDH table, limits) of the pulling arm: a path relative to the plan.", None),
+    (SchemaKind::Plan, "calibration.camera", "Camera calibration file (intrinsics, distortion, hand-eye pose): a path relative to the plan.", None),
+    (SchemaKind::Plan, "calibration.force_sensor", "Force sensor calibration file (mounting, counts, bias, range): a path relative to the plan.", None),
+    (SchemaKind::Plan, "limits.workspace.min", "Lower corner [x, y, z] of the box in O the tool point must stay inside (lengths: m, or strings in m, mm, cm).", None),
+    (SchemaKind::Plan, "limits.workspace.max", "Upper corner [x, y, z] of the box in O the tool point must stay inside (lengths: m, or strings in m, mm, cm).", None),
+    (SchemaKind::Plan, "passages.interpolation", "How the tool moves along the curve in time, r(t) of eq. 9.", None),
+    (SchemaKind::Plan, "passages.interpolation.kind", "`constant_feed` (the feed with a ramp at both ends) or `quintic` (no unit).", None),
+    (SchemaKind::Plan, "pull.stiffness.linear", "Translational stiffness [x, y, z] of the pulling impedance in O (N/m, or strings in N/m, N/mm).", None),
+    (SchemaKind::Plan, "pull.stiffness.angular", "Rotational stiffness [x, y, z] of the pulling impedance in O (N m/rad, or strings in Nm/rad).", None),
+    (SchemaKind::Plan, "pull.torque", "", Some("[0, 0, 0]")),
+    (SchemaKind::Plan, "object.material.regions", "", Some("[]")),
+    (SchemaKind::Robot, "name", "The arm's model name, shown in reports (no unit).", None),
+    (SchemaKind::Robot, "joints", "One Khalil-Kleinfinger MDH row per joint, base to flange (7 for the LWR 4+).", None),
+    (SchemaKind::Robot, "q_min", "Lower joint position limits, one per joint (angles: rad, or strings in rad, deg).", None),
+    (SchemaKind::Robot, "q_max", "Upper joint position limits, one per joint (angles: rad, or strings in rad, deg).", None),
+    (SchemaKind::Robot, "qd_max", "Joint speed limits, one per joint (rad/s, or strings in rad/s, deg/s).", None),
+    (SchemaKind::Robot, "qdd_max", "Joint acceleration limits, one per joint (rad/s^2, or strings in rad/s^2, deg/s^2).", None),
+    (SchemaKind::Robot, "q_preferred", "Preferred posture, one angle per joint: the redundancy task's target and the IK seed (rad, or strings in rad, deg).", None),
+    (SchemaKind::Cell, "network", "Addresses of the real cell, each \"host:port\" (UDP).", None),
+    (SchemaKind::Cell, "network.cutter_fri", "The cutter's KUKA FRI address, \"host:port\".", None),
+    (SchemaKind::Cell, "network.puller_fri", "The puller's KUKA FRI address, \"host:port\".", None),
+    (SchemaKind::Cell, "network.netft", "The ATI Net F/T's RDT address, \"host:port\".", None),
+    (SchemaKind::Cell, "support", "", Some("{\"slot_depth\": 0}")),
+    (SchemaKind::Camera, "image", "Image size in pixels.", None),
+    (SchemaKind::Camera, "image.width", "Image width (pixels).", None),
+    (SchemaKind::Camera, "image.height", "Image height (pixels).", None),
+    (SchemaKind::Camera, "intrinsics.fx", "Focal length along x (pixels).", None),
+    (SchemaKind::Camera, "intrinsics.fy", "Focal length along y (pixels).", None),
+    (SchemaKind::Camera, "intrinsics.cx", "Principal point x (pixels).", None),
+    (SchemaKind::Camera, "intrinsics.cy", "Principal point y (pixels).", None),
+    (SchemaKind::ForceSensor, "bias", "The reading at zero load, in the sensor frame S.", None),
+    (SchemaKind::ForceSensor, "bias.force", "Force bias [x, y, z] in S (N, or strings in N).", None),
+    (SchemaKind::ForceSensor, "bias.torque", "Torque bias [x, y, z] in S (N m, or strings in N m).", None),
+    (SchemaKind::ForceSensor, "range", "", Some("{\"force\": 65, \"torque\": 5}")),
+];
+
+/// The node at a field path (`a.b`, `a[]`), inlining references on the way.
+fn node_at<'a>(root: &'a mut Json, defs: &Json, path: &str) -> Option<&'a mut Json> {
+    let mut node = root;
+    for seg in segments(path) {
+        inline(node, defs);
+        node = match seg {
+            Segment::Key(k) => node.get_mut("properties")?.get_mut(k)?,
+            Segment::Every => node.get_mut("items")?,
+            Segment::Index(_) => return None,
+        };
+    }
+    Some(node)
 }
 
 /// The numeric leaves of a schema as table paths (`object.size[]`): quantities and plain
