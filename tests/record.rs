@@ -690,6 +690,29 @@ fn report_figures_are_svg_with_the_runs_series() {
     assert!(texts.iter().any(|t| t == "x in object frame O (mm)"));
     assert!(texts.iter().any(|t| t == "y in object frame O (mm)"));
     assert!(texts.iter().any(|t| t == "planned curve"), "legend entry");
+    // The passages are named by a colour bar, not by a legend entry each; each path's colour is
+    // its place on the sequential scale (first passage t = 0, last t = 1).
+    assert!(
+        !texts.iter().any(|t| t.starts_with("tool path, passage ")),
+        "{texts:?}"
+    );
+    assert!(
+        texts.iter().any(|t| t == "tool path, passage"),
+        "colour bar label"
+    );
+    assert!(
+        texts.iter().any(|t| t == &(PASSAGES - 1).to_string()),
+        "colour bar end"
+    );
+    for p in 0..PASSAGES {
+        let path = polylines(&doc, &format!("tool path, passage {p}"));
+        let want = softcut::report::svg::sequential(p as f64 / (PASSAGES - 1) as f64);
+        assert_eq!(
+            path[0].attribute("stroke"),
+            Some(want.as_str()),
+            "passage {p}"
+        );
+    }
 
     // Fig. 6: passages 0 and 1 (peak force in passage 1); Fig. 7: passage 2.
     let fig6 = std::fs::read_to_string(&files.fig6).expect("fig6");
@@ -723,7 +746,9 @@ fn report_figures_are_svg_with_the_runs_series() {
         .filter(|n| n.has_tag_name("text"))
         .filter_map(|n| n.text())
         .collect();
-    assert!(texts6.contains(&"resistive force (N)"));
+    // The force axis says its sign: the data are f_x as recorded (negative: resisting).
+    assert!(texts6.contains(&softcut::report::FORCE_LABEL));
+    assert!(softcut::report::FORCE_LABEL.contains("negative"));
     assert!(texts6.contains(&"tool z in object frame O (mm)"));
     assert!(texts6.contains(&"progress s along the curve (mm)"));
 
@@ -733,7 +758,10 @@ fn report_figures_are_svg_with_the_runs_series() {
         "fig6-initial.svg",
         "fig7-propagation.svg",
         "peak_resistive_force_n",
-        "<td>6.0</td>",
+        // Rounded, with the unit its key's suffix names.
+        "<td>6.00 N</td>",
+        "<td class=\"num\">6.00 N</td>",
+        "Separated in 3 passage(s).",
         "Initial cut (Fig. 6): passages 0, 1; propagation (Fig. 7): passages 2.",
         "plans/test.yaml (application/yaml, 28 bytes)",
         "separated",
@@ -742,6 +770,10 @@ fn report_figures_are_svg_with_the_runs_series() {
         assert!(html.contains(needle), "index.html lacks {needle}");
     }
     assert!(!html.contains("cut short"));
+    // The verdict first, then the figures, then the tables.
+    let at = |n: &str| html.find(n).unwrap_or_else(|| panic!("{n} missing"));
+    assert!(at("Separated in 3") < at("fig5-xy.svg"));
+    assert!(at("fig7-propagation.svg") < at("<h2>Summary"));
 }
 
 #[test]
@@ -1084,4 +1116,20 @@ fn a_recording_that_cannot_grow_stops_the_run_and_summary_json_says_why() {
     assert!(summary["sim_time_s"].as_f64().is_some_and(|t| t < 120.0));
     assert_eq!(summary["end"], "withdrawn", "{summary}");
     assert_eq!(summary["blade_in_material_at_end"], false, "{summary}");
+}
+
+#[test]
+fn report_numbers_are_rounded_with_the_unit_their_key_names() {
+    use softcut::report::readable;
+    let r = |k: &str, v: Value| readable(k, &v).unwrap_or_default();
+    assert_eq!(r("reached_s_m", json!(0.081_123_456_789)), "81.12 mm");
+    assert_eq!(r("depth_m", json!(0.1)), "100.00 mm");
+    assert_eq!(r("cut_deviation_rms_mm", json!(0.321_987)), "0.32 mm");
+    assert_eq!(r("peak_force_n", json!(6.234_567_8)), "6.23 N");
+    assert_eq!(r("sim_time_s", json!(879.126)), "879.13 s");
+    assert_eq!(r("realtime_factor", json!(38.123_456)), "38.1");
+    assert_eq!(r("realtime_factor", json!(0.012_345)), "0.0123");
+    assert_eq!(r("passages", json!(29)), "29");
+    assert_eq!(r("separated", json!(true)), "true");
+    assert_eq!(r("stop_reason", json!(null)), "-");
 }

@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 
 use serde_json::Value;
 
-use svg::{Panel, Series, Style, PALETTE};
+use svg::{ColorBar, Panel, Series, Style, PALETTE};
 
 /// The files written by [`write`].
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -341,7 +341,7 @@ fn decimate<T: Copy>(v: &[T], n: usize) -> Vec<T> {
 
 const MAX_POINTS: usize = 4000;
 /// Most passages drawn in one of Figs. 6-7.
-const MAX_PASSAGE_SERIES: usize = 10;
+const MAX_PASSAGE_SERIES: usize = PALETTE.len();
 const MM: f64 = 1e3;
 
 fn truncation_note(run: &RunData) -> &'static str {
@@ -360,9 +360,10 @@ pub fn fig5_svg(run: &RunData) -> String {
             .iter()
             .map(|p| [p[0] * MM, p[1] * MM])
             .collect(),
-        color: "#000000",
+        color: "#000000".into(),
         style: Style::Solid,
         width: 2.5,
+        in_legend: true,
     }];
     let mut vision: Vec<[f64; 2]> = run
         .vision_O
@@ -373,11 +374,20 @@ pub fn fig5_svg(run: &RunData) -> String {
     series.push(Series {
         name: "vision-extracted curve".into(),
         points: decimate(&vision, MAX_POINTS),
-        color: "#D55E00",
+        color: "#D55E00".into(),
         style: Style::Markers,
         width: 1.0,
+        in_legend: true,
     });
-    for (k, p) in run.passages().iter().enumerate() {
+    // Every passage on one sequential scale (dark: first, light: last), named by a colour bar
+    // rather than a legend entry each: 30 entries do not fit, and 8 colours repeat.
+    let passages = run.passages();
+    let (first, last) = (
+        passages.first().copied().unwrap_or(0),
+        passages.last().copied().unwrap_or(0),
+    );
+    let span = last.saturating_sub(first).max(1) as f64;
+    for p in passages.iter() {
         let path: Vec<[f64; 2]> = run
             .terms
             .iter()
@@ -387,11 +397,17 @@ pub fn fig5_svg(run: &RunData) -> String {
         series.push(Series {
             name: format!("tool path, passage {p}"),
             points: decimate(&path, MAX_POINTS),
-            color: PALETTE.get(k % PALETTE.len()).copied().unwrap_or("#000000"),
-            style: Style::Dotted,
-            width: 1.5,
+            color: svg::sequential(p.saturating_sub(first) as f64 / span),
+            style: Style::Solid,
+            width: 1.2,
+            in_legend: false,
         });
     }
+    let color_bar = (!passages.is_empty()).then(|| ColorBar {
+        label: "tool path, passage".into(),
+        lo: first as f64,
+        hi: last as f64,
+    });
     svg::render(
         "Fig. 5: cutting curve in the object's x-y plane",
         truncation_note(run),
@@ -399,9 +415,14 @@ pub fn fig5_svg(run: &RunData) -> String {
             x_label: "x in object frame O (mm)".into(),
             y_label: "y in object frame O (mm)".into(),
             series,
+            color_bar,
         }],
     )
 }
+
+/// The force axis of Figs. 6-7: f_x as measured, negative when the material resists (the
+/// summary's "peak resistive force" is its magnitude).
+pub const FORCE_LABEL: &str = "f_x in T (N): negative = the material resists the blade";
 
 /// Figs. 6 and 7: resistive force (N) and tool z in O (mm) against progress s along the curve (mm).
 pub fn force_z_svg(run: &RunData, title: &str, passages: &[u64]) -> String {
@@ -411,6 +432,7 @@ pub fn force_z_svg(run: &RunData, title: &str, passages: &[u64]) -> String {
     // fit the legend and could not be told apart.
     let shown = decimate(passages, MAX_PASSAGE_SERIES);
     for (k, p) in shown.iter().enumerate() {
+        // At most MAX_PASSAGE_SERIES (= the palette's size) series: no colour repeats.
         let color = PALETTE.get(k % PALETTE.len()).copied().unwrap_or("#000000");
         let samples: Vec<&TermSample> = run
             .terms
@@ -428,16 +450,18 @@ pub fn force_z_svg(run: &RunData, title: &str, passages: &[u64]) -> String {
         force.push(Series {
             name: format!("passage {p}"),
             points: decimate(&f, MAX_POINTS),
-            color,
+            color: color.into(),
             style: Style::Solid,
             width: 1.5,
+            in_legend: true,
         });
         z.push(Series {
             name: format!("passage {p}"),
             points: decimate(&zz, MAX_POINTS),
-            color,
+            color: color.into(),
             style: Style::Solid,
             width: 1.5,
+            in_legend: true,
         });
     }
     svg::render(
@@ -446,13 +470,15 @@ pub fn force_z_svg(run: &RunData, title: &str, passages: &[u64]) -> String {
         &[
             Panel {
                 x_label: "progress s along the curve (mm)".into(),
-                y_label: "resistive force (N)".into(),
+                y_label: FORCE_LABEL.into(),
                 series: force,
+                color_bar: None,
             },
             Panel {
                 x_label: "progress s along the curve (mm)".into(),
                 y_label: "tool z in object frame O (mm)".into(),
                 series: z,
+                color_bar: None,
             },
         ],
     )
@@ -468,34 +494,121 @@ fn scalar_text(v: &Value) -> Option<String> {
     }
 }
 
-/// index.html: the run's provenance, summary table, per-passage table and the three figures.
+/// A number with `decimals` decimals, trailing zeros kept (columns line up).
+fn fixed(x: f64, decimals: usize) -> String {
+    format!("{x:.decimals$}")
+}
+
+/// How a summary value reads: lengths in mm (the key's `_m` suffix says metres), forces in N,
+/// times in s, each rounded to what the run can tell; whole numbers, text and flags as they are.
+pub fn readable(key: &str, v: &Value) -> Option<String> {
+    let Value::Number(n) = v else {
+        return scalar_text(v);
+    };
+    if n.is_u64() || n.is_i64() {
+        return Some(n.to_string());
+    }
+    let x = n.as_f64()?;
+    let unit = key.rsplit('_').next().unwrap_or("");
+    Some(match unit {
+        "m" if key.contains('_') => format!("{} mm", fixed(x * 1e3, 2)),
+        "mm" => format!("{} mm", fixed(x, 2)),
+        "n" => format!("{} N", fixed(x, 2)),
+        "s" => format!("{} s", fixed(x, 2)),
+        "rad" => format!("{} deg", fixed(x.to_degrees(), 2)),
+        "us" => format!("{} us", fixed(x, 1)),
+        _ => {
+            // A plain ratio or factor: three significant digits.
+            let digits = if x == 0.0 {
+                0
+            } else {
+                (2 - x.abs().log10().floor() as i64).clamp(0, 6) as usize
+            };
+            fixed(x, digits)
+        }
+    })
+}
+
+/// The run's verdict in one sentence, from its summary.
+fn verdict(summary: &serde_json::Map<String, Value>) -> (bool, String) {
+    let passages = summary.get("passages").and_then(Value::as_u64).unwrap_or(0);
+    let separated = summary.get("separated").and_then(Value::as_bool) == Some(true);
+    let reason = summary
+        .get("stop_reason")
+        .and_then(Value::as_str)
+        .unwrap_or("");
+    let head = if separated {
+        format!("Separated in {passages} passage(s).")
+    } else if !reason.is_empty() {
+        format!("Stopped after {passages} passage(s): {reason}.")
+    } else {
+        format!("Not separated after {passages} passage(s).")
+    };
+    let mut facts = Vec::new();
+    for (key, what) in [
+        ("peak_resistive_force_n", "peak resistive force"),
+        ("cut_deviation_rms_mm", "cut deviation RMS"),
+        ("global_deformation_events", "global deformation events"),
+        ("limit_violations", "limit violations"),
+    ] {
+        if let Some(t) = summary.get(key).and_then(|v| readable(key, v)) {
+            facts.push(format!("{what} {t}"));
+        }
+    }
+    if let Some(z) = summary
+        .get("final_tool_z_m")
+        .and_then(|v| readable("final_tool_z_m", v))
+    {
+        let inside = summary
+            .get("blade_in_material_at_end")
+            .and_then(Value::as_bool);
+        facts.push(format!(
+            "blade at the end: z = {z}{}",
+            match inside {
+                Some(true) => ", in the material",
+                Some(false) => ", out of the material",
+                None => "",
+            }
+        ));
+    }
+    let text = if facts.is_empty() {
+        head
+    } else {
+        format!("{head} {}.", facts.join("; "))
+    };
+    (separated, text)
+}
+
+/// index.html: the verdict and the three figures first, then the summary and per-passage tables
+/// (rounded, lengths in mm), what produced the run, and the recording's contents.
 pub fn index_html(run: &RunData, source: &Path) -> String {
     use std::fmt::Write as _;
     let e = svg::esc;
     let mut o = String::new();
     let _ = write!(
         o,
-        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>softcut report: {}</title>\n<style>body{{font-family:sans-serif;max-width:1000px;margin:auto}}table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #bbb;padding:3px 8px;text-align:left}}.warn{{color:#a00;font-weight:bold}}img{{max-width:100%;border:1px solid #ddd}}</style></head><body>\n<h1>softcut report</h1>\n<p>Recording: <code>{}</code></p>\n",
+        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>softcut report: {}</title>\n<style>body{{font-family:sans-serif;max-width:1000px;margin:auto}}table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #bbb;padding:3px 8px;text-align:left}}td.num{{text-align:right}}.warn{{color:#a00;font-weight:bold}}.verdict{{font-size:1.2em;padding:.5em;border-left:6px solid #a00}}.verdict.ok{{border-color:#2a2}}img{{max-width:100%;border:1px solid #ddd}}</style></head><body>\n<h1>softcut report</h1>\n<p>Recording: <code>{}</code></p>\n",
         e(&source.display().to_string()),
         e(&source.display().to_string())
     );
     if run.truncated {
         o.push_str("<p class=\"warn\">This recording was cut short: the report shows every complete chunk.</p>\n");
     }
-    if let Some(meta) = run.metadata.get("softcut.run") {
-        o.push_str("<h2>What produced it</h2>\n<table>\n");
-        for (k, v) in meta {
-            let _ = writeln!(o, "<tr><th>{}</th><td>{}</td></tr>", e(k), e(v));
-        }
-        for (name, media, size) in &run.attachments {
+    let summary = match run.summary() {
+        Some(Value::Object(s)) => Some(s),
+        _ => None,
+    };
+    match &summary {
+        Some(s) => {
+            let (ok, text) = verdict(s);
             let _ = writeln!(
                 o,
-                "<tr><th>attached file</th><td>{} ({}, {size} bytes)</td></tr>",
-                e(name),
-                e(media)
+                "<p class=\"verdict{}\">{}</p>",
+                if ok { " ok" } else { "" },
+                e(&text)
             );
         }
-        o.push_str("</table>\n");
+        None => o.push_str("<p class=\"warn\">No run summary was recorded (the run did not finish normally).</p>\n"),
     }
     let list = |p: &[u64]| {
         if p.is_empty() {
@@ -519,51 +632,76 @@ pub fn index_html(run: &RunData, source: &Path) -> String {
         list(&initial),
         list(&propagation)
     );
-    o.push_str("<h2>Summary</h2>\n");
-    match run.summary() {
-        Some(Value::Object(summary)) => {
-            o.push_str("<table>\n");
-            for (k, v) in &summary {
-                if let Some(t) = scalar_text(v) {
-                    let _ = writeln!(o, "<tr><th>{}</th><td>{}</td></tr>", e(k), e(&t));
-                } else if let Value::Object(inner) = v {
-                    for (k2, v2) in inner {
-                        if let Some(t) = scalar_text(v2) {
-                            let _ =
-                                writeln!(o, "<tr><th>{}.{}</th><td>{}</td></tr>", e(k), e(k2), e(&t));
-                        }
+    for (file, caption) in [
+        ("fig5-xy.svg", "Fig. 5: planned curve, vision-extracted curve and the tool path of each passage (colour: passage number), in the object's x-y plane."),
+        ("fig6-initial.svg", "Fig. 6: initial cut: force f_x (negative: the material resists) and tool z against progress along the curve."),
+        ("fig7-propagation.svg", "Fig. 7: propagation: force f_x (negative: the material resists) and tool z against progress along the curve."),
+    ] {
+        let _ = writeln!(
+            o,
+            "<figure><img src=\"{file}\" alt=\"{}\"><figcaption>{}</figcaption></figure>",
+            e(caption),
+            e(caption)
+        );
+    }
+    if let Some(summary) = &summary {
+        o.push_str("<h2>Summary</h2>\n<table>\n");
+        for (k, v) in summary {
+            if let Some(t) = readable(k, v) {
+                let _ = writeln!(o, "<tr><th>{}</th><td>{}</td></tr>", e(k), e(&t));
+            } else if let Value::Object(inner) = v {
+                for (k2, v2) in inner {
+                    if let Some(t) = readable(k2, v2) {
+                        let _ =
+                            writeln!(o, "<tr><th>{}.{}</th><td>{}</td></tr>", e(k), e(k2), e(&t));
                     }
                 }
-            }
-            o.push_str("</table>\n");
-            if let Some(Value::Array(rows)) = summary.get("per_passage") {
-                let mut cols: Vec<String> = Vec::new();
-                for r in rows {
-                    if let Value::Object(m) = r {
-                        for k in m.keys() {
-                            if !cols.contains(k) {
-                                cols.push(k.clone());
-                            }
-                        }
-                    }
-                }
-                o.push_str("<h3>Per passage</h3>\n<table>\n<tr>");
-                for c in &cols {
-                    let _ = write!(o, "<th>{}</th>", e(c));
-                }
-                o.push_str("</tr>\n");
-                for r in rows {
-                    o.push_str("<tr>");
-                    for c in &cols {
-                        let t = r.get(c).and_then(scalar_text).unwrap_or_default();
-                        let _ = write!(o, "<td>{}</td>", e(&t));
-                    }
-                    o.push_str("</tr>\n");
-                }
-                o.push_str("</table>\n");
             }
         }
-        _ => o.push_str("<p class=\"warn\">No run summary was recorded (the run did not finish normally).</p>\n"),
+        o.push_str("</table>\n");
+        if let Some(Value::Array(rows)) = summary.get("per_passage") {
+            let mut cols: Vec<String> = Vec::new();
+            for r in rows {
+                if let Value::Object(m) = r {
+                    for k in m.keys() {
+                        if !cols.contains(k) {
+                            cols.push(k.clone());
+                        }
+                    }
+                }
+            }
+            o.push_str("<h3>Per passage</h3>\n<table>\n<tr>");
+            for c in &cols {
+                let _ = write!(o, "<th>{}</th>", e(c));
+            }
+            o.push_str("</tr>\n");
+            for r in rows {
+                o.push_str("<tr>");
+                for c in &cols {
+                    let v = r.get(c).unwrap_or(&Value::Null);
+                    let t = readable(c, v).unwrap_or_default();
+                    let class = if v.is_number() { " class=\"num\"" } else { "" };
+                    let _ = write!(o, "<td{class}>{}</td>", e(&t));
+                }
+                o.push_str("</tr>\n");
+            }
+            o.push_str("</table>\n");
+        }
+    }
+    if let Some(meta) = run.metadata.get("softcut.run") {
+        o.push_str("<h2>What produced it</h2>\n<table>\n");
+        for (k, v) in meta {
+            let _ = writeln!(o, "<tr><th>{}</th><td>{}</td></tr>", e(k), e(v));
+        }
+        for (name, media, size) in &run.attachments {
+            let _ = writeln!(
+                o,
+                "<tr><th>attached file</th><td>{} ({}, {size} bytes)</td></tr>",
+                e(name),
+                e(media)
+            );
+        }
+        o.push_str("</table>\n");
     }
     o.push_str("<h2>Recording contents</h2>\n<table>\n<tr><th>topic</th><th>messages</th></tr>\n");
     for (t, n) in &run.counts {
@@ -581,18 +719,6 @@ pub fn index_html(run: &RunData, source: &Path) -> String {
         );
     }
     o.push_str("</table>\n");
-    for (file, caption) in [
-        ("fig5-xy.svg", "Fig. 5: planned curve, vision-extracted curve and the tool path of each passage, in the object's x-y plane."),
-        ("fig6-initial.svg", "Fig. 6: initial cut: resistive force and tool z against progress along the curve."),
-        ("fig7-propagation.svg", "Fig. 7: propagation: resistive force and tool z against progress along the curve."),
-    ] {
-        let _ = writeln!(
-            o,
-            "<figure><img src=\"{file}\" alt=\"{}\"><figcaption>{}</figcaption></figure>",
-            e(caption),
-            e(caption)
-        );
-    }
     o.push_str("</body></html>\n");
     o
 }

@@ -18,9 +18,21 @@ pub enum Style {
 pub struct Series {
     pub name: String,
     pub points: Vec<[f64; 2]>,
-    pub color: &'static str,
+    pub color: String,
     pub style: Style,
     pub width: f64,
+    /// Listed in the legend (series coloured by a [`ColorBar`] are not: the bar names them).
+    pub in_legend: bool,
+}
+
+/// A continuous colour scale drawn beside the plot, for series coloured by [`sequential`].
+#[derive(Debug, Clone)]
+pub struct ColorBar {
+    /// What the colour means (`passage`).
+    pub label: String,
+    /// The values at the scale's ends (t = 0 and t = 1 of [`sequential`]).
+    pub lo: f64,
+    pub hi: f64,
 }
 
 /// One panel: axis labels (with units) and its series.
@@ -29,12 +41,47 @@ pub struct Panel {
     pub x_label: String,
     pub y_label: String,
     pub series: Vec<Series>,
+    pub color_bar: Option<ColorBar>,
 }
 
-/// Colours for per-passage series (colour-blind friendly order).
-pub const PALETTE: [&str; 8] = [
-    "#0072B2", "#E69F00", "#009E73", "#CC79A7", "#56B4E9", "#D55E00", "#F0E442", "#000000",
+/// Ten distinct colours for per-passage series (Tableau 10: as many as a figure draws
+/// passages, so none repeats).
+pub const PALETTE: [&str; 10] = [
+    "#4E79A7", "#F28E2B", "#E15759", "#76B7B2", "#59A14F", "#EDC948", "#B07AA1", "#FF9DA7",
+    "#9C755F", "#BAB0AC",
 ];
+
+/// Stops of the viridis scale (perceptually uniform, colour-blind safe, dark to light).
+const VIRIDIS: [[u8; 3]; 9] = [
+    [68, 1, 84],
+    [71, 44, 122],
+    [59, 81, 139],
+    [44, 113, 142],
+    [33, 144, 141],
+    [39, 173, 129],
+    [92, 200, 99],
+    [170, 220, 50],
+    [253, 231, 37],
+];
+
+/// The colour at `t` in [0, 1] (clamped) of a sequential scale (viridis), as `#rrggbb`.
+pub fn sequential(t: f64) -> String {
+    let t = if t.is_finite() {
+        t.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let x = t * (VIRIDIS.len() - 1) as f64;
+    let i = (x.floor() as usize).min(VIRIDIS.len() - 2);
+    let f = x - i as f64;
+    let c: Vec<u8> = (0..3)
+        .map(|k| {
+            let (a, b) = (f64::from(VIRIDIS[i][k]), f64::from(VIRIDIS[i + 1][k]));
+            (a + (b - a) * f).round().clamp(0.0, 255.0) as u8
+        })
+        .collect();
+    format!("#{:02x}{:02x}{:02x}", c[0], c[1], c[2])
+}
 
 /// Colours available to [`Style::Markers`] series (others fall back to the first).
 pub const MARKER_COLORS: [&str; 2] = ["#D55E00", "#0072B2"];
@@ -168,13 +215,13 @@ pub fn render(title: &str, subtitle: &str, panels: &[Panel]) -> String {
         );
     }
     for (i, panel) in panels.iter().enumerate() {
-        render_panel(&mut o, panel, 40.0 + i as f64 * PANEL_H);
+        render_panel(&mut o, panel, i, 40.0 + i as f64 * PANEL_H);
     }
     o.push_str("</svg>\n");
     o
 }
 
-fn render_panel(o: &mut String, panel: &Panel, y0: f64) {
+fn render_panel(o: &mut String, panel: &Panel, index: usize, y0: f64) {
     let top = y0 + TOP_PAD - 30.0;
     let bottom = y0 + PANEL_H - BOTTOM_PAD;
     let (xlo, xhi) = range(&panel.series, 0);
@@ -246,10 +293,10 @@ fn render_panel(o: &mut String, panel: &Panel, y0: f64) {
             let _ = write!(pts, "{:.2},{:.2} ", sx(p[0]), sy(p[1]));
         }
         let (stroke, extra) = match s.style {
-            Style::Solid => (s.color, String::new()),
-            Style::Dashed => (s.color, r#" stroke-dasharray="8 5""#.to_string()),
-            Style::Dotted => (s.color, r#" stroke-dasharray="2 4""#.to_string()),
-            Style::Markers => ("none", marker_attrs(s.color)),
+            Style::Solid => (s.color.as_str(), String::new()),
+            Style::Dashed => (s.color.as_str(), r#" stroke-dasharray="8 5""#.to_string()),
+            Style::Dotted => (s.color.as_str(), r#" stroke-dasharray="2 4""#.to_string()),
+            Style::Markers => ("none", marker_attrs(&s.color)),
         };
         let _ = writeln!(
             o,
@@ -262,7 +309,8 @@ fn render_panel(o: &mut String, panel: &Panel, y0: f64) {
     }
     // Legend to the right of the plot area.
     let _ = writeln!(o, r#"<g class="legend">"#);
-    for (k, s) in drawn.iter().enumerate() {
+    let listed: Vec<&&Series> = drawn.iter().filter(|s| s.in_legend).collect();
+    for (k, s) in listed.iter().enumerate() {
         let y = top + 12.0 + k as f64 * 20.0;
         let dash = match s.style {
             Style::Solid => "",
@@ -273,7 +321,7 @@ fn render_panel(o: &mut String, panel: &Panel, y0: f64) {
                     o,
                     r#"<circle cx="{:.2}" cy="{y:.2}" r="3" fill="{}"/><text x="{:.2}" y="{:.2}">{}</text>"#,
                     RIGHT + 30.0,
-                    s.color,
+                    esc(&s.color),
                     RIGHT + 52.0,
                     y + 4.0,
                     esc(&s.name)
@@ -286,14 +334,57 @@ fn render_panel(o: &mut String, panel: &Panel, y0: f64) {
             r#"<line x1="{:.2}" y1="{y:.2}" x2="{:.2}" y2="{y:.2}" stroke="{}" stroke-width="{}"{dash}/><text x="{:.2}" y="{:.2}">{}</text>"#,
             RIGHT + 15.0,
             RIGHT + 45.0,
-            s.color,
+            esc(&s.color),
             s.width.max(2.0),
             RIGHT + 52.0,
             y + 4.0,
             esc(&s.name)
         );
     }
+    if let Some(bar) = &panel.color_bar {
+        color_bar(
+            o,
+            bar,
+            index,
+            top + 12.0 + listed.len() as f64 * 20.0 + 10.0,
+            bottom,
+        );
+    }
     let _ = writeln!(o, "</g>\n</g>");
+}
+
+/// A vertical colour bar right of the plot, from `y_top` down to at most `y_bottom`: the scale's
+/// `hi` at the top, `lo` at the bottom, its label above.
+fn color_bar(o: &mut String, bar: &ColorBar, index: usize, y_top: f64, y_bottom: f64) {
+    let id = format!("colorbar{index}");
+    let (x, w) = (RIGHT + 20.0, 16.0);
+    let top = y_top + 16.0;
+    let h = (y_bottom - top).clamp(40.0, 220.0);
+    let _ = writeln!(
+        o,
+        r#"<defs><linearGradient id="{id}" x1="0" y1="1" x2="0" y2="0">"#
+    );
+    for k in 0..=8 {
+        let t = f64::from(k) / 8.0;
+        let _ = writeln!(
+            o,
+            r#"<stop offset="{t:.3}" stop-color="{}"/>"#,
+            sequential(t)
+        );
+    }
+    let _ = writeln!(o, "</linearGradient></defs>");
+    let _ = writeln!(
+        o,
+        r##"<g class="color-bar"><text x="{x:.2}" y="{:.2}">{}</text><rect x="{x:.2}" y="{top:.2}" width="{w}" height="{h:.2}" fill="url(#{id})" stroke="#444"/><text x="{:.2}" y="{:.2}">{}</text><text x="{:.2}" y="{:.2}">{}</text></g>"##,
+        top - 6.0,
+        esc(&bar.label),
+        x + w + 6.0,
+        top + 10.0,
+        fmt_tick(bar.hi),
+        x + w + 6.0,
+        top + h,
+        fmt_tick(bar.lo)
+    );
 }
 
 #[cfg(test)]
@@ -317,6 +408,30 @@ mod tests {
     }
 
     #[test]
+    fn the_sequential_scale_runs_from_its_first_stop_to_its_last_getting_lighter() {
+        assert_eq!(sequential(0.0), "#440154");
+        assert_eq!(sequential(1.0), "#fde725");
+        assert_eq!(sequential(-3.0), "#440154");
+        assert_eq!(sequential(f64::NAN), "#440154");
+        // Halfway between stops 4 and 5 (t = 4.5 / 8): the rounded mean of the two.
+        assert_eq!(sequential(4.5 / 8.0), "#249f87");
+        // Luminance rises monotonically: passages later in the run are lighter.
+        let lum = |c: &str| {
+            let v = |i: usize| f64::from(u8::from_str_radix(&c[i..i + 2], 16).unwrap_or(0));
+            0.2126 * v(1) + 0.7152 * v(3) + 0.0722 * v(5)
+        };
+        let l: Vec<f64> = (0..=20)
+            .map(|k| lum(&sequential(f64::from(k) / 20.0)))
+            .collect();
+        assert!(l.windows(2).all(|w| w[1] > w[0]), "{l:?}");
+        // The qualitative palette has no repeats.
+        let mut p = PALETTE.to_vec();
+        p.sort_unstable();
+        p.dedup();
+        assert_eq!(p.len(), PALETTE.len());
+    }
+
+    #[test]
     fn text_is_escaped_for_xml() {
         assert_eq!(esc("a<b & \"c\"\u{1}"), "a&lt;b &amp; &quot;c&quot;");
     }
@@ -329,10 +444,12 @@ mod tests {
             series: vec![Series {
                 name: "s".into(),
                 points: vec![[0.0, 0.0], [f64::NAN, 1.0], [1.0, 1.0]],
-                color: "#000000",
+                color: "#000000".into(),
                 style: Style::Solid,
                 width: 1.0,
+                in_legend: true,
             }],
+            color_bar: None,
         };
         let svg = render("t", "", &[panel]);
         let line = svg
@@ -352,6 +469,7 @@ mod tests {
                 x_label: "x".into(),
                 y_label: "y".into(),
                 series: vec![],
+                color_bar: None,
             }],
         );
         assert!(empty.contains("no data recorded"));
