@@ -467,6 +467,9 @@ fn too_large(path: &Path, len: u64) -> String {
 /// (checked before and while reading). The error names the file and the reason.
 pub(crate) fn read_guarded(path: &Path) -> Result<Vec<u8>, String> {
     use std::io::Read;
+    if path == Path::new(STDIN_NAME) {
+        return read_stdin();
+    }
     let cannot = |e: std::io::Error| format!("cannot read `{}`: {e}", path.display());
     let not_regular = |t: std::fs::FileType| {
         format!(
@@ -505,6 +508,27 @@ pub(crate) fn read_guarded(path: &Path) -> Result<Vec<u8>, String> {
         .map_err(cannot)?;
     if bytes.len() > MAX_FILE_BYTES {
         return Err(too_large(path, bytes.len() as u64));
+    }
+    Ok(bytes)
+}
+
+/// The name under which a file read from standard input is reported (`softcut validate -`); its
+/// calibration paths are relative to the working directory.
+pub const STDIN_NAME: &str = "<stdin>";
+
+/// Standard input, read once to its end, at most [`MAX_FILE_BYTES`].
+fn read_stdin() -> Result<Vec<u8>, String> {
+    use std::io::Read;
+    let mut bytes = Vec::new();
+    std::io::stdin()
+        .lock()
+        .take(MAX_FILE_BYTES as u64 + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| format!("cannot read standard input: {e}"))?;
+    if bytes.len() > MAX_FILE_BYTES {
+        return Err(format!(
+            "standard input is larger than the {MAX_FILE_BYTES} byte limit (plan and calibration files are small text files)"
+        ));
     }
     Ok(bytes)
 }
@@ -582,7 +606,9 @@ pub(crate) fn parse_file<T: DeserializeOwned>(
         return Parsed::Fatal(vec![d]);
     }
     if let Some(e) = duplicate {
-        return Parsed::Fatal(vec![diag(path, e.line, e.column, "", e.message, e.help)]);
+        return Parsed::Fatal(vec![diag(
+            path, e.line, e.column, &e.path, e.message, e.help,
+        )]);
     }
     let schema = structural_schema(kind);
     let mut checker = check::Checker::new(&schema);

@@ -53,6 +53,9 @@ pub struct Key {
 pub struct YamlError {
     pub line: usize,
     pub column: usize,
+    /// The field path the problem is at (`force.k_z`), when it is about a field (a duplicate
+    /// key); empty for syntax errors.
+    pub path: String,
     pub message: String,
     pub help: Option<String>,
 }
@@ -62,6 +65,7 @@ impl YamlError {
         YamlError {
             line,
             column,
+            path: String::new(),
             message: message.into(),
             help: help.map(str::to_string),
         }
@@ -92,6 +96,35 @@ fn set_error(slot: &mut Option<YamlError>, e: YamlError) {
 
 fn pos(m: &Marker) -> (usize, usize) {
     (m.line().max(1), m.col() + 1)
+}
+
+/// The field path (`force.k_z`, `passages.depths[2]`) of key `name` in the innermost mapping of
+/// `stack`: each enclosing mapping's pending key, each enclosing list's next index.
+fn field_path(stack: &[Frame], name: &str) -> String {
+    let mut path = String::new();
+    for frame in stack {
+        match frame {
+            Frame::Map(_, Some(key), _) => {
+                if !path.is_empty() {
+                    path.push('.');
+                }
+                path.push_str(&key.name);
+            }
+            Frame::Map(_, None, _) => {}
+            Frame::Seq(seq) => {
+                let i = match &seq.value {
+                    Value::Seq(items) => items.len(),
+                    _ => 0,
+                };
+                path.push_str(&format!("[{i}]"));
+            }
+        }
+    }
+    if !path.is_empty() {
+        path.push('.');
+    }
+    path.push_str(name);
+    path
 }
 
 impl Builder {
@@ -131,23 +164,24 @@ impl Builder {
                             return;
                         }
                     };
-                    if !seen.insert(name.clone()) {
-                        let (l, c) = (node.line, node.column);
-                        set_error(
-                            &mut self.duplicate,
-                            YamlError::at(
-                                l,
-                                c,
-                                format!("duplicate key `{name}`"),
-                                Some("each field may appear once; remove one of them"),
-                            ),
-                        );
-                    }
+                    let duplicate = !seen.insert(name.clone()) && self.duplicate.is_none();
                     *pending = Some(Key {
-                        name,
+                        name: name.clone(),
                         line: node.line,
                         column: node.column,
                     });
+                    if duplicate {
+                        let mut e = YamlError::at(
+                            node.line,
+                            node.column,
+                            format!("duplicate key `{name}`"),
+                            Some("each field may appear once; remove one of them"),
+                        );
+                        // The enclosing frames give the path; the innermost is this mapping.
+                        let outer = self.stack.len().saturating_sub(1);
+                        e.path = field_path(self.stack.get(..outer).unwrap_or_default(), &name);
+                        self.duplicate = Some(e);
+                    }
                 }
                 Some(key) => {
                     if let Value::Map(entries) = &mut map.value {
@@ -555,6 +589,24 @@ mod tests {
         assert!(parse(long.as_bytes()).is_ok());
         assert!(parse(&vec![b' '; MAX_BYTES + 1]).is_err());
         let e = parse(b"a: 1\na: 2\n").err();
-        assert_eq!(e.map(|e| (e.line, e.column)), Some((2, 1)));
+        assert_eq!(
+            e.map(|e| (e.line, e.column, e.path)),
+            Some((2, 1, "a".into()))
+        );
+    }
+
+    #[test]
+    fn a_duplicate_key_names_its_field_path() {
+        let text = b"x: 1\nforce:\n  k_z: 1\n  k_z: 2\nl:\n  - a: 1\n  - {b: 1, b: 2}\n";
+        let e = parse(text).err();
+        assert_eq!(
+            e.map(|e| (e.line, e.column, e.path)),
+            Some((4, 3, "force.k_z".into()))
+        );
+        let e = parse(b"l:\n  - a: 1\n  - {b: 1, b: 2}\n").err();
+        assert_eq!(
+            e.map(|e| (e.line, e.column, e.path)),
+            Some((3, 12, "l[1].b".into()))
+        );
     }
 }

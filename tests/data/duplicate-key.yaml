@@ -1,6 +1,6 @@
 # yaml-language-server: $schema=../../schema/plan.schema.json
 # broken on purpose: duplicate-key
-# expect: 49:1  | duplicate key `cutting_angle`
+# expect: 49:1 cutting_angle | duplicate key `cutting_angle`
 # The paper's experiment (Long, Khalil & Martinet, IROS 2014, Section V): a 200 x 200 x 100 mm foam
 # block, a curved cut across it, about 20 passages. Every passage cuts at the full depth: the blade
 # slices up and out where the material resists, and the passage restarts (Section V), each one

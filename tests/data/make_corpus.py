@@ -124,7 +124,7 @@ PLANS = {
     "workspace-short-of-run-out": ([(BOX_MAX, 'max: ["200 mm", "250 mm", "300 mm"]')],
                                    [(BOX_MIN, 0, "limits.workspace", "run-out past the curve")]),
     "duplicate-key": ([(ANGLE, ANGLE + '\ncutting_angle: "6 deg"')],
-                      [('cutting_angle: "6 deg"', 0, "", "duplicate key `cutting_angle`")]),
+                      [('cutting_angle: "6 deg"', 0, "cutting_angle", "duplicate key `cutting_angle`")]),
     "syntax": ([('  feed: "10 mm/s"', '   feed: "10 mm/s"')], [("  interpolation: {", 15, "", "YAML syntax")]),
     "alias": ([(ANGLE, "cutting_angle: *theta")], [("*theta", 0, "", "aliases (`*name`) are not allowed")]),
     "multiple": ([(FEED, 'feed: "10 deg"'), (ANGLE, 'cutting_angel: "5 deg"'), (K_Z, "k_z: .nan"),
