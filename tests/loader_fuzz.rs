@@ -1152,11 +1152,11 @@ fn deep_block_sequences_are_refused_not_overflowing() {
         guard(),
     );
     assert_eq!(g.code, Some(1), "{}", g.describe());
-    assert!(g.stdout.contains("deep.yaml:1:"), "{}", g.stdout);
+    assert!(g.stderr.contains("deep.yaml:1:"), "{}", g.stderr);
     assert!(
-        g.stdout.contains("nesting deeper than 32 levels"),
+        g.stderr.contains("nesting deeper than 32 levels"),
         "{}",
-        g.stdout
+        g.stderr
     );
 }
 

@@ -235,6 +235,8 @@ fn default_directories_never_collide_within_a_second() {
     let spawn = || {
         Command::new(bin())
             .current_dir(t.path())
+            // The default directory is in the project: this temporary one.
+            .env("SOFTCUT_PROJECT", t.path())
             .arg("dry-run")
             .arg(plan())
             .args(["--fault", "stop@0.5s"])

@@ -458,7 +458,12 @@ fn a_bound_names_what_is_allowed_and_why() {
 fn text_rendering_and_exit_codes() {
     let out = softcut(&["validate", "tests/data/wrong-unit.yaml"]);
     assert_eq!(out.status.code(), Some(1));
-    let text = String::from_utf8_lossy(&out.stdout);
+    // Diagnostics on stderr, the verdict on stdout.
+    assert_eq!(
+        String::from_utf8_lossy(&out.stdout),
+        "tests/data/wrong-unit.yaml: invalid (1 error(s), 0 warning(s))\n"
+    );
+    let text = String::from_utf8_lossy(&out.stderr);
     assert!(
         text.contains("tests/data/wrong-unit.yaml:41:9: error: unit `deg` is a unit of angle, this field is a speed\n  = field: passages.feed\n  = help: a speed: a number in m/s"),
         "{text}"

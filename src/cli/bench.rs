@@ -37,15 +37,45 @@ pub const RENDERED_FRAMES: usize = 4;
 pub const VISION_SAMPLES: (usize, usize) = (10, 300);
 
 #[derive(Debug, clap::Args)]
+#[command(after_help = super::help::after_help(super::help::BENCH_EXAMPLES))]
 pub struct BenchArgs {
-    /// The plan whose trajectory the tick is measured on.
-    #[arg(long, default_value = "tasks/foam-block.yaml")]
-    pub plan: PathBuf,
+    /// The plan whose trajectory the tick is measured on [default: the project's
+    /// tasks/foam-block.yaml: $SOFTCUT_PROJECT, else the nearest directory at or above the
+    /// working directory holding tasks/ and calibrations/, else the tree softcut was built from].
+    #[arg(long)]
+    pub plan: Option<PathBuf>,
+    /// The cycle to measure against, in microseconds [default: the plan's control period].
+    #[arg(long, value_name = "US", value_parser = cycle_us)]
+    pub cycle_us: Option<f64>,
     /// Number of controller ticks to time (the closed loop restarts the plan if it ends sooner).
     #[arg(long, default_value_t = 20_000, value_parser = clap::value_parser!(u64).range(1..))]
     pub ticks: u64,
+    /// `text`: a table and the verdict on stdout; `json`: one JSON document on stdout.
     #[arg(long, value_enum, default_value_t = Format::Text)]
     pub format: Format,
+}
+
+/// The bounds of `--cycle-us`: 1 us to 1 s (the KRC's FRI period is 1-100 ms; a tighter cycle
+/// tells the headroom).
+pub const CYCLE_US_RANGE: (f64, f64) = (1.0, 1e6);
+
+fn cycle_us(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{s}` is not a number of microseconds"))?;
+    let (lo, hi) = CYCLE_US_RANGE;
+    if v.is_finite() && (lo..=hi).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("{v} us is outside {lo} to {hi} us"))
+    }
+}
+
+/// Whether more than 0.1 % of the ticks overran the cycle: the machine is too slow for it
+/// (exit 5). The verdict of [`render_text`] says the same.
+pub fn too_slow(r: &BenchReport) -> bool {
+    r.tick_us.p999 >= r.cycle_budget_us
 }
 
 /// Why the bench could not be set up.
@@ -416,7 +446,12 @@ pub struct BenchReport {
 }
 
 /// Time `ticks` closed-loop ticks, the QP on each of their problems, and the vision pipeline.
-pub fn measure(plan: &Plan, plan_ref: PlanRef, ticks: u64) -> Result<BenchReport, BenchError> {
+pub fn measure(
+    plan: &Plan,
+    plan_ref: PlanRef,
+    ticks: u64,
+    cycle_us: Option<f64>,
+) -> Result<BenchReport, BenchError> {
     let mut cl = ClosedLoop::new(plan)?;
     let mut qp = cl.velocity_qp()?;
     let n = usize::try_from(ticks).unwrap_or(usize::MAX);
@@ -464,7 +499,7 @@ pub fn measure(plan: &Plan, plan_ref: PlanRef, ticks: u64) -> Result<BenchReport
         corrections += usize::from(ok);
     }
     Ok(BenchReport {
-        cycle_budget_us: dt * 1e6,
+        cycle_budget_us: cycle_us.unwrap_or(dt * 1e6),
         tick_us: Percentiles::of(&tick_t, 1e-6),
         qp_us: Percentiles::of(&qp_t, 1e-6).into(),
         vision_ms: Percentiles::of(&vision_t, 1e-3).into(),
@@ -516,10 +551,10 @@ pub fn render_text(r: &BenchReport) -> String {
     );
     let verdict = if t.max < b {
         "OK: every tick fits the cycle"
-    } else if t.p999 < b {
+    } else if !too_slow(r) {
         "MARGINAL: 99.9 % of ticks fit the cycle, the slowest did not"
     } else {
-        "TOO SLOW: more than 0.1 % of ticks overrun the cycle"
+        "TOO SLOW: more than 0.1 % of ticks overrun the cycle (exit 5)"
     };
     s += &format!(
         "verdict: {verdict} (p99.9 = {:.1} %, max = {:.1} % of {:.0} us)\n",
@@ -542,16 +577,31 @@ pub fn render_text(r: &BenchReport) -> String {
 }
 
 pub fn run(args: &BenchArgs) -> u8 {
-    let plan = match super::load_plan(&args.plan) {
+    let plan_path = match &args.plan {
+        Some(p) => p.clone(),
+        None => match super::paths::project_file(super::paths::BENCH_DEFAULT_PLAN) {
+            Ok(p) => p,
+            Err(e) => {
+                eprintln!("error: bench: {e}");
+                return exit::USAGE;
+            }
+        },
+    };
+    let plan = match super::load_plan(&plan_path) {
         Ok(p) => p,
         Err(code) => return code,
     };
-    eprintln!(
+    super::progress::note(format!(
         "softcut bench: timing {} ticks of {} ...",
         args.ticks,
-        args.plan.display()
-    );
-    let report = match measure(&plan, super::plan_ref(&args.plan), args.ticks) {
+        plan_path.display()
+    ));
+    let report = match measure(
+        &plan,
+        super::plan_ref(&plan_path),
+        args.ticks,
+        args.cycle_us,
+    ) {
         Ok(r) => r,
         Err(e) => {
             eprintln!("error: {e}");
@@ -568,7 +618,11 @@ pub fn run(args: &BenchArgs) -> u8 {
         },
         Format::Text => print!("{}", render_text(&report)),
     }
-    exit::OK
+    if too_slow(&report) {
+        exit::TOO_SLOW
+    } else {
+        exit::OK
+    }
 }
 
 #[cfg(test)]

@@ -8,11 +8,14 @@ use super::{exit, Format};
 use crate::runner::{self, RunOptions};
 
 #[derive(Debug, clap::Args)]
+#[command(after_help = super::help::after_help(super::help::DRY_RUN_EXAMPLES))]
 pub struct DryRunArgs {
     /// Cut-plan file.
     pub plan: PathBuf,
-    /// Output directory for run.mcap and summary.json [default: runs/<plan name>-<timestamp>,
-    /// with -2, -3 ... when taken]. Locked while the run lasts.
+    /// Output directory for run.mcap and summary.json [default: <project>/runs/<plan
+    /// name>-<timestamp>, with -2, -3 ... when taken; the project is the nearest directory
+    /// above the plan holding tasks/ and calibrations/, or $SOFTCUT_PROJECT, else the working
+    /// directory]. Locked while the run lasts.
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Record into --out even if it holds a previous run: delete its run.mcap, summary.json and
@@ -35,7 +38,8 @@ pub struct DryRunArgs {
     /// `joint-freeze@4s`, `stop@10s` (operator stop). Repeatable.
     #[arg(long = "fault", value_name = "SPEC")]
     pub faults: Vec<String>,
-    /// Summary format on stdout.
+    /// `text`: a one-screen summary on stdout; `json`: summary.json on stdout, nothing else
+    /// there. Progress and diagnostics go to stderr either way.
     #[arg(long, value_enum, default_value_t = Format::Text)]
     pub format: Format,
 }
@@ -67,8 +71,13 @@ pub fn run(args: &DryRunArgs) -> u8 {
     }
     let command_line: Vec<String> = std::env::args().collect();
     // Held until this function returns: the lock goes only after summary.json is written.
-    let dir = match super::open_run_dir(args.out.as_deref(), &plan.name, args.force, &command_line)
-    {
+    let dir = match super::open_run_dir(
+        args.out.as_deref(),
+        &args.plan,
+        &plan.name,
+        args.force,
+        &command_line,
+    ) {
         Ok(d) => d,
         Err(code) => return code,
     };

@@ -8,6 +8,8 @@ use clap::{Parser, Subcommand, ValueEnum};
 
 pub mod bench;
 pub mod dry_run;
+pub mod help;
+pub mod paths;
 pub mod plan;
 pub mod progress;
 pub mod report;
@@ -23,6 +25,9 @@ pub mod exit {
     pub const USAGE: u8 = 2;
     pub const STOPPED: u8 = 3;
     pub const NOT_SEPARATED: u8 = 4;
+    /// `softcut bench`: this machine is too slow for the control cycle (more than 0.1 % of the
+    /// ticks overran it).
+    pub const TOO_SLOW: u8 = 5;
 
     /// The contract's code of a run's outcome: 0 separated, 3 stopped, 4 not separated.
     pub fn of_outcome(o: Outcome) -> u8 {
@@ -55,7 +60,8 @@ pub enum Format {
 #[command(
     name = "softcut",
     version = crate::build_info::LONG_VERSION,
-    about = "Force/vision robotic cutting of soft materials, from reviewed cut plans"
+    about = "Force/vision robotic cutting of soft materials, from reviewed cut plans",
+    after_help = help::after_help(help::TOP_EXAMPLES)
 )]
 pub struct Cli {
     #[command(subcommand)]
@@ -67,6 +73,11 @@ pub struct Cli {
     /// recovered, supervisor reactions); the same as SOFTCUT_TRACE=1.
     #[arg(short, long, global = true, action = clap::ArgAction::Count, conflicts_with = "quiet")]
     pub verbose: u8,
+}
+
+/// The command-line interface as clap sees it (for completions and the man page).
+pub fn command() -> clap::Command {
+    <Cli as clap::CommandFactory>::command()
 }
 
 #[derive(Debug, Subcommand)]
@@ -84,6 +95,10 @@ pub enum Command {
     Report(report::ReportArgs),
     /// Measure this machine against the control cycle.
     Bench(bench::BenchArgs),
+    /// Print a shell completion script (bash, zsh, fish, elvish, powershell).
+    Completions(help::CompletionsArgs),
+    /// Print the man page (roff) of softcut and its subcommands.
+    Man(help::ManArgs),
 }
 
 pub use schema::SchemaArgs;
@@ -128,6 +143,8 @@ pub fn main() -> ExitCode {
         Command::DryRun(args) => dry_run::run(args),
         Command::Report(args) => report::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::Completions(args) => help::completions(args),
+        Command::Man(args) => help::man(args),
     });
     ExitCode::from(outcome.unwrap_or(exit::USAGE))
 }
@@ -168,7 +185,8 @@ pub(crate) fn load_plan_sources(path: &Path) -> Result<crate::plan::Loaded, u8> 
 }
 
 /// Opens the output directory of a run (`softcut dry-run`, and `softcut run` alike): `--out DIR`,
-/// or a fresh `runs/<plan name>-<UTC timestamp>` (`-2`, `-3` ... when that name is taken), locked
+/// or a fresh `<project>/runs/<plan name>-<UTC timestamp>` (`-2`, `-3` ... when that name is
+/// taken; the project of `plan`'s directory, see [`paths::runs_dir`]), locked
 /// for this process until the returned [`RunDir`] is dropped. A directory holding another run is
 /// refused unless `force`, which deletes that run's files first. Says on stderr what it did about a
 /// stale lock or a previous run; on failure prints the error (naming the directory, and the run
@@ -177,12 +195,14 @@ pub(crate) fn load_plan_sources(path: &Path) -> Result<crate::plan::Loaded, u8> 
 /// [`RunDir`]: crate::record::run_dir::RunDir
 pub(crate) fn open_run_dir(
     out: Option<&Path>,
+    plan: &Path,
     plan_name: &str,
     force: bool,
     command_line: &[String],
 ) -> Result<crate::record::run_dir::RunDir, u8> {
     use crate::record::run_dir::{utc_stamp, OutDir, RunDir};
     let stem;
+    let runs = paths::runs_dir(plan);
     let target = match out {
         Some(dir) => OutDir::Given(dir),
         None => {
@@ -208,7 +228,7 @@ pub(crate) fn open_run_dir(
                 utc_stamp(secs)
             );
             OutDir::Fresh {
-                parent: Path::new("runs"),
+                parent: &runs,
                 stem: &stem,
             }
         }

@@ -10,9 +10,12 @@ use crate::feasibility::{self, Feasibility};
 use crate::runner::summary::PlanRef;
 
 #[derive(Debug, clap::Args)]
+#[command(after_help = super::help::after_help(super::help::PLAN_EXAMPLES))]
 pub struct PlanArgs {
     /// Cut-plan file.
     pub plan: PathBuf,
+    /// `text`: a table on stdout; `json`: one JSON document on stdout (the contract's fields
+    /// and the sampled joint configurations). Diagnostics go to stderr either way.
     #[arg(long, value_enum, default_value_t = Format::Text)]
     pub format: Format,
 }

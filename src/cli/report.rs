@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use super::exit;
 
 #[derive(Debug, clap::Args)]
+#[command(after_help = super::help::after_help(super::help::REPORT_EXAMPLES))]
 pub struct ReportArgs {
     /// A recording written by `softcut dry-run` or `softcut run`.
     pub run: PathBuf,

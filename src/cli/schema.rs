@@ -2,6 +2,7 @@
 use crate::plan::{self, SchemaKind};
 
 #[derive(Debug, clap::Args)]
+#[command(after_help = super::help::after_help(super::help::SCHEMA_EXAMPLES))]
 pub struct SchemaArgs {
     /// Which file kind: plan (default), robot, cell, camera, force-sensor.
     #[arg(long, default_value = "plan", value_parser = ["plan", "robot", "cell", "camera", "force-sensor"])]
