@@ -276,7 +276,7 @@ fn a_force_spike_in_the_rdt_records_is_handled_as_in_the_dry_run() {
 /// Ctrl-C on `softcut run` during the cut: the blade is lifted out, then the run ends.
 #[test]
 fn ctrl_c_during_the_cut_lifts_the_blade_out() {
-    let r = rehearse("ctrl-c", &[], &["--no-vision"], Some("passage 2/"));
+    let r = rehearse("ctrl-c", &[], &["--no-vision"], Some("passage 1 of"));
     let d = r.describe();
     assert_eq!(r.code, 3, "{d}");
     assert_eq!(r.summary["end"], "withdrawn", "{d}");

@@ -1,19 +1,21 @@
 //! `softcut dry-run PLAN`: the whole cut on the simulated cell.
 
-use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use super::{exit, Format};
-use crate::runner::{self, Progress, RunOptions};
+use crate::runner::{self, RunOptions};
 
 #[derive(Debug, clap::Args)]
+#[command(after_help = super::help::after_help(super::help::DRY_RUN_EXAMPLES))]
 pub struct DryRunArgs {
     /// Cut-plan file.
     pub plan: PathBuf,
-    /// Output directory for run.mcap and summary.json [default: runs/<plan name>-<timestamp>,
-    /// with -2, -3 ... when taken]. Locked while the run lasts.
+    /// Output directory for run.mcap and summary.json [default: <project>/runs/<plan
+    /// name>-<timestamp>, with -2, -3 ... when taken; the project is the nearest directory
+    /// above the plan holding tasks/ and calibrations/, or $SOFTCUT_PROJECT, else the working
+    /// directory]. Locked while the run lasts.
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Record into --out even if it holds a previous run: delete its run.mcap, summary.json and
@@ -36,7 +38,8 @@ pub struct DryRunArgs {
     /// `joint-freeze@4s`, `stop@10s` (operator stop). Repeatable.
     #[arg(long = "fault", value_name = "SPEC")]
     pub faults: Vec<String>,
-    /// Summary format on stdout.
+    /// `text`: a one-screen summary on stdout; `json`: summary.json on stdout, nothing else
+    /// there. Progress and diagnostics go to stderr either way.
     #[arg(long, value_enum, default_value_t = Format::Text)]
     pub format: Format,
 }
@@ -68,8 +71,13 @@ pub fn run(args: &DryRunArgs) -> u8 {
     }
     let command_line: Vec<String> = std::env::args().collect();
     // Held until this function returns: the lock goes only after summary.json is written.
-    let dir = match super::open_run_dir(args.out.as_deref(), &plan.name, args.force, &command_line)
-    {
+    let dir = match super::open_run_dir(
+        args.out.as_deref(),
+        &args.plan,
+        &plan.name,
+        args.force,
+        &command_line,
+    ) {
         Ok(d) => d,
         Err(code) => return code,
     };
@@ -84,9 +92,9 @@ pub fn run(args: &DryRunArgs) -> u8 {
         command_line,
         sources,
     };
-    let mut bar = ProgressBar::new(std::io::stderr().is_terminal());
-    let result = runner::dry_run(&plan, &args.plan, &opts, &stop, &mut |p| bar.update(p));
-    bar.finish();
+    let mut progress = super::progress::Reporter::stderr();
+    let result = runner::dry_run(&plan, &args.plan, &opts, &stop, &mut |p| progress.update(p));
+    progress.finish();
     match result {
         Ok(summary) => {
             let json = serde_json::to_string_pretty(&summary).unwrap_or_else(|_| "{}".into());
@@ -112,41 +120,6 @@ pub fn run(args: &DryRunArgs) -> u8 {
         Err(e) => {
             eprintln!("error: {e}");
             exit::of_run_error(&e)
-        }
-    }
-}
-
-/// Progress on stderr when it is a terminal; silent otherwise.
-struct ProgressBar {
-    bar: Option<indicatif::ProgressBar>,
-}
-
-impl ProgressBar {
-    fn new(terminal: bool) -> Self {
-        let bar = terminal.then(|| {
-            let b = indicatif::ProgressBar::new(1000);
-            if let Ok(style) = indicatif::ProgressStyle::with_template(
-                "{spinner} passage {prefix} [{bar:30}] {percent:>3}% of the curve  {msg}",
-            ) {
-                b.set_style(style.progress_chars("=> "));
-            }
-            b
-        });
-        ProgressBar { bar }
-    }
-    fn update(&mut self, p: &Progress) {
-        if let Some(b) = &self.bar {
-            b.set_prefix(format!("{}/{}", p.passage + 1, p.max_passages));
-            b.set_position((p.cut_fraction.clamp(0.0, 1.0) * 1000.0) as u64);
-            b.set_message(format!(
-                "sim {:.1} s, {:.0}x real time",
-                p.sim_time_s, p.realtime_factor
-            ));
-        }
-    }
-    fn finish(&mut self) {
-        if let Some(b) = self.bar.take() {
-            b.finish_and_clear();
         }
     }
 }

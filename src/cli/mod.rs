@@ -8,7 +8,10 @@ use clap::{Parser, Subcommand, ValueEnum};
 
 pub mod bench;
 pub mod dry_run;
+pub mod help;
+pub mod paths;
 pub mod plan;
+pub mod progress;
 pub mod report;
 pub mod run;
 pub mod schema;
@@ -24,6 +27,9 @@ pub mod exit {
     pub const USAGE: u8 = 2;
     pub const STOPPED: u8 = 3;
     pub const NOT_SEPARATED: u8 = 4;
+    /// `softcut bench`: this machine is too slow for the control cycle (more than 0.1 % of the
+    /// ticks overran it).
+    pub const TOO_SLOW: u8 = 5;
 
     /// The contract's code of a run's outcome: 0 separated, 3 stopped, 4 not separated.
     pub fn of_outcome(o: Outcome) -> u8 {
@@ -56,12 +62,25 @@ pub enum Format {
 #[derive(Debug, Parser)]
 #[command(
     name = "softcut",
-    version,
-    about = "Force/vision robotic cutting of soft materials, from reviewed cut plans"
+    version = crate::build_info::LONG_VERSION,
+    about = "Force/vision robotic cutting of soft materials, from reviewed cut plans",
+    after_help = help::after_help(help::TOP_EXAMPLES)
 )]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
+    /// Print nothing on stderr but errors (no progress, no notes).
+    #[arg(short, long, global = true)]
+    pub quiet: bool,
+    /// Print every controller event of a run as it happens (phase changes, vision lost and
+    /// recovered, supervisor reactions); the same as SOFTCUT_TRACE=1.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count, conflicts_with = "quiet")]
+    pub verbose: u8,
+}
+
+/// The command-line interface as clap sees it (for completions and the man page).
+pub fn command() -> clap::Command {
+    <Cli as clap::CommandFactory>::command()
 }
 
 #[derive(Debug, Subcommand)]
@@ -84,6 +103,10 @@ pub enum Command {
     /// Serve the simulated cell behind the real protocols on loopback, for `softcut run`.
     #[command(name = "sim-cell")]
     SimCell(sim_cell::SimCellArgs),
+    /// Print a shell completion script (bash, zsh, fish, elvish, powershell).
+    Completions(help::CompletionsArgs),
+    /// Print the man page (roff) of softcut and its subcommands.
+    Man(help::ManArgs),
 }
 
 pub use schema::SchemaArgs;
@@ -103,6 +126,11 @@ pub fn main() -> ExitCode {
             return ExitCode::from(code);
         }
     };
+    progress::set_verbosity(progress::verbosity_of(
+        cli.quiet,
+        cli.verbose,
+        std::env::var_os(progress::TRACE_ENV).as_deref(),
+    ));
     // Last line of defence: softcut never exits through a panic (101). A closed stdout (`softcut
     // plan --format json | head`) ends the command quietly with exit 2 (output not written); any
     // other panic is reported as an internal error. Library code returns typed errors; this only
@@ -125,6 +153,8 @@ pub fn main() -> ExitCode {
         Command::Bench(args) => bench::run(args),
         Command::Run(args) => run::run(args),
         Command::SimCell(args) => sim_cell::run(args),
+        Command::Completions(args) => help::completions(args),
+        Command::Man(args) => help::man(args),
     });
     ExitCode::from(outcome.unwrap_or(exit::USAGE))
 }
@@ -165,7 +195,8 @@ pub(crate) fn load_plan_sources(path: &Path) -> Result<crate::plan::Loaded, u8> 
 }
 
 /// Opens the output directory of a run (`softcut dry-run`, and `softcut run` alike): `--out DIR`,
-/// or a fresh `runs/<plan name>-<UTC timestamp>` (`-2`, `-3` ... when that name is taken), locked
+/// or a fresh `<project>/runs/<plan name>-<UTC timestamp>` (`-2`, `-3` ... when that name is
+/// taken; the project of `plan`'s directory, see [`paths::runs_dir`]), locked
 /// for this process until the returned [`RunDir`] is dropped. A directory holding another run is
 /// refused unless `force`, which deletes that run's files first. Says on stderr what it did about a
 /// stale lock or a previous run; on failure prints the error (naming the directory, and the run
@@ -174,12 +205,14 @@ pub(crate) fn load_plan_sources(path: &Path) -> Result<crate::plan::Loaded, u8> 
 /// [`RunDir`]: crate::record::run_dir::RunDir
 pub(crate) fn open_run_dir(
     out: Option<&Path>,
+    plan: &Path,
     plan_name: &str,
     force: bool,
     command_line: &[String],
 ) -> Result<crate::record::run_dir::RunDir, u8> {
     use crate::record::run_dir::{utc_stamp, OutDir, RunDir};
     let stem;
+    let runs = paths::runs_dir(plan);
     let target = match out {
         Some(dir) => OutDir::Given(dir),
         None => {
@@ -205,7 +238,7 @@ pub(crate) fn open_run_dir(
                 utc_stamp(secs)
             );
             OutDir::Fresh {
-                parent: Path::new("runs"),
+                parent: &runs,
                 stem: &stem,
             }
         }

@@ -10,8 +10,10 @@ use super::{exit, Format};
 use crate::runner::real::{run_on_cell, CellRun, NoCamera};
 use crate::runner::{camera::VisionFeed, RunOptions};
 
-#[derive(Debug, clap::Args)]
-#[command(after_help = "\
+const RUN_ABOUT: &str = "\
+Cut on a cell over the real protocols (KUKA FRI, ATI Net F/T, a camera), or on `softcut
+sim-cell` behind the same sockets.
+
 Before anything moves: the plan is validated and checked kinematically (exit 1 if either
 fails), the cell-connection file is checked, and the arms move only after --confirm or `yes`
 typed on a terminal. Then: connect (both KRCs in command mode at quality PERFECT, the sensor
@@ -23,12 +25,18 @@ On Ctrl-C, SIGTERM or a fault the blade is lifted out along the edge and the pul
 a lost link to a KRC is an emergency stop (the KRC holds its arm). Exit codes: 0 separated
 (on a real cell: every passage ran and the controller judged the cut done), 1 invalid or
 infeasible (nothing moved), 2 usage / unreadable file / cell unreachable (nothing moved),
-3 stopped, 4 all passages ran without separating.
+3 stopped, 4 all passages ran without separating.";
 
-Examples:
+const RUN_EXAMPLES: &str = "\
   softcut sim-cell calibrations/sim-cell.yaml --pacing lock-step &
   softcut run tasks/foam-block.yaml --cell calibrations/sim-cell.yaml --confirm
-  softcut run tasks/foam-block.yaml --cell calibrations/lab.yaml --no-vision --no-pull")]
+  softcut run tasks/foam-block.yaml --cell calibrations/lab.yaml --no-vision --no-pull";
+
+#[derive(Debug, clap::Args)]
+#[command(
+    long_about = RUN_ABOUT,
+    after_help = super::help::after_help(RUN_EXAMPLES)
+)]
 pub struct RunArgs {
     /// Cut-plan file.
     pub plan: PathBuf,
@@ -151,8 +159,13 @@ pub fn run(args: &RunArgs) -> u8 {
         let _ = ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst));
     }
     let command_line: Vec<String> = std::env::args().collect();
-    let dir = match super::open_run_dir(args.out.as_deref(), &plan.name, args.force, &command_line)
-    {
+    let dir = match super::open_run_dir(
+        args.out.as_deref(),
+        &args.plan,
+        &plan.name,
+        args.force,
+        &command_line,
+    ) {
         Ok(d) => d,
         Err(code) => return code,
     };
@@ -183,19 +196,8 @@ pub fn run(args: &RunArgs) -> u8 {
             });
         }
     };
-    let mut last_passage = usize::MAX;
-    let mut progress = |p: &crate::runner::Progress| {
-        if p.passage != last_passage {
-            last_passage = p.passage;
-            eprintln!(
-                "softcut run: passage {}/{}  t = {:.1} s  {:.0} % of the curve",
-                p.passage + 1,
-                p.max_passages,
-                p.sim_time_s,
-                100.0 * p.cut_fraction.clamp(0.0, 1.0)
-            );
-        }
-    };
+    let mut reporter = super::progress::Reporter::stderr();
+    let mut progress = |p: &crate::runner::Progress| reporter.update(p);
     let result = run_on_cell(
         &plan,
         &args.plan,
@@ -209,6 +211,7 @@ pub fn run(args: &RunArgs) -> u8 {
         &stop,
         &mut progress,
     );
+    reporter.finish();
     match result {
         Ok(summary) => {
             let json = serde_json::to_string_pretty(&summary).unwrap_or_else(|_| "{}".into());

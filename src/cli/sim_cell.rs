@@ -17,8 +17,9 @@ pub enum PacingArg {
     LockStep,
 }
 
-#[derive(Debug, clap::Args)]
-#[command(after_help = "\
+const SIM_CELL_ABOUT: &str = "\
+Serve the simulated cell behind the real protocols on loopback, for `softcut run`.
+
 Serves two simulated KUKA KRCs (FRI: monitor mode, quality, command mode, the KRC's own joint
 and step limits), a simulated ATI Net F/T (RDT) and the simulator's camera stream at the
 addresses of CELL, until the client leaves (it stops the force sensor's stream, or falls
@@ -31,11 +32,17 @@ puller-spike:N) on what the devices send, and the protocols': fri-lost[:N], fri-
 fri-duplicate, fri-reorder, fri-quality[:N], krc-monitor, netft-stop (cutter's link).
 
 Exit codes: 0 a client came and left, 1 invalid CELL or world, 2 no client or a port taken,
-3 stopped (Ctrl-C, SIGTERM).
+3 stopped (Ctrl-C, SIGTERM).";
 
-Examples:
+const SIM_CELL_EXAMPLES: &str = "\
   softcut sim-cell calibrations/sim-cell.yaml --pacing lock-step --out runs/rehearsal
-  softcut sim-cell calibrations/sim-cell.yaml --fault netft-stop@20s --out runs/netft")]
+  softcut sim-cell calibrations/sim-cell.yaml --fault netft-stop@20s --out runs/netft";
+
+#[derive(Debug, clap::Args)]
+#[command(
+    long_about = SIM_CELL_ABOUT,
+    after_help = super::help::after_help(SIM_CELL_EXAMPLES)
+)]
 pub struct SimCellArgs {
     /// Cell-connection file with a `simulated:` section (e.g. calibrations/sim-cell.yaml).
     pub cell: PathBuf,
