@@ -458,8 +458,10 @@ fn cutter_back_to_monitor_mid_run_is_a_device_error_at_once() {
     assert!((cutter.model.commanded_jnt_pos() - last).abs().max() < 1e-6);
 }
 
+/// One answer the KRC did not get lowers its quality from PERFECT to OK for its window: the KRC
+/// stays in CMD (it falls back to MON only at BAD), so the cell keeps commanding, and counts it.
 #[test]
-fn quality_drop_below_perfect_is_a_device_error_on_the_next_datagram() {
+fn one_missed_answer_lowers_quality_to_ok_and_the_cell_keeps_commanding() {
     let mut r = rig(
         KrcScript {
             drop_answer_at: Some(100),
@@ -468,9 +470,10 @@ fn quality_drop_below_perfect_is_a_device_error_on_the_next_datagram() {
         puller_script(),
         SensorScript::default(),
     );
-    let (_, err) = run(&mut r.cell, 1000);
-    expect_device(err, CUTTER, "quality Ok");
-    assert_eq!(r.cell.stats().cutter.received, 102);
+    let (sent, err) = run(&mut r.cell, 1000);
+    assert!(err.is_none(), "{err:?}");
+    assert_eq!(sent.len(), 1000);
+    assert!(r.cell.stats().cutter.received >= 1000);
     r.cell.stop().unwrap();
     r.cutter.finish();
     r.puller.finish();
@@ -542,8 +545,11 @@ fn puller_silence_and_puller_drives_off_are_puller_errors() {
     assert_eq!(puller.model.interpolation_errors(), 0);
 }
 
+/// The force sensor falling silent, or reporting a fault status, is not a cell error: the arms
+/// are still commanded, the wrench the cell measures grows stale (the supervisor retracts and
+/// withdraws on a wrench older than `max_sensor_age`), and the first fault is kept for the summary.
 #[test]
-fn netft_silence_is_a_timeout_and_a_fault_status_a_device_error() {
+fn netft_silence_and_a_fault_status_leave_a_stale_wrench_and_are_kept() {
     // 0.5 ms a record: silent about 0.25 s after the start.
     let mut r = rig(
         cutter_script(),
@@ -555,20 +561,14 @@ fn netft_silence_is_a_timeout_and_a_fault_status_a_device_error() {
     );
     let timeout_s = f64::from(r.cell.config().netft_timeout_cycles) * r.cell.config().cycle_s;
     let (sent, err) = run(&mut r.cell, 1500);
-    match err {
-        Some(CellError::Timeout { device, age_s }) => {
-            assert_eq!(device, NETFT);
-            assert!(
-                age_s > timeout_s && age_s < timeout_s + 0.03,
-                "{age_s} vs {timeout_s}"
-            );
-        }
-        other => panic!(
-            "{other:?} after {} cycles: {:#?}",
-            sent.len(),
-            r.cell.stats()
-        ),
+    assert!(err.is_none(), "{err:?}");
+    assert_eq!(sent.len(), 1500);
+    let m = r.cell.measure().expect("the arms are still measured");
+    if let Some(w) = m.wrench {
+        assert!(m.t_s - w.t_s > timeout_s, "{} vs {}", m.t_s, w.t_s);
     }
+    let fault = r.cell.netft_fault().map(str::to_string);
+    assert!(fault.is_some(), "{:#?}", r.cell.stats());
     r.cell.stop().unwrap();
     r.cutter.finish();
     r.puller.finish();
@@ -582,8 +582,11 @@ fn netft_silence_is_a_timeout_and_a_fault_status_a_device_error() {
             ..SensorScript::default()
         },
     );
-    let (_, err) = run(&mut r.cell, 1500);
-    expect_device(err, NETFT, "0x00010000");
+    let (sent, err) = run(&mut r.cell, 1500);
+    assert!(err.is_none(), "{err:?}");
+    assert_eq!(sent.len(), 1500);
+    let fault = r.cell.netft_fault().unwrap_or_default().to_string();
+    assert!(fault.contains("0x00010000"), "{fault}");
     r.cell.stop().unwrap();
     r.cutter.finish();
     r.puller.finish();
