@@ -16,11 +16,15 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 fn main() {
-    // `cargo bench` passes `--bench`; a filter that is not ours means another bench was asked for.
-    let args: Vec<String> = std::env::args()
-        .skip(1)
-        .filter(|a| a != "--bench")
-        .collect();
+    // `cargo bench` passes `--bench`; `cargo test --all-targets` runs this binary without it,
+    // and a 70 s rehearsal is no test: only the benchmark run measures. A filter that is not
+    // ours means another bench was asked for.
+    let all: Vec<String> = std::env::args().skip(1).collect();
+    if !all.iter().any(|a| a == "--bench") {
+        println!("real_time: measured only by `cargo bench --bench real_time`");
+        return;
+    }
+    let args: Vec<String> = all.into_iter().filter(|a| a != "--bench").collect();
     if args
         .iter()
         .any(|a| !a.starts_with('-') && !"real_time".contains(a.as_str()))

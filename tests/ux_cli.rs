@@ -496,6 +496,10 @@ fn a_default_run_directory_is_in_the_plans_project_not_the_working_directory() {
     .unwrap();
     for e in std::fs::read_dir(root().join("calibrations")).unwrap() {
         let e = e.unwrap();
+        // calibrations/krl/ holds the KRL programs: not read by a dry run.
+        if !e.path().is_file() {
+            continue;
+        }
         std::fs::copy(
             e.path(),
             project.path().join("calibrations").join(e.file_name()),

@@ -78,6 +78,7 @@ pub struct SimulatedFile {
 #[serde(deny_unknown_fields)]
 #[schemars(title = "softcut cell connection")]
 pub struct ConnectionFile {
+    /// Format version of this file: 1.
     pub version: Version,
     /// The cutter's KRC (FRI, joint position mode).
     pub cutter_fri: FriLinkFile,
@@ -89,6 +90,8 @@ pub struct ConnectionFile {
     /// URL, or `softcut-sim://IP:PORT` (the simulated cell's camera stream).
     #[serde(default)]
     pub camera: Option<super::raw::CameraSourceFile>,
+    /// How long each link may stay silent before it counts as lost (defaults: FRI 10 ms,
+    /// Net F/T 20 ms, connecting 30 s).
     #[serde(default)]
     pub timeouts: Option<TimeoutsFile>,
     /// Present in a file that `softcut sim-cell` serves.
