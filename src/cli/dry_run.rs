@@ -95,31 +95,5 @@ pub fn run(args: &DryRunArgs) -> u8 {
     let mut progress = super::progress::Reporter::stderr();
     let result = runner::dry_run(&plan, &args.plan, &opts, &stop, &mut |p| progress.update(p));
     progress.finish();
-    match result {
-        Ok(summary) => {
-            let json = serde_json::to_string_pretty(&summary).unwrap_or_else(|_| "{}".into());
-            // Written whole or not at all; a failure is reported, and the summary still printed.
-            let written = dir.write_file_atomically("summary.json", json.as_bytes());
-            if let Err(e) = &written {
-                eprintln!("error: {e}");
-            }
-            match args.format {
-                Format::Json => println!("{json}"),
-                Format::Text => print!("{}", summary.render_text(&out)),
-            }
-            // A recording that failed stopped the run (exit 2: a file that cannot be written).
-            if let Some(f) = &summary.recording_error {
-                eprintln!("error: the recording failed, the run was stopped: {f}");
-                return exit::USAGE;
-            }
-            if written.is_err() {
-                return exit::USAGE;
-            }
-            exit::of_outcome(summary.outcome())
-        }
-        Err(e) => {
-            eprintln!("error: {e}");
-            exit::of_run_error(&e)
-        }
-    }
+    super::finish_run(result, &dir, &out, args.format)
 }

@@ -291,3 +291,41 @@ pub(crate) fn plan_ref_of(
             .unwrap_or_default(),
     }
 }
+
+/// The end of a run on any cell, the same for `dry-run` and `run`: summary.json written whole
+/// or not at all, the summary printed (text or JSON), and the outcome as the contract's exit code
+/// (a recording or summary that could not be written: 2).
+pub(crate) fn finish_run(
+    result: Result<crate::runner::Summary, crate::runner::RunError>,
+    dir: &crate::record::run_dir::RunDir,
+    out: &Path,
+    format: Format,
+) -> u8 {
+    match result {
+        Ok(summary) => {
+            let json = serde_json::to_string_pretty(&summary).unwrap_or_else(|_| "{}".into());
+            // Written whole or not at all; a failure is reported, and the summary still printed.
+            let written = dir.write_file_atomically("summary.json", json.as_bytes());
+            if let Err(e) = &written {
+                eprintln!("error: {e}");
+            }
+            match format {
+                Format::Json => println!("{json}"),
+                Format::Text => print!("{}", summary.render_text(out)),
+            }
+            // A recording that failed stopped the run (exit 2: a file that cannot be written).
+            if let Some(f) = &summary.recording_error {
+                eprintln!("error: the recording failed, the run was stopped: {f}");
+                return exit::USAGE;
+            }
+            if written.is_err() {
+                return exit::USAGE;
+            }
+            exit::of_outcome(summary.outcome())
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            exit::of_run_error(&e)
+        }
+    }
+}

@@ -212,31 +212,7 @@ pub fn run(args: &RunArgs) -> u8 {
         &mut progress,
     );
     reporter.finish();
-    match result {
-        Ok(summary) => {
-            let json = serde_json::to_string_pretty(&summary).unwrap_or_else(|_| "{}".into());
-            let written = dir.write_file_atomically("summary.json", json.as_bytes());
-            if let Err(e) = &written {
-                eprintln!("error: {e}");
-            }
-            match args.format {
-                Format::Json => println!("{json}"),
-                Format::Text => print!("{}", summary.render_text(&out)),
-            }
-            if let Some(f) = &summary.recording_error {
-                eprintln!("error: the recording failed, the run was stopped: {f}");
-                return exit::USAGE;
-            }
-            if written.is_err() {
-                return exit::USAGE;
-            }
-            exit::of_outcome(summary.outcome())
-        }
-        Err(e) => {
-            eprintln!("error: {e}");
-            exit::of_run_error(&e)
-        }
-    }
+    super::finish_run(result, &dir, &out, args.format)
 }
 
 /// The camera the run watches: the connection file's `camera`, else the camera calibration's.
