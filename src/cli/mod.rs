@@ -329,3 +329,23 @@ pub(crate) fn finish_run(
         }
     }
 }
+
+/// Loads a cell-connection file, or prints its diagnostics and returns the exit code: 2 when it
+/// cannot be read, 1 when it is invalid.
+pub(crate) fn load_connection(
+    path: &Path,
+) -> Result<(crate::plan::connection::Connection, crate::plan::SourceFile), u8> {
+    crate::plan::connection::load(path).map_err(|diagnostics| {
+        let unreadable = diagnostics.iter().any(|d| d.line == 0);
+        let report = crate::plan::ValidationReport {
+            diagnostics,
+            unreadable: Vec::new(),
+        };
+        eprint!("{}", report.render_text());
+        if unreadable {
+            exit::USAGE
+        } else {
+            exit::INVALID
+        }
+    })
+}

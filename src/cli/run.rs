@@ -105,21 +105,9 @@ pub fn run(args: &RunArgs) -> u8 {
             return exit::INVALID;
         }
     }
-    let (conn, conn_file) = match crate::plan::connection::load(&args.cell) {
+    let (conn, conn_file) = match super::load_connection(&args.cell) {
         Ok(c) => c,
-        Err(diagnostics) => {
-            let unreadable = diagnostics.iter().any(|d| d.line == 0);
-            let report = crate::plan::ValidationReport {
-                diagnostics,
-                unreadable: Vec::new(),
-            };
-            eprint!("{}", report.render_text());
-            return if unreadable {
-                exit::USAGE
-            } else {
-                exit::INVALID
-            };
-        }
+        Err(code) => return code,
     };
     sources.push(conn_file);
     let interactive = std::io::stdin().is_terminal() && std::io::stderr().is_terminal();

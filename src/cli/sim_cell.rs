@@ -68,21 +68,9 @@ pub struct SimCellArgs {
 }
 
 pub fn run(args: &SimCellArgs) -> u8 {
-    let (conn, _) = match crate::plan::connection::load(&args.cell) {
+    let (conn, _) = match super::load_connection(&args.cell) {
         Ok(c) => c,
-        Err(diagnostics) => {
-            let unreadable = diagnostics.iter().any(|d| d.line == 0);
-            let report = crate::plan::ValidationReport {
-                diagnostics,
-                unreadable: Vec::new(),
-            };
-            eprint!("{}", report.render_text());
-            return if unreadable {
-                exit::USAGE
-            } else {
-                exit::INVALID
-            };
-        }
+        Err(code) => return code,
     };
     let Some(simulated) = conn.simulated.clone() else {
         eprintln!(
