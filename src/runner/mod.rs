@@ -420,284 +420,344 @@ pub fn drive<C: Cell + ?Sized>(
     stop: &AtomicBool,
     progress: &mut dyn FnMut(&Progress),
 ) -> Result<LoopEnd, RunError> {
-    let wall0 = Instant::now();
-    let cal = &plan.calibration;
-    let controller =
-        CutterController::new(plan).map_err(|e| RunError::Infeasible(e.to_string()))?;
-    let mut controller = controller.with_options(ControllerOptions {
-        force: opts.force,
-        vision: opts.vision,
-        pull: opts.pull,
-    });
-    let curve_length = controller.curve().length();
-    let cutter_chain: Chain<DOF> =
-        Chain::new(&cal.cutter, cal.cell.X_WB_cutter, cal.cell.X_FT_cutter)
-            .map_err(|e| RunError::Infeasible(e.to_string()))?;
-    let puller_chain: Chain<DOF> =
-        Chain::new(&cal.puller, cal.cell.X_WB_puller, cal.cell.X_FG_puller)
-            .map_err(|e| RunError::Infeasible(e.to_string()))?;
+    Drive::prepare(plan, plan_path, opts)?.run(cell, eyes, q0_cutter, stop, progress)
+}
 
-    // The recording: plan and calibrations attached, metadata saying what produced it.
-    let plan_ref = PlanRef {
-        file: plan_path.display().to_string(),
-        sha256: match opts.sources.first() {
-            Some(f) => f.sha256.clone(),
-            None => crate::plan::sha256_file(plan_path).unwrap_or_default(),
-        },
-    };
-    let attachments = opts
-        .sources
-        .iter()
-        .map(|f| Attachment {
-            name: f.path.display().to_string(),
-            media_type: "application/yaml".into(),
-            data: f.bytes.clone(),
-        })
-        .collect();
-    let mcap_path = opts.out_dir.join("run.mcap");
-    let recorder = Recorder::create(
-        &mcap_path,
-        RecordMeta {
-            softcut_version: env!("CARGO_PKG_VERSION").into(),
-            plan_file: plan_ref.file.clone(),
-            plan_sha256: plan_ref.sha256.clone(),
-            seed: Some(opts.seed),
-            command_line: opts.command_line.clone(),
-        },
-        attachments,
-        RECORD_QUEUE,
-    )
-    .map_err(|e| RunError::Record(e.to_string()))?;
-    let planned = recording::planned_curve_points(controller.curve(), plan.object.size.z, 200);
-    let mut rec = RunRecorder::new(recorder, planned);
-    rec.start(plan, curve_length);
+/// The loop of [`drive`], prepared: the controller built, the recording opened and started.
+/// A real cell prepares before it connects, so that the first cycles after the MON -> CMD
+/// handshake are not spent building (a KRC grades two late answers in ten as BAD).
+pub struct Drive<'a> {
+    plan: &'a Plan,
+    opts: &'a RunOptions,
+    controller: CutterController,
+    curve_length: f64,
+    cutter_chain: Chain<DOF>,
+    puller_chain: Chain<DOF>,
+    plan_ref: PlanRef,
+    mcap_path: std::path::PathBuf,
+    rec: RunRecorder,
+}
 
-    let mut faults = FaultState::new(opts.faults.clone());
-    let mut log = PassageLog::default();
-    let mut stop_reason: Option<String> = None;
-    let mut limit_violations = 0usize;
-    // The plan's own cap (validation keeps it at most 4 h): past it the run is withdrawn; a
-    // withdraw that has not ended well after it is cut short.
-    let t_max = plan.duration_cap_s();
-    let t_hard = t_max + 60.0;
-    let mut next_progress = Instant::now();
-    let mut last_q = q0_cutter;
-    let mut last_t = 0.0;
-    let mut finish = None;
-    let mut peak_measured = 0.0_f64;
-    let mut recording_error: Option<String> = None;
-    // The run's clock starts at its first measurement (a real cell's clock has run before).
-    let mut t_first: Option<f64> = None;
-    let robot = &cal.cutter;
+impl<'a> Drive<'a> {
+    /// Builds the controller and the chains, creates run.mcap with the plan and calibrations
+    /// attached and the run's start recorded.
+    pub fn prepare(
+        plan: &'a Plan,
+        plan_path: &Path,
+        opts: &'a RunOptions,
+    ) -> Result<Self, RunError> {
+        let cal = &plan.calibration;
+        let controller =
+            CutterController::new(plan).map_err(|e| RunError::Infeasible(e.to_string()))?;
+        let controller = controller.with_options(ControllerOptions {
+            force: opts.force,
+            vision: opts.vision,
+            pull: opts.pull,
+        });
+        let curve_length = controller.curve().length();
+        let cutter_chain: Chain<DOF> =
+            Chain::new(&cal.cutter, cal.cell.X_WB_cutter, cal.cell.X_FT_cutter)
+                .map_err(|e| RunError::Infeasible(e.to_string()))?;
+        let puller_chain: Chain<DOF> =
+            Chain::new(&cal.puller, cal.cell.X_WB_puller, cal.cell.X_FG_puller)
+                .map_err(|e| RunError::Infeasible(e.to_string()))?;
 
-    loop {
-        let mut m = match cell.measure() {
-            Ok(m) => m,
-            Err(e) => {
-                // No measurement: nothing can be moved safely (emergency).
-                stop_reason = Some(format!("emergency stop: cell: {e}"));
-                break;
-            }
+        // The recording: plan and calibrations attached, metadata saying what produced it.
+        let plan_ref = PlanRef {
+            file: plan_path.display().to_string(),
+            sha256: match opts.sources.first() {
+                Some(f) => f.sha256.clone(),
+                None => crate::plan::sha256_file(plan_path).unwrap_or_default(),
+            },
         };
-        let t = m.t_s;
-        last_t = t;
-        last_q = m.cutter.q;
-        // Stops from outside the controller lift the blade out first (the withdraw), then end.
-        if stop.load(Ordering::SeqCst) {
-            controller.request_withdraw(t, "operator stop (Ctrl-C / SIGTERM)");
-        }
-        // A recording that cannot be written stops the run at its first write error: nothing
-        // more is recorded, the blade is lifted out.
-        if recording_error.is_none() {
-            if let Some(f) = rec.failure() {
-                controller.request_withdraw(t, &format!("recording failed: {f}"));
-                recording_error = Some(f);
+        let attachments = opts
+            .sources
+            .iter()
+            .map(|f| Attachment {
+                name: f.path.display().to_string(),
+                media_type: "application/yaml".into(),
+                data: f.bytes.clone(),
+            })
+            .collect();
+        let mcap_path = opts.out_dir.join("run.mcap");
+        let recorder = Recorder::create(
+            &mcap_path,
+            RecordMeta {
+                softcut_version: env!("CARGO_PKG_VERSION").into(),
+                plan_file: plan_ref.file.clone(),
+                plan_sha256: plan_ref.sha256.clone(),
+                seed: Some(opts.seed),
+                command_line: opts.command_line.clone(),
+            },
+            attachments,
+            RECORD_QUEUE,
+        )
+        .map_err(|e| RunError::Record(e.to_string()))?;
+        let planned = recording::planned_curve_points(controller.curve(), plan.object.size.z, 200);
+        let mut rec = RunRecorder::new(recorder, planned);
+        rec.start(plan, curve_length);
+        Ok(Self {
+            plan,
+            opts,
+            controller,
+            curve_length,
+            cutter_chain,
+            puller_chain,
+            plan_ref,
+            mcap_path,
+            rec,
+        })
+    }
+
+    /// Runs the loop on `cell` from the cutter at `q0_cutter` to the end of the run.
+    pub fn run<C: Cell + ?Sized>(
+        self,
+        cell: &mut C,
+        eyes: &mut dyn camera::VisionFeed,
+        q0_cutter: Joints,
+        stop: &AtomicBool,
+        progress: &mut dyn FnMut(&Progress),
+    ) -> Result<LoopEnd, RunError> {
+        let Self {
+            plan,
+            opts,
+            mut controller,
+            curve_length,
+            cutter_chain,
+            puller_chain,
+            plan_ref,
+            mcap_path,
+            mut rec,
+        } = self;
+        let wall0 = Instant::now();
+        let cal = &plan.calibration;
+        let mut faults = FaultState::new(opts.faults.clone());
+        let mut log = PassageLog::default();
+        let mut stop_reason: Option<String> = None;
+        let mut limit_violations = 0usize;
+        // The plan's own cap (validation keeps it at most 4 h): past it the run is withdrawn; a
+        // withdraw that has not ended well after it is cut short.
+        let t_max = plan.duration_cap_s();
+        let t_hard = t_max + 60.0;
+        let mut next_progress = Instant::now();
+        let mut last_q = q0_cutter;
+        let mut last_t = 0.0;
+        let mut finish = None;
+        let mut peak_measured = 0.0_f64;
+        let mut recording_error: Option<String> = None;
+        // The run's clock starts at its first measurement (a real cell's clock has run before).
+        let mut t_first: Option<f64> = None;
+        let robot = &cal.cutter;
+
+        loop {
+            let mut m = match cell.measure() {
+                Ok(m) => m,
+                Err(e) => {
+                    // No measurement: nothing can be moved safely (emergency).
+                    stop_reason = Some(format!("emergency stop: cell: {e}"));
+                    break;
+                }
+            };
+            let t = m.t_s;
+            last_t = t;
+            last_q = m.cutter.q;
+            // Stops from outside the controller lift the blade out first (the withdraw), then end.
+            if stop.load(Ordering::SeqCst) {
+                controller.request_withdraw(t, "operator stop (Ctrl-C / SIGTERM)");
             }
-        }
-        let captured = m.frame.as_ref().map(|f| f.t_s);
-        if let Some(r) = faults.apply(&mut m) {
-            controller.request_withdraw(t, &r);
-        }
-        if let Some(t_f) = captured {
-            eyes.captured(t_f, m.frame.is_some());
-        }
-        let t_run = t - *t_first.get_or_insert(t);
-        if t_run > t_max {
-            controller.request_withdraw(t, &format!("time limit of {t_max:.0} s reached"));
-        }
-        if t_run > t_hard {
-            stop_reason = Some(format!(
+            // A recording that cannot be written stops the run at its first write error: nothing
+            // more is recorded, the blade is lifted out.
+            if recording_error.is_none() {
+                if let Some(f) = rec.failure() {
+                    controller.request_withdraw(t, &format!("recording failed: {f}"));
+                    recording_error = Some(f);
+                }
+            }
+            let captured = m.frame.as_ref().map(|f| f.t_s);
+            if let Some(r) = faults.apply(&mut m) {
+                controller.request_withdraw(t, &r);
+            }
+            if let Some(t_f) = captured {
+                eyes.captured(t_f, m.frame.is_some());
+            }
+            let t_run = t - *t_first.get_or_insert(t);
+            if t_run > t_max {
+                controller.request_withdraw(t, &format!("time limit of {t_max:.0} s reached"));
+            }
+            if t_run > t_hard {
+                stop_reason = Some(format!(
                 "emergency stop: the withdraw after the time limit of {t_max:.0} s did not end by {t_hard:.0} s"
             ));
-            break;
-        }
-        // Independent observation of the arm: limits of the data sheet, not the QP's.
-        for j in 0..DOF {
-            let (q, qd) = (m.cutter.q[j], m.cutter.qdot[j]);
-            if q < robot.q_min[j] || q > robot.q_max[j] || qd.abs() > robot.qd_max[j] {
-                limit_violations += 1;
                 break;
             }
-        }
-        // The images ready now (the dry run detects them here; a real camera on its own
-        // thread), then the pure controller.
-        let mut vision_obs = None;
-        for seen in eyes.ready(t) {
-            match seen {
-                Ok(f) => {
-                    rec.frame(
-                        f.t_s,
-                        || {
-                            f.image
-                                .as_ref()
-                                .and_then(|i| vision::encode_jpeg(i, recording::JPEG_QUALITY).ok())
-                        },
-                        &f.points_px,
-                    );
-                    vision_obs = Some(VisionObservation {
-                        t_s: f.t_s,
-                        points_px: f.points_px,
-                    });
+            // Independent observation of the arm: limits of the data sheet, not the QP's.
+            for j in 0..DOF {
+                let (q, qd) = (m.cutter.q[j], m.cutter.qdot[j]);
+                if q < robot.q_min[j] || q > robot.q_max[j] || qd.abs() > robot.qd_max[j] {
+                    limit_violations += 1;
+                    break;
                 }
-                Err(e) => rec.log(t, fox::LogLevel::Warning, &format!("vision pipeline: {e}")),
             }
-        }
-        let input = TickInput {
-            t_s: t,
-            cutter: m.cutter,
-            puller: m.puller,
-            wrench: m.wrench,
-            puller_wrench: m.puller_wrench,
-            vision: if opts.vision { vision_obs } else { None },
-        };
-        let out = controller.tick(&input);
-        rec.events(&out.events);
-        for e in &out.events {
-            if let EventKind::Phase { passage, from, to } = &e.kind {
-                if from.in_material() && !to.in_material() {
-                    if let Some(p) = log.entry(plan, *passage) {
-                        p.end = e.reason.clone();
+            // The images ready now (the dry run detects them here; a real camera on its own
+            // thread), then the pure controller.
+            let mut vision_obs = None;
+            for seen in eyes.ready(t) {
+                match seen {
+                    Ok(f) => {
+                        rec.frame(
+                            f.t_s,
+                            || {
+                                f.image.as_ref().and_then(|i| {
+                                    vision::encode_jpeg(i, recording::JPEG_QUALITY).ok()
+                                })
+                            },
+                            &f.points_px,
+                        );
+                        vision_obs = Some(VisionObservation {
+                            t_s: f.t_s,
+                            points_px: f.points_px,
+                        });
+                    }
+                    Err(e) => rec.log(t, fox::LogLevel::Warning, &format!("vision pipeline: {e}")),
+                }
+            }
+            let input = TickInput {
+                t_s: t,
+                cutter: m.cutter,
+                puller: m.puller,
+                wrench: m.wrench,
+                puller_wrench: m.puller_wrench,
+                vision: if opts.vision { vision_obs } else { None },
+            };
+            let out = controller.tick(&input);
+            rec.events(&out.events);
+            for e in &out.events {
+                if let EventKind::Phase { passage, from, to } = &e.kind {
+                    if from.in_material() && !to.in_material() {
+                        if let Some(p) = log.entry(plan, *passage) {
+                            p.end = e.reason.clone();
+                        }
                     }
                 }
             }
-        }
-        if let Some(p) = log.entry(plan, out.terms.passage) {
-            if out.terms.phase == "cut" || out.terms.phase == "slice" {
-                p.reached_s_m = p.reached_s_m.max(out.terms.s_m.min(curve_length));
-                p.peak_force_n = p.peak_force_n.max(-out.terms.resistive_force_n);
-                peak_measured = peak_measured.max(-out.terms.resistive_force_n);
+            if let Some(p) = log.entry(plan, out.terms.passage) {
+                if out.terms.phase == "cut" || out.terms.phase == "slice" {
+                    p.reached_s_m = p.reached_s_m.max(out.terms.s_m.min(curve_length));
+                    p.peak_force_n = p.peak_force_n.max(-out.terms.resistive_force_n);
+                    peak_measured = peak_measured.max(-out.terms.resistive_force_n);
+                }
+            }
+            // The command line hears of every event on the tick it happens, and of the run's state
+            // every 100 ms of wall time.
+            if !out.events.is_empty() || Instant::now() >= next_progress {
+                next_progress = Instant::now() + std::time::Duration::from_millis(100);
+                let wall = wall0.elapsed().as_secs_f64();
+                let s = out.terms.s_m.clamp(0.0, curve_length);
+                progress(&Progress {
+                    passage: out.terms.passage,
+                    max_passages: plan.passages.max_passages,
+                    phase: &out.terms.phase,
+                    cut_fraction: s / curve_length.max(1e-9),
+                    s_m: s,
+                    curve_length_m: curve_length,
+                    through_s_m: cell.material_truth().map(|t| t.reached_s_m),
+                    sim_time_s: t,
+                    wall_time_s: wall,
+                    realtime_factor: if wall > 0.0 { t / wall } else { 0.0 },
+                    events: &out.events,
+                    passages: &log.passages,
+                });
+            }
+            if let Some(s) = &out.safety {
+                rec.safety(t, s);
+            }
+            if let Some(f) = &out.finished {
+                if f.kind != FinishKind::Completed {
+                    stop_reason = Some(f.reason.clone());
+                }
+                finish = Some(f.clone());
+            }
+            if finish.as_ref().map(|f| f.kind) == Some(FinishKind::Emergency) {
+                break;
+            }
+            if let Err(v) = controller.recheck(&input, &out) {
+                limit_violations += 1;
+                stop_reason = Some(format!(
+                    "emergency stop: the supervisor's re-check blocked the command: {:?}: {}",
+                    v.code, v.reason
+                ));
+                break;
+            }
+            let X_WT = cutter_chain.fk(&m.cutter.q);
+            let X_WG = puller_chain.fk(&m.puller.q);
+            let X_WC = controller.camera_in_world(&m.cutter.q);
+            rec.tick(plan, &m, &out.cutter, &out.terms, &X_WT, &X_WG, &X_WC);
+            if let Some(f) = &out.finished {
+                rec.log(t, fox::LogLevel::Info, &f.reason);
+                break;
+            }
+            if let Err(e) = cell.command(&out.cutter, &out.puller) {
+                stop_reason = Some(format!("emergency stop: the cell refused the command: {e}"));
+                break;
             }
         }
-        // The command line hears of every event on the tick it happens, and of the run's state
-        // every 100 ms of wall time.
-        if !out.events.is_empty() || Instant::now() >= next_progress {
-            next_progress = Instant::now() + std::time::Duration::from_millis(100);
-            let wall = wall0.elapsed().as_secs_f64();
-            let s = out.terms.s_m.clamp(0.0, curve_length);
-            progress(&Progress {
-                passage: out.terms.passage,
-                max_passages: plan.passages.max_passages,
-                phase: &out.terms.phase,
-                cut_fraction: s / curve_length.max(1e-9),
-                s_m: s,
-                curve_length_m: curve_length,
-                through_s_m: cell.material_truth().map(|t| t.reached_s_m),
-                sim_time_s: t,
-                wall_time_s: wall,
-                realtime_factor: if wall > 0.0 { t / wall } else { 0.0 },
-                events: &out.events,
-                passages: &log.passages,
+        let _ = cell.stop();
+        // Where the blade ended, from the last measured joints (what any cell can know).
+        let blade = BladeAtEnd::new(plan, &controller.tool_in_object(&last_q));
+        rec.log(
+            last_t,
+            if blade.in_material {
+                fox::LogLevel::Error
+            } else {
+                fox::LogLevel::Info
+            },
+            &blade.describe(),
+        );
+        if stop_reason.is_some()
+            && finish
+                .as_ref()
+                .is_none_or(|f| f.kind == FinishKind::Completed)
+        {
+            // The loop itself stopped the arm where it was.
+            finish = Some(crate::control::Finish {
+                separated: false,
+                kind: FinishKind::Emergency,
+                reason: stop_reason.clone().unwrap_or_default(),
             });
         }
-        if let Some(s) = &out.safety {
-            rec.safety(t, s);
-        }
-        if let Some(f) = &out.finished {
-            if f.kind != FinishKind::Completed {
-                stop_reason = Some(f.reason.clone());
-            }
-            finish = Some(f.clone());
-        }
-        if finish.as_ref().map(|f| f.kind) == Some(FinishKind::Emergency) {
-            break;
-        }
-        if let Err(v) = controller.recheck(&input, &out) {
-            limit_violations += 1;
-            stop_reason = Some(format!(
-                "emergency stop: the supervisor's re-check blocked the command: {:?}: {}",
-                v.code, v.reason
-            ));
-            break;
-        }
-        let X_WT = cutter_chain.fk(&m.cutter.q);
-        let X_WG = puller_chain.fk(&m.puller.q);
-        let X_WC = controller.camera_in_world(&m.cutter.q);
-        rec.tick(plan, &m, &out.cutter, &out.terms, &X_WT, &X_WG, &X_WC);
-        if let Some(f) = &out.finished {
-            rec.log(t, fox::LogLevel::Info, &f.reason);
-            break;
-        }
-        if let Err(e) = cell.command(&out.cutter, &out.puller) {
-            stop_reason = Some(format!("emergency stop: the cell refused the command: {e}"));
-            break;
-        }
-    }
-    let _ = cell.stop();
-    // Where the blade ended, from the last measured joints (what any cell can know).
-    let blade = BladeAtEnd::new(plan, &controller.tool_in_object(&last_q));
-    rec.log(
-        last_t,
-        if blade.in_material {
-            fox::LogLevel::Error
-        } else {
-            fox::LogLevel::Info
-        },
-        &blade.describe(),
-    );
-    if stop_reason.is_some()
-        && finish
-            .as_ref()
-            .is_none_or(|f| f.kind == FinishKind::Completed)
-    {
-        // The loop itself stopped the arm where it was.
-        finish = Some(crate::control::Finish {
-            separated: false,
-            kind: FinishKind::Emergency,
-            reason: stop_reason.clone().unwrap_or_default(),
-        });
-    }
-    if let Some(r) = &stop_reason {
-        rec.log(last_t, fox::LogLevel::Error, &format!("stopped: {r}"));
-        if let Some(last) = log.passages.last_mut() {
-            if last.end == "running" {
-                last.end = format!("stopped: {r}");
+        if let Some(r) = &stop_reason {
+            rec.log(last_t, fox::LogLevel::Error, &format!("stopped: {r}"));
+            if let Some(last) = log.passages.last_mut() {
+                if last.end == "running" {
+                    last.end = format!("stopped: {r}");
+                }
             }
         }
-    }
-    let truth = cell.material_truth();
-    let mut end = LoopEnd {
-        plan: plan_ref,
-        per_passage: log.passages,
-        stop_reason,
-        finish,
-        limit_violations,
-        dropped_log_messages: rec.dropped(),
-        t_s: truth.as_ref().map(|t| t.t_s).unwrap_or(last_t),
-        blade,
-        peak_measured_force_n: peak_measured,
-        truth,
-        recording: mcap_path,
-        recording_error,
-    };
-    // The summary goes into the recording too (wall time as of now).
-    let summary = end.summary(opts, wall0.elapsed().as_secs_f64());
-    let json = serde_json::to_value(&summary).unwrap_or(serde_json::Value::Null);
-    match rec.finish(&json) {
-        Ok(stats) => end.dropped_log_messages = stats.dropped,
-        // The run still reports (summary.json), with the recording's failure in it.
-        Err(e) => {
-            end.recording_error.get_or_insert_with(|| e.to_string());
+        let truth = cell.material_truth();
+        let mut end = LoopEnd {
+            plan: plan_ref,
+            per_passage: log.passages,
+            stop_reason,
+            finish,
+            limit_violations,
+            dropped_log_messages: rec.dropped(),
+            t_s: truth.as_ref().map(|t| t.t_s).unwrap_or(last_t),
+            blade,
+            peak_measured_force_n: peak_measured,
+            truth,
+            recording: mcap_path,
+            recording_error,
+        };
+        // The summary goes into the recording too (wall time as of now).
+        let summary = end.summary(opts, wall0.elapsed().as_secs_f64());
+        let json = serde_json::to_value(&summary).unwrap_or(serde_json::Value::Null);
+        match rec.finish(&json) {
+            Ok(stats) => end.dropped_log_messages = stats.dropped,
+            // The run still reports (summary.json), with the recording's failure in it.
+            Err(e) => {
+                end.recording_error.get_or_insert_with(|| e.to_string());
+            }
         }
+        Ok(end)
     }
-    Ok(end)
 }
