@@ -19,6 +19,7 @@ pub mod camera;
 pub mod fri;
 pub mod netft;
 pub mod real_cell;
+pub mod realtime;
 
 pub use real_cell::{
     CellSockets, ConnectError, FriLink, NotReadyWhy, RealCell, RealCellConfig, RealCellStats,
