@@ -1,5 +1,5 @@
-//! `hw::RealCell` over real UDP on loopback: two KRC peers (`KrcModel`, the cutter paced at 1 ms,
-//! the puller in lock-step with its answers) and a Net F/T peer (`SensorModel`, a record every
+//! `hw::RealCell` over real UDP on loopback: two KRC peers (`KrcModel`, each paced at 1 ms on
+//! its own clock) and a Net F/T peer (`SensorModel`, a record every
 //! 0.5 ms), each a thread behind its own 127.0.0.1 socket. Everything is bounded: peers run a
 //! fixed number of cycles or until told to stop, every read has a timeout.
 #![allow(non_snake_case)]
@@ -29,6 +29,8 @@ struct KrcScript {
     control: Option<ControlMode>,
     cycles: u32,
     paced: bool,
+    /// Wall time per cycle when paced (default 1 ms); the KRC's clock still counts 1 ms.
+    period: Option<Duration>,
     fri_stop_at: Option<u32>,
     drop_answer_at: Option<u32>,
     /// (from cycle, for cycles): no datagram sent.
@@ -82,7 +84,7 @@ fn spawn_krc(sock: UdpSocket, to: SocketAddr, s: KrcScript) -> Peer<KrcLog> {
             if flag.load(Ordering::SeqCst) {
                 break;
             }
-            let next = t0 + CYCLE * (i + 1);
+            let next = t0 + s.period.unwrap_or(CYCLE) * (i + 1);
             if s.fri_stop_at == Some(i) {
                 model.fri_stop();
             }
@@ -242,6 +244,9 @@ fn rig(cutter: KrcScript, puller: KrcScript, sensor: SensorScript) -> Rig {
     );
     config.puller_frames = frames();
     config.netft_timeout_cycles = 20;
+    // 40 ms of silence before a timeout: the peers pace with thread::sleep, which a shared
+    // virtual machine overshoots by several ms now and then (a real KRC does not).
+    config.fri_timeout_cycles = 40;
     let sockets = CellSockets::bind(&config).unwrap();
     let c = spawn_krc(krc_c, sockets.cutter.local_addr().unwrap(), cutter);
     let p = spawn_krc(
@@ -279,9 +284,11 @@ fn cutter_script() -> KrcScript {
     }
 }
 
+/// Paced like the cutter but on its own clock: its thread in the cell answers it.
 fn puller_script() -> KrcScript {
     KrcScript {
         cycles: 100_000,
+        paced: true,
         ..KrcScript::default()
     }
 }
@@ -377,6 +384,9 @@ fn connect_measure_command_byte_checked_on_the_peers() {
     assert_eq!(puller.model.interpolation_errors(), 0);
     assert_eq!(stats.cutter.missed, 0);
     assert_eq!(stats.cutter.refused + stats.puller.refused, 0);
+    // Every puller measurement was answered by the cell's puller thread, none replaced unanswered.
+    assert_eq!(stats.puller_superseded, 0);
+    assert!(stats.puller.answered >= 300, "{stats:?}");
     // The cutter: every commanded jntPos arrived as sent (f32 on the wire), in order; the
     // answers in CMD before the first command are the mirror of q0.
     let jnt: Vec<Vec<f32>> = cutter
@@ -429,6 +439,55 @@ fn expect_device(e: Option<CellError>, dev: &str, needle: &str) {
         }
         other => panic!("expected a {dev} device error, got {other:?}"),
     }
+}
+
+/// The puller's measurement is timed on the cell clock by the cutter cycles since it came, not
+/// by wall time alone: with both KRCs paced at 4 ms of wall time per 1 ms cycle (as lock-step
+/// rehearsals run when the simulator is slow), it is as old as the KRC cycles that passed since
+/// it came, though 4 ms of wall time passed per cycle.
+#[test]
+fn the_puller_is_timed_in_krc_cycles_when_the_cell_runs_slower_than_wall_time() {
+    let slow = Some(Duration::from_millis(4));
+    let mut r = rig(
+        KrcScript {
+            period: slow,
+            ..cutter_script()
+        },
+        KrcScript {
+            period: slow,
+            ..puller_script()
+        },
+        SensorScript::default(),
+    );
+    let mut ages = Vec::new();
+    let mut q = None;
+    for _ in 0..100 {
+        let m = r.cell.measure().unwrap();
+        ages.push(m.t_s - m.puller.t_s);
+        let q_cmd = *q.get_or_insert(m.cutter.q);
+        r.cell
+            .command(
+                &CutterCommand {
+                    q_cmd,
+                    qdot_cmd: Joints::zeros(),
+                },
+                &puller_cmd(),
+            )
+            .unwrap();
+    }
+    r.cell.stop().unwrap();
+    r.cutter.finish();
+    r.puller.finish();
+    r.sensor.finish();
+    // At most the cycles that passed: one, two or three when the puller's peer slipped (by wall
+    // time each slipped cycle would be 4 ms more).
+    assert!(
+        ages.iter().all(|a| (-1e-4..=3e-3 + 1e-6).contains(a)),
+        "{ages:?}"
+    );
+    let mut sorted = ages.clone();
+    sorted.sort_by(f64::total_cmp);
+    assert!(sorted[ages.len() / 2] <= 1e-3 + 1e-6, "{ages:?}");
 }
 
 #[test]
@@ -523,7 +582,7 @@ fn puller_silence_and_puller_drives_off_are_puller_errors() {
         matches!(err, Some(CellError::Timeout { device, .. }) if device == PULLER),
         "{err:?}"
     );
-    assert!(sent.len() < 200, "{}", sent.len());
+    assert!(sent.len() < 150 + 40 + 60, "{}", sent.len()); // silent at 150, 40 cycles timeout
     r.cutter.finish();
     r.puller.finish();
     r.sensor.finish();

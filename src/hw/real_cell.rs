@@ -5,17 +5,26 @@
 //!
 //! # One cycle
 //! * [`Cell::measure`] blocks for the next cutter datagram: the KRC's cycle paces the loop. It
-//!   then drains the puller's and the Net F/T's sockets without blocking (the latest datagram
-//!   wins; a puller measurement replaced before it was answered is counted as superseded), runs
-//!   the sessions' timeouts, and returns the [`Measurements`]: joints from msrJntPos, qdot from
-//!   successive msrJntPos over the KRC's sample time times the sequence step, the raw Net F/T
-//!   reading in SI (bias not removed: the controller debiases) and the puller's estExtTcpFT moved
-//!   into G (see [`RealCell`]'s docs).
-//! * [`Cell::command`] answers the cutter's measurement with the joint command, drains the puller
-//!   again (so the freshest puller measurement is answered) and answers it with
-//!   [`cart_impedance`] of the [`PullerCommand`] at that measurement's msrCartPos.
+//!   then takes the puller's latest measurement (see below), drains the Net F/T's socket without
+//!   blocking (the latest record wins), runs the sessions' timeouts, and returns the
+//!   [`Measurements`]: joints from msrJntPos, qdot from successive msrJntPos over the KRC's
+//!   sample time times the sequence step, the raw Net F/T reading in SI (bias not removed: the
+//!   controller debiases) and the puller's estExtTcpFT moved into G (see [`RealCell`]'s docs).
+//! * [`Cell::command`] answers the cutter's measurement with the joint command and makes the
+//!   [`PullerCommand`] the puller's order.
 //! * [`Cell::stop`] answers what is pending with the session's hold, then keeps holding for
 //!   `stop_hold_cycles` cutter cycles.
+//!
+//! # The puller's thread
+//! The two KRCs run at the same period but not in phase, so the puller cannot be answered from
+//! the cutter's cycle: its answer would be late by up to a cycle, and a KRC grades late answers
+//! as missed (quality BAD after two in ten: back to monitor mode). A thread of its own blocks on
+//! the puller's socket and answers each measurement at once with the current order: the hold
+//! until [`Cell::command`] gives a command, then [`cart_impedance`] of the latest
+//! [`PullerCommand`] at *that* measurement's msrCartPos. The order is at most one cutter cycle
+//! old. What the thread meets (an unfit measurement, a refused command, a socket error) is kept
+//! for the control loop, which reports it at its next `measure` or `command`; from then on the
+//! thread answers with the hold.
 //!
 //! # Fitness (safety)
 //! The sessions enter readiness at quality PERFECT and keep it down to quality OK (one missed
@@ -47,18 +56,20 @@
 //! HZ=1000). Nothing is sent to either arm while the cell waits, so the delay only postpones the
 //! loop's emergency path; the puller's and the Net F/T's timeouts are checked every cutter cycle.
 //!
-//! The puller is answered from the cutter's cycle. Both KRCs run at the same period but not in
-//! phase, so a puller answer is late by up to one cycle plus the loop's work; the statistics give
-//! its latency. A thread of its own answering each puller datagram at once is the real-time fix.
+//! The puller's thread runs at the operating system's normal priority: on a loaded machine its
+//! wake-up can be late. The statistics give its answer latency (receipt -> answer sent).
 #![allow(non_snake_case)]
 
 use std::io;
 use std::net::{SocketAddr, UdpSocket};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use nalgebra::{Isometry3, Vector6};
 
-use super::fri::cart::{cart_impedance, KrcFrames};
+use super::fri::cart::{cart_impedance, CartImpedance, KrcFrames};
 use super::fri::{
     Command, Event as FriEvent, FriConfig, FriSession, NotReady, Outcome, Quality, Received,
     SessionStats,
@@ -79,6 +90,8 @@ pub const NETFT: &str = "Net F/T";
 const MAX_DRAIN: usize = 64;
 /// Receive buffer: larger than any valid datagram, so an oversized one is seen as such.
 const BUF: usize = 2048;
+/// How often the puller's thread, blocked on its socket, looks whether it should end.
+const PULLER_WAKE: Duration = Duration::from_millis(2);
 
 /// One FRI peer: where its datagrams arrive and who may send them.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -118,12 +131,16 @@ pub struct RealCellConfig {
     pub max_joint_step_rad: f64,
     /// Cutter cycles [`Cell::stop`] keeps answering with the hold.
     pub stop_hold_cycles: u32,
+    /// SCHED_FIFO priority for the puller's thread (`hw::realtime`), if any; refused quietly
+    /// (the caller reports its own thread's priority).
+    pub puller_priority: Option<i32>,
 }
 
 impl RealCellConfig {
     /// Defaults: KRC frames = softcut's, hold at 1000 N/m / 100 N m/rad with damping 0.7, 1 ms
     /// cycle, 10 cycles FRI timeout, 20 cycles Net F/T timeout, start re-sent every 50 ms up to
-    /// 10 times, 3 mrad joint step (3 rad/s at 1 ms), 20 hold cycles on stop.
+    /// 10 times, 3 mrad joint step (3 rad/s at 1 ms), 20 hold cycles on stop, the puller's thread
+    /// at normal priority.
     pub fn new(
         cutter: FriLink,
         puller: FriLink,
@@ -147,6 +164,7 @@ impl RealCellConfig {
             netft_max_start_attempts: 10,
             max_joint_step_rad: 0.003,
             stop_hold_cycles: 20,
+            puller_priority: None,
         }
     }
 
@@ -499,26 +517,34 @@ impl Arm {
         }
     }
 
-    /// Reads what is queued without blocking; with `running`, the first unfit measurement is an
-    /// error.
-    fn drain(&mut self, clock: &Instant, running: bool) -> Result<(), CellError> {
-        let mut buf = [0u8; BUF];
+    /// Whether [`Self::poll`] at `now` would report the silence timeout.
+    fn poll_would_time_out(&self, now: f64) -> bool {
+        let timeout_s = f64::from(self.session.config().timeout_cycles) * self.cycle_s;
+        self.rx_s.is_some_and(|t| now - t >= timeout_s)
+    }
+
+    /// Reads what is queued without blocking until a new measurement (checked fit): `Ok(true)`,
+    /// or none is left: `Ok(false)`.
+    fn read_queued(&mut self, clock: &Instant, buf: &mut [u8]) -> Result<bool, CellError> {
+        self.sock.set_nonblocking(true).map_err(io_err(self.name))?;
+        let mut found = None;
         for _ in 0..MAX_DRAIN {
-            match self.sock.recv_from(&mut buf) {
-                Ok((n, from)) => {
-                    let now = clock.elapsed().as_secs_f64();
-                    if let Some(r) = self.accept(&buf[..n], from, now) {
-                        if running {
-                            self.fit(&r)?;
-                        }
-                    }
-                }
-                Err(e) if e.kind() == io::ErrorKind::WouldBlock => break,
-                Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => continue,
-                Err(e) => return Err(io_err(self.name)(e)),
+            let Ok((n, from)) = self.sock.recv_from(buf) else {
+                break;
+            };
+            let now = clock.elapsed().as_secs_f64();
+            if let Some(r) = self.accept(buf.get(..n).unwrap_or(&[]), from, now) {
+                found = Some(r);
+                break;
             }
         }
-        Ok(())
+        self.sock
+            .set_nonblocking(false)
+            .map_err(io_err(self.name))?;
+        match found {
+            Some(r) => self.fit(&r).map(|()| true),
+            None => Ok(false),
+        }
     }
 
     /// Blocks for the next measurement up to the session's timeout (`running`: checked for
@@ -529,6 +555,11 @@ impl Arm {
         loop {
             let now = clock.elapsed().as_secs_f64();
             if running {
+                // Silence is the KRC's only if nothing is queued: a loop that came late (a
+                // stalled process) reads what was sent meanwhile, and the session judges that.
+                if self.poll_would_time_out(now) && self.read_queued(clock, &mut buf)? {
+                    return Ok(true);
+                }
                 self.poll(now)?;
             } else if now - t_start >= max_wait_s {
                 return Ok(false);
@@ -559,6 +590,9 @@ impl Arm {
                         io::ErrorKind::WouldBlock
                             | io::ErrorKind::TimedOut
                             | io::ErrorKind::ConnectionRefused
+                            // A signal (Ctrl-C) ends a socket read that has a timeout: the
+                            // kernel never restarts those. The loop looks at the stop flag.
+                            | io::ErrorKind::Interrupted
                     ) =>
                 {
                     if !running {
@@ -652,6 +686,7 @@ impl Sensor {
                     }
                 }
                 Err(e) if e.kind() == io::ErrorKind::WouldBlock => break,
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
                 Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => continue,
                 Err(e) => return Err(io_err(NETFT)(e)),
             }
@@ -693,6 +728,135 @@ impl Sensor {
     }
 }
 
+/// What the puller's thread answers each measurement with.
+#[derive(Debug, Clone, Copy)]
+enum PullerOrder {
+    /// The session's hold (the mirror until the session is ready).
+    Hold,
+    /// [`cart_impedance`] of this command at each measurement's msrCartPos.
+    Command(PullerCommand),
+}
+
+/// The puller's link, shared between the control loop and the thread that answers it.
+#[derive(Debug)]
+struct PullerShared {
+    arm: Arm,
+    order: PullerOrder,
+    /// Each measurement is checked for fitness (set once connected).
+    running: bool,
+    frames: KrcFrames,
+    /// The first error the thread met, until the control loop takes it.
+    fault: Option<CellError>,
+    /// Measurements accepted so far.
+    accepted: u64,
+    /// Cutter measurements accepted so far (the control loop counts them) ...
+    cutter_count: Arc<AtomicU64>,
+    /// ... and their number when the latest puller measurement was accepted.
+    cutter_count_at_rx: u64,
+}
+
+/// The lock, even if a thread panicked while holding it (the state is counters and the
+/// session, each update of which is complete before the lock is released).
+fn lock(m: &Mutex<PullerShared>) -> MutexGuard<'_, PullerShared> {
+    m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+impl PullerShared {
+    /// One datagram from the puller's socket: accepted, checked, answered at once.
+    fn on_datagram(&mut self, bytes: &[u8], from: SocketAddr, clock: &Instant) {
+        let now = clock.elapsed().as_secs_f64();
+        let Some(r) = self.arm.accept(bytes, from, now) else {
+            return;
+        };
+        self.accepted += 1;
+        self.cutter_count_at_rx = self.cutter_count.load(Ordering::Acquire);
+        if self.running && self.fault.is_none() {
+            if let Err(e) = self.arm.fit(&r) {
+                self.fail(e);
+            }
+        }
+        let answered = match self.order {
+            PullerOrder::Hold => self.arm.hold(clock),
+            PullerOrder::Command(p) => self.command(&p, clock),
+        };
+        if let Err(e) = answered {
+            self.fail(e);
+            // Still answered within the cycle, if the socket allows: the hold.
+            let _ = self.arm.hold(clock);
+        }
+    }
+
+    /// Keeps the first error and answers with the hold from now on.
+    fn fail(&mut self, e: CellError) {
+        self.fault.get_or_insert(e);
+        self.order = PullerOrder::Hold;
+    }
+
+    /// The Cartesian impedance command at the latest measurement's msrCartPos.
+    fn impedance(&self, p: &PullerCommand) -> Result<CartImpedance, CellError> {
+        let m = self
+            .arm
+            .session
+            .measurement()
+            .ok_or_else(|| device(PULLER, "no measurement".into()))?;
+        let X_KT_msr = m
+            .data
+            .msr_cart_pos
+            .to_isometry()
+            .map_err(|e| device(PULLER, format!("msrCartPos: {e}")))?;
+        cart_impedance(p, &self.frames, &X_KT_msr)
+            .map_err(|e| device(PULLER, format!("Cartesian command: {e}")))
+    }
+
+    fn command(&mut self, p: &PullerCommand, clock: &Instant) -> Result<(), CellError> {
+        let ci = self.impedance(p)?;
+        let outcome = self.arm.answer(&Command::CartImpedance(ci), clock)?;
+        self.arm.commanded(outcome)
+    }
+}
+
+/// Starts the thread that answers the puller: it blocks on `rx` (a handle of the puller's
+/// socket) and wakes every [`PULLER_WAKE`] to look at `quit`.
+fn spawn_puller(
+    shared: Arc<Mutex<PullerShared>>,
+    rx: UdpSocket,
+    clock: Instant,
+    quit: Arc<AtomicBool>,
+    priority: Option<i32>,
+) -> io::Result<JoinHandle<()>> {
+    rx.set_nonblocking(false)?;
+    rx.set_read_timeout(Some(PULLER_WAKE))?;
+    std::thread::Builder::new()
+        .name("softcut-puller-fri".into())
+        .spawn(move || {
+            if let Some(p) = priority {
+                // Best effort: the control loop reports whether real-time priority was granted.
+                let _ = super::realtime::raise_current_thread(p);
+            }
+            let mut buf = [0u8; BUF];
+            while !quit.load(Ordering::Acquire) {
+                match rx.recv_from(&mut buf) {
+                    Ok((n, from)) => {
+                        lock(&shared).on_datagram(buf.get(..n).unwrap_or(&[]), from, &clock)
+                    }
+                    Err(e)
+                        if matches!(
+                            e.kind(),
+                            io::ErrorKind::WouldBlock
+                                | io::ErrorKind::TimedOut
+                                | io::ErrorKind::Interrupted
+                                | io::ErrorKind::ConnectionRefused
+                        ) => {}
+                    Err(e) => {
+                        // A broken socket: the control loop learns it at its next cycle.
+                        lock(&shared).fail(io_err(PULLER)(e));
+                        return;
+                    }
+                }
+            }
+        })
+}
+
 /// The real cell: two KRCs over FRI and a Net F/T over RDT. See the module docs.
 ///
 /// `puller_wrench` is estExtTcpFT (the KRC's estimate of the external wrench on its tool, in the
@@ -704,7 +868,14 @@ pub struct RealCell {
     config: RealCellConfig,
     clock: Instant,
     cutter: Arm,
-    puller: Arm,
+    /// The puller's link, answered by its own thread (see the module docs).
+    puller: Arc<Mutex<PullerShared>>,
+    puller_quit: Arc<AtomicBool>,
+    puller_thread: Option<JoinHandle<()>>,
+    /// The puller's accepted measurements at the last `measure`.
+    puller_seen: u64,
+    /// Cutter measurements taken by `measure`, shared with the puller's thread.
+    cutter_count: Arc<AtomicU64>,
     netft: Sensor,
     fault: Option<(&'static str, String)>,
     /// The force sensor's first fault (silence, a fault status, a failed restart): not a cell
@@ -750,12 +921,36 @@ impl RealCell {
         nc.timeout_s = f64::from(config.netft_timeout_cycles) * config.cycle_s;
         let netft_s = NetFtSession::new(nc).map_err(|e| cfg_err(&e))?;
         let io = |device: &'static str| move |source| ConnectError::Io { device, source };
-        sockets.puller.set_nonblocking(true).map_err(io(PULLER))?;
         sockets.netft.set_nonblocking(true).map_err(io(NETFT))?;
         let clock = Instant::now();
+        let puller_rx = sockets.puller.try_clone().map_err(io(PULLER))?;
+        let cutter_count = Arc::new(AtomicU64::new(0));
+        let puller = Arc::new(Mutex::new(PullerShared {
+            arm: Arm::new(PULLER, sockets.puller, &config.puller, puller_s),
+            order: PullerOrder::Hold,
+            running: false,
+            frames: config.puller_frames,
+            fault: None,
+            accepted: 0,
+            cutter_count: cutter_count.clone(),
+            cutter_count_at_rx: 0,
+        }));
+        let puller_quit = Arc::new(AtomicBool::new(false));
+        let puller_thread = spawn_puller(
+            puller.clone(),
+            puller_rx,
+            clock,
+            puller_quit.clone(),
+            config.puller_priority,
+        )
+        .map_err(io(PULLER))?;
         let mut cell = Self {
             cutter: Arm::new(CUTTER, sockets.cutter, &config.cutter, cutter_s),
-            puller: Arm::new(PULLER, sockets.puller, &config.puller, puller_s),
+            puller,
+            puller_quit,
+            puller_thread: Some(puller_thread),
+            puller_seen: 0,
+            cutter_count,
             netft: Sensor {
                 sock: sockets.netft,
                 addr: config.netft_addr,
@@ -781,8 +976,9 @@ impl RealCell {
             if cell.cutter.wait(&cell.clock, false, left.min(0.002))? {
                 cell.cutter.hold(&cell.clock)?;
             }
-            cell.puller.drain(&cell.clock, false)?;
-            cell.puller.hold(&cell.clock)?;
+            if let Some(e) = lock(&cell.puller).fault.take() {
+                return Err(e.into());
+            }
             cell.netft.drain(&cell.clock, false)?;
             let now = cell.now();
             match cell.netft.poll(now, false) {
@@ -792,11 +988,13 @@ impl RealCell {
                 Err(_) => break, // the start failed: reported below
                 Ok(()) => {}
             }
-            if cell.cutter.session.is_ready()
-                && cell.puller.session.is_ready()
-                && cell.netft.healthy().is_ok()
-            {
-                return Ok(cell);
+            if cell.cutter.session.is_ready() && cell.netft.healthy().is_ok() {
+                let mut p = lock(&cell.puller);
+                if p.arm.session.is_ready() {
+                    p.running = true;
+                    drop(p);
+                    return Ok(cell);
+                }
             }
         }
         let waited_s = cell.now();
@@ -805,10 +1003,11 @@ impl RealCell {
             why,
             waited_s,
         };
-        for arm in [&cell.cutter, &cell.puller] {
-            if let Err(why) = arm.session.not_ready() {
-                return Err(not_ready(arm.name, NotReadyWhy::Fri(why)));
-            }
+        if let Err(why) = cell.cutter.session.not_ready() {
+            return Err(not_ready(CUTTER, NotReadyWhy::Fri(why)));
+        }
+        if let Err(why) = lock(&cell.puller).arm.session.not_ready() {
+            return Err(not_ready(PULLER, NotReadyWhy::Fri(why)));
         }
         let why = cell
             .netft
@@ -834,26 +1033,28 @@ impl RealCell {
     }
 
     pub fn stats(&self) -> RealCellStats {
+        let p = lock(&self.puller);
         RealCellStats {
             cycles: self.cycles,
             cutter: self.cutter.session.stats(),
-            puller: self.puller.session.stats(),
+            puller: p.arm.session.stats(),
             netft: self.netft.session.stats(),
             cutter_gaps: self.cutter.gaps,
-            puller_gaps: self.puller.gaps,
+            puller_gaps: p.arm.gaps,
             netft_gaps: self.netft.gaps,
-            not_reflected: self.cutter.not_reflected + self.puller.not_reflected,
-            puller_superseded: self.puller.superseded,
+            not_reflected: self.cutter.not_reflected + p.arm.not_reflected,
+            puller_superseded: p.arm.superseded,
             puller_idle_cycles: self.puller_idle,
-            foreign: self.cutter.foreign + self.puller.foreign + self.netft.foreign,
+            foreign: self.cutter.foreign + p.arm.foreign + self.netft.foreign,
             cutter_answer_latency: self.cutter.latency.timing(),
-            puller_answer_latency: self.puller.latency.timing(),
+            puller_answer_latency: p.arm.latency.timing(),
             cycle_jitter: self.cutter.jitter.timing(),
         }
     }
 
     /// Keeps the first error; the error returned is the latched one's equal.
     fn latch(&mut self, e: CellError) -> CellError {
+        lock(&self.puller).order = PullerOrder::Hold;
         if self.fault.is_none() {
             let dev = match &e {
                 CellError::Timeout { device, .. }
@@ -872,15 +1073,15 @@ impl RealCell {
         })
     }
 
-    /// Answers whatever is pending on both arms with the hold; the first error.
+    /// Answers what is pending on the cutter with the hold and makes the hold the puller's
+    /// order; the cutter's error.
     fn hold_both(&mut self) -> Result<(), CellError> {
-        let c = self.cutter.hold(&self.clock);
-        let p = self.puller.hold(&self.clock);
-        c.and(p)
+        lock(&self.puller).order = PullerOrder::Hold;
+        self.cutter.hold(&self.clock)
     }
 
-    fn puller_wrench(&self) -> Option<WrenchSample> {
-        let m = self.puller.session.measurement()?;
+    fn puller_wrench(&self, p: &PullerShared) -> Option<WrenchSample> {
+        let m = p.arm.session.measurement()?;
         let f = &self.config.puller_frames;
         let X_GA: Isometry3<f64> = f.X_GT * f.X_TA;
         let w = m.data.est_ext_tcp_ft;
@@ -888,7 +1089,7 @@ impl RealCell {
         let m_G =
             X_GA.rotation * w.fixed_rows::<3>(3).into_owned() + X_GA.translation.vector.cross(&f_G);
         Some(WrenchSample {
-            t_s: self.cell_time(self.puller.rx_s.unwrap_or(0.0)),
+            t_s: self.puller_time(p, p.arm.rx_s.unwrap_or(0.0)),
             wrench_S: Vector6::new(f_G.x, f_G.y, f_G.z, m_G.x, m_G.y, m_G.z),
         })
     }
@@ -903,6 +1104,22 @@ impl RealCell {
         }
     }
 
+    /// The time of the puller's latest measurement on the cell clock: its receipt, mapped as
+    /// [`Self::cell_time`] does, but never older than the cutter cycles that passed since it came
+    /// (a cutter cycle is a KRC's cycle even when the cell is paced slower than wall time, as
+    /// `sim-cell --pacing lock-step` is).
+    fn puller_time(&self, p: &PullerShared, rx_p: f64) -> f64 {
+        let (Some(ts), Some(rx_c)) = (self.cutter.krc_ts, self.cutter.rx_s) else {
+            return rx_p;
+        };
+        let cycles = self
+            .cutter_count
+            .load(Ordering::Acquire)
+            .saturating_sub(p.cutter_count_at_rx);
+        let wall_age = (rx_c - rx_p).max(0.0);
+        ts - wall_age.min(cycles as f64 * self.config.cycle_s)
+    }
+
     /// The cell clock now.
     pub fn now_cell(&self) -> f64 {
         self.cell_time(self.now())
@@ -915,13 +1132,36 @@ impl RealCell {
 
     fn measure_inner(&mut self) -> Result<Measurements, CellError> {
         self.cutter.wait(&self.clock, true, f64::INFINITY)?;
-        self.puller.drain(&self.clock, true)?;
+        self.cutter_count.fetch_add(1, Ordering::AcqRel);
         let now = self.now();
-        self.puller.poll(now)?;
-        self.puller
-            .session
-            .not_ready()
-            .map_err(|why| device(PULLER, format!("not fit to command: {}", describe(&why))))?;
+        let (puller, puller_wrench) = {
+            let mut p = lock(&self.puller);
+            if let Some(e) = p.fault.take() {
+                return Err(e);
+            }
+            p.arm.poll(now)?;
+            p.arm
+                .session
+                .not_ready()
+                .map_err(|why| device(PULLER, format!("not fit to command: {}", describe(&why))))?;
+            let m = p
+                .arm
+                .session
+                .measurement()
+                .ok_or_else(|| device(PULLER, "no measurement".into()))?;
+            let state = JointState {
+                t_s: self.puller_time(&p, p.arm.rx_s.unwrap_or(now)),
+                q: m.data.msr_jnt_pos,
+                qdot: p.arm.qdot,
+            };
+            let idle = p.accepted == self.puller_seen;
+            let accepted = p.accepted;
+            let wrench = self.puller_wrench(&p);
+            drop(p);
+            self.puller_seen = accepted;
+            self.puller_idle += u64::from(idle);
+            (state, wrench)
+        };
         // The force sensor: silence, a fault status or a failed restart is not a cell error.
         // The wrench is then stale or missing, and the supervisor reacts to that (retract,
         // withdraw), which needs the arms still commanded. Socket errors are cell errors.
@@ -948,28 +1188,23 @@ impl RealCell {
             }
             None => None,
         };
-        let state = |arm: &Arm, t_s: f64| -> Result<JointState, CellError> {
-            let m = arm
-                .session
-                .measurement()
-                .ok_or_else(|| device(arm.name, "no measurement".into()))?;
-            Ok(JointState {
-                t_s,
-                q: m.data.msr_jnt_pos,
-                qdot: arm.qdot,
-            })
+        let m = self
+            .cutter
+            .session
+            .measurement()
+            .ok_or_else(|| device(CUTTER, "no measurement".into()))?;
+        let cutter = JointState {
+            t_s: self.cutter.krc_ts.unwrap_or(now),
+            q: m.data.msr_jnt_pos,
+            qdot: self.cutter.qdot,
         };
-        let t_cutter = self.cutter.krc_ts.unwrap_or(now);
-        let t_puller = self.cell_time(self.puller.rx_s.unwrap_or(now));
-        let cutter = state(&self.cutter, t_cutter)?;
-        let puller = state(&self.puller, t_puller)?;
         self.cycles += 1;
         Ok(Measurements {
             t_s: cutter.t_s,
             cutter,
             puller,
             wrench,
-            puller_wrench: self.puller_wrench(),
+            puller_wrench,
             frame: None,
         })
     }
@@ -979,27 +1214,14 @@ impl RealCell {
             .cutter
             .answer(&Command::JointPosition(c.q_cmd), &self.clock)?;
         self.cutter.commanded(outcome)?;
-        self.puller.drain(&self.clock, true)?;
-        if !self.puller.pending {
-            self.puller_idle += 1;
-            return Ok(());
+        let mut s = lock(&self.puller);
+        if let Some(e) = s.fault.take() {
+            return Err(e);
         }
-        let m = self
-            .puller
-            .session
-            .measurement()
-            .ok_or_else(|| device(PULLER, "no measurement".into()))?;
-        let X_KT_msr = m
-            .data
-            .msr_cart_pos
-            .to_isometry()
-            .map_err(|e| device(PULLER, format!("msrCartPos: {e}")))?;
-        let ci = cart_impedance(p, &self.config.puller_frames, &X_KT_msr)
-            .map_err(|e| device(PULLER, format!("Cartesian command: {e}")))?;
-        let outcome = self
-            .puller
-            .answer(&Command::CartImpedance(ci), &self.clock)?;
-        self.puller.commanded(outcome)
+        // Checked here, so that a command the KRC cannot take fails this cycle, not the thread.
+        s.impedance(p)?;
+        s.order = PullerOrder::Command(*p);
+        Ok(())
     }
 }
 
@@ -1034,8 +1256,8 @@ impl Cell for RealCell {
     }
 
     /// Holds: answers what is pending, then `stop_hold_cycles` more cutter cycles with the hold
-    /// (the puller's measurements too), or until the cutter is silent for its timeout. Fails if
-    /// no hold could be sent at all.
+    /// (the puller's thread answers with the hold from now on), or until the cutter is silent
+    /// for its timeout. Fails if no hold could be sent at all.
     fn stop(&mut self) -> Result<(), CellError> {
         let mut first = self.hold_both().err();
         let mut held = first.is_none();
@@ -1049,7 +1271,6 @@ impl Cell for RealCell {
                     break;
                 }
             }
-            let _ = self.puller.drain(&self.clock, false);
             match self.hold_both() {
                 Ok(()) => held = true,
                 Err(e) => {
@@ -1065,8 +1286,13 @@ impl Cell for RealCell {
 }
 
 impl Drop for RealCell {
-    /// Stops the Net F/T stream (best effort: the box also stops on its own without a client).
+    /// Ends the puller's thread (within [`PULLER_WAKE`]) and stops the Net F/T stream (best
+    /// effort: the box also stops on its own without a client).
     fn drop(&mut self) {
+        self.puller_quit.store(true, Ordering::Release);
+        if let Some(t) = self.puller_thread.take() {
+            let _ = t.join();
+        }
         let bytes = self.netft.session.stop();
         let _ = self.netft.send(&bytes);
     }
