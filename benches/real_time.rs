@@ -9,11 +9,45 @@
 //!
 //! Not a criterion bench: one long run is the measurement (a cycle's latency is only meaningful
 //! under the load of the whole loop), its quantiles the result. `cargo bench --bench real_time`.
+//!
+//! First the machine itself is measured: one thread pacing a 1 ms cycle alone (sleep, then spin
+//! the last 200 us, as sim-cell paces) for 10 s, at SCHED_FIFO when permitted. Its overshoot is
+//! the floor under any figure below: a machine whose own wake-ups come a cycle late (a shared
+//! virtual machine's vCPUs) cannot show a run without missed cycles, whatever softcut does.
 
 use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
+
+/// One thread pacing 1 ms cycles for `n` cycles: the overshoot past each deadline (s), sorted.
+fn machine_pacing(n: usize) -> (bool, Vec<f64>) {
+    std::thread::spawn(move || {
+        let fifo = softcut::hw::realtime::raise_current_thread(50).is_ok();
+        let mut over = Vec::with_capacity(n);
+        let mut deadline = Instant::now();
+        for _ in 0..n {
+            deadline += Duration::from_millis(1);
+            loop {
+                let now = Instant::now();
+                if now >= deadline {
+                    break;
+                }
+                let left = deadline - now;
+                if left > Duration::from_micros(300) {
+                    std::thread::sleep(left - Duration::from_micros(200));
+                } else {
+                    std::hint::spin_loop();
+                }
+            }
+            over.push(deadline.elapsed().as_secs_f64());
+        }
+        over.sort_by(f64::total_cmp);
+        (fifo, over)
+    })
+    .join()
+    .unwrap_or((false, Vec::new()))
+}
 
 fn main() {
     // `cargo bench` passes `--bench`; `cargo test --all-targets` runs this binary without it,
@@ -35,6 +69,21 @@ fn main() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(70.0);
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    let (fifo, over) = machine_pacing(10_000);
+    if let (Some(last), false) = (over.last(), over.is_empty()) {
+        let q = |p: f64| over[((over.len() as f64 * p) as usize).min(over.len() - 1)] * 1e6;
+        println!(
+            "real_time: this machine ({cores} cores), one thread pacing 1 ms alone for 10 s ({}): overshoot p50 {:.1} us  p99 {:.1} us  p99.9 {:.1} us  max {:.1} us; {} of {} wake-ups later than one cycle",
+            if fifo { "SCHED_FIFO 50" } else { "normal priority" },
+            q(0.5),
+            q(0.99),
+            q(0.999),
+            last * 1e6,
+            over.iter().filter(|o| **o > 1e-3).count(),
+            over.len()
+        );
+    }
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let bin = PathBuf::from(env!("CARGO_BIN_EXE_softcut"));
     let dir = std::env::temp_dir().join(format!("softcut-bench-real-time-{}", std::process::id()));
@@ -93,10 +142,15 @@ simulated: {{ world: \"{}\", seed: 1 }}
     let watcher = std::thread::spawn(move || {
         let mut started: Option<Instant> = None;
         let mut sent = false;
-        let Some(stderr) = stderr else { return };
+        let mut tail: Vec<String> = Vec::new();
+        let Some(stderr) = stderr else { return tail };
         let mut lines = BufReader::new(stderr).lines();
         let deadline = Instant::now() + Duration::from_secs_f64(seconds + 120.0);
         while let Some(Ok(line)) = lines.next() {
+            if tail.len() == 8 {
+                tail.remove(0);
+            }
+            tail.push(line.clone());
             if started.is_none() && line.contains("passage") {
                 started = Some(Instant::now());
             }
@@ -108,9 +162,14 @@ simulated: {{ world: \"{}\", seed: 1 }}
                     .status();
             }
         }
+        tail
     });
     let _ = run.wait();
-    let _ = watcher.join();
+    let tail = watcher.join().unwrap_or_default();
+    println!("real_time: the run said, last:");
+    for l in &tail {
+        println!("  | {l}");
+    }
     let t0 = Instant::now();
     while t0.elapsed() < Duration::from_secs(30) {
         if let Ok(Some(_)) = sim.try_wait() {
@@ -126,7 +185,8 @@ simulated: {{ world: \"{}\", seed: 1 }}
     {
         Some(v) => v,
         None => {
-            eprintln!("real_time: the run wrote no summary.json");
+            println!("real_time: the run wrote no summary.json (it stopped before the cut)");
+            let _ = std::fs::remove_dir_all(&dir);
             return;
         }
     };
@@ -141,9 +201,10 @@ simulated: {{ world: \"{}\", seed: 1 }}
         )
     };
     println!(
-        "real_time: paper's plan, real-time pacing, {:.1} s simulated, end {}",
+        "real_time: paper's plan, real-time pacing, {:.1} s simulated, end {}: {}",
         summary["sim_time_s"].as_f64().unwrap_or(f64::NAN),
-        summary["end"]
+        summary["end"],
+        summary["stop_reason"]
     );
     println!("  cutter answer latency  {}", q(&c["answer_latency_us"]));
     println!(

@@ -372,7 +372,12 @@ impl Krc {
                 {
                     return Ok(self.model.is_answered());
                 }
-                Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => continue,
+                Err(e)
+                    if e.kind() == io::ErrorKind::ConnectionRefused
+                        || e.kind() == io::ErrorKind::Interrupted =>
+                {
+                    continue
+                }
                 Err(e) => return Err(e),
             }
             if self.model.is_answered() {
@@ -579,6 +584,15 @@ pub fn serve(
     let mut why: Option<EndWhy> = None;
     let mut netft_stopped = false;
     let mut announced_cmd = false;
+    if opts.pacing == Pacing::RealTime {
+        // Below the client's priority (a KRC's cycle is the hardware's, not a process's): on a
+        // machine where both run, the client is not held up by its simulator.
+        let priority = crate::hw::realtime::CONTROL_PRIORITY - 10;
+        match crate::hw::realtime::raise_current_thread(priority) {
+            Ok(()) => log(&format!("real-time priority: SCHED_FIFO {priority}")),
+            Err(e) => log(&format!("normal priority (SCHED_FIFO refused: {e})")),
+        }
+    }
 
     while why.is_none() {
         if stop.load(Ordering::SeqCst) {

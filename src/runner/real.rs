@@ -12,7 +12,8 @@
 //!    leaves (joint range, step) independently of how it was made.
 //! 3. The grasp: both arms held until the operator confirms the puller holds the block
 //!    (`--confirm`, or typed on a terminal), within [`GRASP_CONFIRM_TIMEOUT_S`].
-//! 4. The cut: [`super::drive`], the loop every cell shares, with the supervisor active.
+//! 4. The cut: [`super::drive`], the loop every cell shares, with the supervisor active; prepared
+//!    ([`Drive::prepare`]: the controller, run.mcap) before step 1, so that no cycle waits on it.
 //!
 //! A stop (Ctrl-C, SIGTERM) or a cell error before the cut starts holds the arms where they are
 //! (the blade is above the block: the start move keeps it there) and ends the run.
@@ -25,7 +26,7 @@ use std::time::{Duration, Instant};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector6};
 use serde::Serialize;
 
-use super::{camera::VisionFeed, drive, start_configurations, Progress, RunError, RunOptions};
+use super::{camera::VisionFeed, start_configurations, Drive, Progress, RunError, RunOptions};
 use crate::cell::{Cell, CutterCommand, Joints, PullerCommand};
 use crate::hw::netft::Calibration;
 use crate::hw::{FriLink, RealCell, RealCellConfig, RealCellStats, Timing};
@@ -301,7 +302,8 @@ pub fn run_on_cell(
     let wall0 = Instant::now();
     let cal = &plan.calibration;
     let dt = cal.cell.control_period_s;
-    let config = real_config(run.connection, plan)?;
+    let mut config = real_config(run.connection, plan)?;
+    config.puller_priority = Some(crate::hw::realtime::CONTROL_PRIORITY + 1);
     let (q_start, q_grasp) = start_configurations(plan)?;
     let cutter_chain: Chain<DOF> =
         Chain::new(&cal.cutter, cal.cell.X_WB_cutter, cal.cell.X_FT_cutter)
@@ -320,6 +322,21 @@ pub fn run_on_cell(
         wrench_B: Vector6::zeros(),
     };
 
+    // The loop is built before the arms are connected: from the handshake on, every cycle must
+    // be answered in time.
+    let cut = Drive::prepare(plan, plan_path, run.opts)?;
+    // This thread answers the cutter's KRC from now on (and its puller thread, started by the
+    // connect, the puller's KRC).
+    let priority = crate::hw::realtime::CONTROL_PRIORITY;
+    match crate::hw::realtime::raise_current_thread(priority) {
+        Ok(()) => (run.say)(&format!(
+            "real-time priority: SCHED_FIFO {priority} for the control loop, {} for the puller's thread",
+            priority + 1
+        )),
+        Err(e) => (run.say)(&format!(
+            "warning: normal priority, not real-time (SCHED_FIFO refused: {e}); on a loaded machine a late answer can drop a KRC to monitor mode: see README, \"Real-time priority\""
+        )),
+    }
     (run.say)(&format!(
         "connecting: cutter KRC {}, puller KRC {}, Net F/T {} (waiting up to {:.0} s for command mode at quality PERFECT)",
         fmt_addr(config.cutter.krc),
@@ -478,9 +495,7 @@ pub fn run_on_cell(
     (run.say)("cutting");
 
     // 4. The cut.
-    let end = drive(
-        &mut cell, eyes, plan, plan_path, run.opts, q_prev, stop, progress,
-    )?;
+    let end = cut.run(&mut cell, eyes, q_prev, stop, progress)?;
     let mut summary = end.summary(run.opts, wall0.elapsed().as_secs_f64());
     summary.cell = Some(CellReport::new(
         run.connection,

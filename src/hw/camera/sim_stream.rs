@@ -270,8 +270,14 @@ fn gone(e: &std::io::Error) -> bool {
     )
 }
 
+/// A read that ended without data: its timeout, or a signal (Ctrl-C), which ends a socket read
+/// that has a timeout (the kernel never restarts those). The caller tries again or gives up by
+/// its own deadline.
 fn timed_out(e: &std::io::Error) -> bool {
-    matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut)
+    matches!(
+        e.kind(),
+        ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted
+    )
 }
 
 // ---------------------------------------------------------------------------------------------
