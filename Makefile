@@ -38,7 +38,9 @@ demo: build
 
 lint: deps
 	$(CARGO) fmt --all -- --check
-	$(CARGO) clippy --all-targets --locked -- -D warnings
+	@# --release: the same profile as the tests and the demo, so OpenCV's bindings (the opencv
+	@# crate's build script, minutes of libclang) are generated once, not once per profile.
+	$(CARGO) clippy --release --all-targets --locked -- -D warnings
 
 test: deps lint
 	$(CARGO) test --release --locked --all-targets

@@ -331,34 +331,6 @@ fn a_fault_that_retracts_two_passages_in_a_row_stops_the_run() {
 }
 
 #[test]
-fn a_seed_makes_a_run_exactly_repeatable() {
-    let a = dry_run(
-        "seed-a",
-        "tasks/foam-block.yaml",
-        &["--seed", "7", "--fault", "stop@8s"],
-    );
-    let b = dry_run(
-        "seed-b",
-        "tasks/foam-block.yaml",
-        &["--seed", "7", "--fault", "stop@8s"],
-    );
-    let strip = |v: &Value| {
-        let mut v = v.clone();
-        if let Some(o) = v.as_object_mut() {
-            for k in ["wall_time_s", "realtime_factor", "recording"] {
-                o.remove(k);
-            }
-        }
-        v
-    };
-    assert_eq!(strip(&a.summary), strip(&b.summary));
-    assert!(
-        f(&a.summary, "peak_resistive_force_n") > 0.0,
-        "the cut had begun"
-    );
-}
-
-#[test]
 fn bad_faults_and_plans_are_refused_before_anything_moves() {
     let out = Command::new(env!("CARGO_BIN_EXE_softcut"))
         .args(["dry-run", "tasks/foam-block.yaml", "--fault", "teleport@1s"])

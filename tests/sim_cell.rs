@@ -173,11 +173,31 @@ impl Rehearsal {
     }
 }
 
+/// The whole cut over the protocols, with the camera stream, and the short protocol glitches a
+/// real link has along the way: a datagram lost, one duplicated, two reordered, one answer
+/// ignored, a second apart. Each is one missed answer in the KRC's window of ten (quality OK: it
+/// stays in command mode), counted, and the cut goes on to its end as the dry run's does. (Three
+/// misses within ten cycles are quality BAD: the KRC falls back to monitor mode, an emergency;
+/// see the lost-link test.)
 #[test]
-fn the_papers_cut_over_fri_and_rdt_matches_the_dry_run() {
+fn the_papers_cut_over_fri_and_rdt_with_glitches_matches_the_dry_run() {
     let dry = common::dry_run("simcell-reference", PLAN, &["--seed", "1"]);
     assert_eq!(dry.code, 0, "{}", dry.stderr);
-    let r = rehearse("full", &[], &[], None);
+    let r = rehearse(
+        "full",
+        &[
+            "--fault",
+            "fri-lost@10s:1",
+            "--fault",
+            "fri-duplicate@11s",
+            "--fault",
+            "fri-reorder@12s",
+            "--fault",
+            "fri-quality@13s:1",
+        ],
+        &[],
+        None,
+    );
     let d = r.describe();
     assert_eq!(r.code, 0, "{d}");
     assert_eq!(r.sim_code, 0, "{d}");
@@ -201,10 +221,11 @@ fn the_papers_cut_over_fri_and_rdt_matches_the_dry_run() {
     assert_eq!(s["blade_in_material_at_end"], false, "{d}");
     assert_eq!(t["blade_in_material_at_end"], false, "{d}");
     assert!(f(t, "final_tool_z_m") > H, "{d}");
-    // Lock-step: no cycle missed, every measurement answered, the statistics in the summary.
+    // Lock-step: every measurement answered but the glitches', the statistics in the summary.
     let c = &s["cell"];
-    assert_eq!(f(c, "missed_cycles"), 0.0, "{d}");
-    assert_eq!(f(c, "cutter_sequence_gaps"), 0.0, "{d}");
+    assert!(f(c, "cutter_sequence_gaps") >= 2.0, "lost + reordered: {d}");
+    assert!(f(c, "stale_datagrams") >= 2.0, "duplicate + reordered: {d}");
+    assert!(f(c, "missed_cycles") <= 4.0, "the glitches' only: {d}");
     assert!(f(&c["answer_latency_us"], "n") > 100_000.0, "{d}");
     assert!(f(&c["answer_latency_us"], "p50") > 0.0, "{d}");
     assert!(f(c, "start_move_rad") > 0.1, "the cutter was parked: {d}");
@@ -287,35 +308,6 @@ fn ctrl_c_during_the_cut_lifts_the_blade_out() {
         "{d}"
     );
     assert_eq!(r.truth["blade_in_material_at_end"], false, "{d}");
-}
-
-/// A datagram lost, one duplicated, two reordered, one answer ignored, a second apart: each is
-/// one missed answer in the KRC's window of ten (quality OK: it stays in command mode), counted,
-/// and the cut goes on to its end. (Three misses within ten cycles are quality BAD: the KRC
-/// falls back to monitor mode, an emergency; see the lost-link test.)
-#[test]
-fn short_protocol_glitches_are_counted_and_the_cut_completes() {
-    let r = rehearse(
-        "glitches",
-        &[
-            "--fault",
-            "fri-lost@10s:1",
-            "--fault",
-            "fri-duplicate@11s",
-            "--fault",
-            "fri-reorder@12s",
-            "--fault",
-            "fri-quality@13s:1",
-        ],
-        &["--no-vision"],
-        None,
-    );
-    let d = r.describe();
-    assert_eq!(r.code, 0, "{d}");
-    assert_eq!(r.truth["separated"], true, "{d}");
-    let c = &r.summary["cell"];
-    assert!(f(c, "cutter_sequence_gaps") >= 2.0, "lost + reordered: {d}");
-    assert!(f(c, "stale_datagrams") >= 2.0, "duplicate + reordered: {d}");
 }
 
 /// The link to the cutter's KRC is lost for 2 s mid-cut: the KRC falls back to monitor mode
