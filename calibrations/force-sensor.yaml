@@ -12,3 +12,8 @@ bias:
   torque: ["0.002 N*m", "0.001 N*m", "-0.003 N*m"]
 noise: "0.05 N"
 rate: "1000 Hz"
+# Everything below the sensor: blade and holder, 0.3 kg, centre of mass 80 mm below S on its axis.
+# The controller removes this weight from every reading at the measured orientation, and tares
+# the sensor above the block before the first cut (the bias above is the fallback and the check).
+tool_mass_kg: 0.3
+tool_com_m: [0, 0, 0.08]

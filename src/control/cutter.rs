@@ -18,7 +18,7 @@
 
 use nalgebra::{Isometry3, Vector3, Vector6};
 
-use super::force::ForceController;
+use super::force::{ForceController, TareStatus};
 use super::law::{cartesian_law, VisionOffset};
 use super::passage::{Event, EventKind, Finish, FinishKind, PassageMachine, Phase};
 use super::pulling::puller_command;
@@ -84,6 +84,10 @@ pub struct CutterController {
     X_WO: Isometry3<f64>,
     X_FC: Isometry3<f64>,
     force: ForceController,
+    /// The calibration's bias (the tare is checked against it).
+    bias_calibrated_S: Vector6<f64>,
+    /// The tare failed (reported once; the run withdraws).
+    tare_failed: bool,
     vision: VisionGeometry,
     vision_state: VisionState,
     k_p_vision: f64,
@@ -208,7 +212,10 @@ impl CutterController {
                 &plan.force,
                 &plan.calibration.force_sensor,
                 &cell.X_FT_cutter,
+                dt,
             ),
+            bias_calibrated_S: plan.calibration.force_sensor.bias,
+            tare_failed: false,
             vision: VisionGeometry::new(plan),
             vision_state: VisionState::default(),
             k_p_vision: plan.vision.k_p,
@@ -284,6 +291,7 @@ impl CutterController {
         self.last_reported = None;
         self.offset = VisionOffset::default();
         self.vision_state = VisionState::default();
+        self.tare_failed = false;
         self.history.clear();
         let X_OT0 = self.tool_in_object(q0);
         self.machine.start(t_s, &X_OT0)
@@ -398,10 +406,18 @@ impl CutterController {
             return self.stop_output(t, v, puller, terms, events);
         }
 
-        // 1. force (eq. 16)
+        // 1. kinematics (eq. 1)
+        let (X_WT, J_W) = self.chain.fk_jacobian(&q);
+        let X_OT = self.X_OW * X_WT;
+        let J_O = jacobian_in(&self.X_OW.rotation, &J_W);
+        terms.p_OT = arr3(&X_OT.translation.vector);
+
+        // 2. force (eq. 16): bias and the tool's weight at the measured orientation removed;
+        // above the curve start, before the first cut, the tare
         if let Some(w) = &input.wrench {
-            self.force.update(w.t_s, &w.wrench_S);
+            self.force.update(w.t_s, &w.wrench_S, &X_WT.rotation);
         }
+        let tare_fault = self.tare(t, input, &X_WT.rotation, &mut events);
         let zdot = if self.options.force {
             self.force.slicing_velocity()
         } else {
@@ -413,12 +429,6 @@ impl CutterController {
         }
         terms.zdot_slice_m_s = zdot;
 
-        // 2. kinematics (eq. 1)
-        let (X_WT, J_W) = self.chain.fk_jacobian(&q);
-        let X_OT = self.X_OW * X_WT;
-        let J_O = jacobian_in(&self.X_OW.rotation, &J_W);
-        terms.p_OT = arr3(&X_OT.translation.vector);
-
         // 3. vision (eqs. 17-19), with the camera and the tool where they were at the exposure
         if self.history.len() >= JOINT_HISTORY {
             self.history.pop_front();
@@ -428,7 +438,7 @@ impl CutterController {
         // already on the seen cut line (the dots ahead of the curve start are in view there).
         let cutting = matches!(
             self.machine.phase(),
-            Phase::Approach | Phase::Descend | Phase::Cut | Phase::Slice
+            Phase::Approach | Phase::Tare | Phase::Descend | Phase::Cut | Phase::Slice
         );
         let mut fresh = false;
         if let (true, Some(obs)) = (cutting && self.options.vision, &input.vision) {
@@ -609,6 +619,7 @@ impl CutterController {
         if let Some(v) = qp_violation {
             violations.insert(0, v);
         }
+        violations.extend(tare_fault);
         if let Some(v) = self.raw_wrench.update(input.wrench.as_ref()) {
             violations.push(v);
         }
@@ -819,6 +830,53 @@ impl CutterController {
         self.machine.withdraw(t, X_OT_planned, &reason, events);
         // The lift must not wait on the hold that led here.
         self.holding = false;
+    }
+
+    /// The tare (while the machine waits in [`Phase::Tare`]): opened on the first tick there, fed
+    /// every tick with the latest sample at the measured orientation R_WT. When it is taken the
+    /// machine descends (its event says the bias found); a failed tare is returned as the
+    /// violation to react to (a withdraw: the blade is above the block).
+    fn tare(
+        &mut self,
+        t: f64,
+        input: &TickInput,
+        R_WT: &nalgebra::UnitQuaternion<f64>,
+        events: &mut Vec<Event>,
+    ) -> Option<Violation> {
+        if self.machine.phase() != Phase::Tare || self.tare_failed {
+            return None;
+        }
+        if !self.force.taring() {
+            self.force.begin_tare(t);
+        }
+        match self.force.tare_step(t, input.wrench.as_ref(), R_WT) {
+            TareStatus::Pending => None,
+            TareStatus::Done { bias_S: b, samples } => {
+                let d = b - self.bias_calibrated_S;
+                let reason = format!(
+                    "tared over {samples} samples: bias ({:.3}, {:.3}, {:.3}) N, ({:.4}, {:.4}, {:.4}) N m, {:.3} N and {:.4} N m from the calibration; eq. 16 noise band {:.3} N",
+                    b[0],
+                    b[1],
+                    b[2],
+                    b[3],
+                    b[4],
+                    b[5],
+                    d.fixed_rows::<3>(0).norm(),
+                    d.fixed_rows::<3>(3).norm(),
+                    self.force.noise_band_n()
+                );
+                self.machine.end_tare(t, &reason, events);
+                None
+            }
+            TareStatus::Fault(why) => {
+                self.tare_failed = true;
+                Some(Violation {
+                    code: ViolationCode::TareFault,
+                    reaction: ViolationCode::TareFault.reaction(),
+                    reason: why,
+                })
+            }
+        }
     }
 
     /// The measured joints closest in time to `t_s` (None before any, or for a NaN time).
@@ -1303,6 +1361,123 @@ mod tests {
             (z_end - top).abs() <= crate::control::passage::ARRIVE_TOL_M,
             "ended at z = {z_end} m, approach height {top} m"
         );
+    }
+
+    /// The sensor of a real cell: the contact (none here), the tool's weight at the measured
+    /// orientation, a bias `bias_true` and seeded Gaussian noise of `sigma`, sampled at 1 kHz.
+    fn weighing_sensor(
+        c: &CutterController,
+        q: &Joints,
+        t: f64,
+        bias_true: &Vector6<f64>,
+        sigma: f64,
+        rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> WrenchSample {
+        use rand::Rng;
+        let plan = short_plan();
+        let R_TS = (plan.calibration.cell.X_FT_cutter.inverse()
+            * plan.calibration.force_sensor.X_FS)
+            .rotation;
+        let tool = crate::hw::netft::ToolMass {
+            mass_kg: 0.3,
+            c_S: Vector3::new(0.0, 0.0, 0.08),
+        };
+        let R_WS = c.chain.fk(q).rotation * R_TS;
+        let mut w = crate::hw::netft::tool_weight_S(&tool, &R_WS) + bias_true;
+        for v in w.iter_mut() {
+            *v += sigma * rng.sample::<f64, _>(rand_distr::StandardNormal);
+        }
+        WrenchSample {
+            t_s: t,
+            wrench_S: w,
+        }
+    }
+
+    /// A 0.3 kg tool, a sensor 0.3-0.4 N off its calibrated bias and 0.05 N of noise: the tare
+    /// above the block finds the true bias, the weight is removed at every orientation, and the
+    /// one final-depth passage (12 s through nothing) runs out lifted by less than 2 mm: the cut
+    /// completes. Uncompensated, the weight alone (-m g sin(theta) = -0.58 N in f_x) would lift
+    /// the blade 0.58 mm/s, 7 mm over the passage. A calibration that leaves the tool out is
+    /// caught by the tare (2.9 N from the calibrated bias) and the run withdraws before the cut.
+    #[test]
+    fn a_weighing_tool_on_a_biased_noisy_sensor_still_completes_the_final_passage() {
+        use rand::SeedableRng;
+        let mut plan = short_plan();
+        plan.passages.feed_m_s = 0.005;
+        let fs = &mut plan.calibration.force_sensor;
+        fs.tool_mass_kg = 0.3;
+        fs.tool_com_S = Vector3::new(0.0, 0.0, 0.08);
+        fs.noise_n = 0.05;
+        let bias_true = fs.bias + Vector6::new(0.3, -0.4, 0.35, 0.01, -0.005, 0.0);
+        let run = |plan: &Plan| {
+            let mut c = CutterController::new(plan).expect("controller");
+            let h = plan.object.size.z;
+            let X0 = desired_frame(
+                c.curve(),
+                plan.curve.x_start_m,
+                h + 0.03,
+                plan.cutting_angle_rad,
+            );
+            let mut q = ik(plan, &X0);
+            let q_p = fixture::puller_q(plan);
+            let dt = plan.calibration.cell.control_period_s;
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+            let mut events = Vec::new();
+            let mut lift_at_end = None;
+            for k in 0..40_000 {
+                let t = k as f64 * dt;
+                let out = c.tick(&TickInput {
+                    t_s: t,
+                    cutter: state(t, q),
+                    puller: state(t, q_p),
+                    puller_wrench: None,
+                    wrench: Some(weighing_sensor(&c, &q, t, &bias_true, 0.05, &mut rng)),
+                    vision: (k % 33 == 0).then(|| VisionObservation {
+                        t_s: t,
+                        points_px: dots(&c, plan, &q, 0.0),
+                    }),
+                });
+                if out.terms.phase == "retract" && lift_at_end.is_none() {
+                    lift_at_end = Some(c.machine.lift());
+                }
+                events.extend(out.events);
+                q = out.cutter.q_cmd;
+                if let Some(f) = out.finished {
+                    return (f, events, lift_at_end, c.force.bias_S().clone_owned());
+                }
+            }
+            panic!("not finished in 40 s: {events:?}");
+        };
+        let (f, events, lift, bias) = run(&plan);
+        assert!(f.separated, "{f:?}");
+        assert_eq!(f.kind, FinishKind::Completed);
+        let lift = lift.expect("the passage ended");
+        assert!(
+            lift > -crate::control::passage::FINAL_DEPTH_TOL_M,
+            "lift {lift}"
+        );
+        // the tare's mean: the true bias to within 5 standard errors (0.05 / sqrt(500) N)
+        let se = 0.05 / 500f64.sqrt();
+        for i in 0..3 {
+            assert!(
+                (bias[i] - bias_true[i]).abs() < 5.0 * se,
+                "{bias} vs {bias_true}"
+            );
+        }
+        assert!(
+            events
+                .iter()
+                .any(|e| e.reason.contains("tared over 500 samples")),
+            "{events:?}"
+        );
+        // The calibration without the tool: the tare sees the whole weight as bias.
+        let mut light = plan.clone();
+        light.calibration.force_sensor.tool_mass_kg = 0.0;
+        let (f, events, lift, _) = run(&light);
+        assert_eq!(f.kind, FinishKind::Withdrawn, "{f:?}");
+        assert!(!f.separated);
+        assert!(f.reason.contains("TareFault"), "{f:?}");
+        assert!(lift.is_none(), "the blade never entered: {events:?}");
     }
 
     proptest! {

@@ -335,6 +335,8 @@ pub(crate) mod fixture {
                     rate_hz: 1000.0,
                     range_force_n: 65.0,
                     range_torque_nm: 10.0,
+                    tool_mass_kg: 0.0,
+                    tool_com_S: Vector3::zeros(),
                 },
             },
         }

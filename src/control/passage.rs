@@ -39,6 +39,9 @@ pub const SLICE_LEAVE_M_S: f64 = 5e-5;
 #[serde(rename_all = "snake_case")]
 pub enum Phase {
     Approach,
+    /// At rest above the curve start before the first descent, while the controller tares the
+    /// force sensor (`control::force`): the blade touches nothing.
+    Tare,
     Descend,
     Cut,
     Slice,
@@ -51,6 +54,7 @@ impl Phase {
     pub fn as_str(self) -> &'static str {
         match self {
             Phase::Approach => "approach",
+            Phase::Tare => "tare",
             Phase::Descend => "descend",
             Phase::Cut => "cut",
             Phase::Slice => "slice",
@@ -196,6 +200,9 @@ pub struct PassageMachine {
     /// The finish to declare when the retract under way reaches the approach height: the run
     /// ends with the blade out of the material.
     pending: Option<Finish>,
+    /// The first arrival above the curve start waits in [`Phase::Tare`] for
+    /// [`PassageMachine::end_tare`].
+    tare_pending: bool,
 }
 
 impl PassageMachine {
@@ -240,6 +247,7 @@ impl PassageMachine {
             s_m: 0.0,
             finish: None,
             pending: None,
+            tare_pending: true,
         })
     }
 
@@ -282,6 +290,7 @@ impl PassageMachine {
         self.passage = 0;
         self.finish = None;
         self.pending = None;
+        self.tare_pending = true;
         vec![Event {
             t_s,
             kind: EventKind::Phase {
@@ -388,8 +397,36 @@ impl PassageMachine {
                     ..finish
                 });
             }
-            Phase::Approach | Phase::Return | Phase::Done => self.end(t_s, finish, events),
+            Phase::Approach | Phase::Tare | Phase::Return | Phase::Done => {
+                self.end(t_s, finish, events)
+            }
         }
+    }
+
+    /// The tare is over (taken, or failed and the run withdraws): from [`Phase::Tare`], descend
+    /// for the first cut. `reason` says what the tare found.
+    pub fn end_tare(&mut self, t_s: f64, reason: &str, events: &mut Vec<Event>) {
+        self.tare_pending = false;
+        if self.phase == Phase::Tare {
+            self.begin_descend_because(t_s, reason, events);
+        }
+    }
+
+    fn begin_descend(&mut self, t_s: f64, events: &mut Vec<Event>) {
+        self.begin_descend_because(t_s, "above the curve start", events);
+    }
+
+    fn begin_descend_because(&mut self, t_s: f64, why: &str, events: &mut Vec<Event>) {
+        let depth = self.depth(self.passage);
+        let target = self.start_pose(self.cut_z(depth));
+        let from = self.seg.pose(self.travel_speed);
+        self.travel(&from, &target);
+        self.go(
+            t_s,
+            Phase::Descend,
+            format!("{why}: descend to depth {:.1} mm", depth * 1e3),
+            events,
+        );
     }
 
     /// A withdraw is under way (the run ends when the retract arrives at the top).
@@ -476,20 +513,19 @@ impl PassageMachine {
             Phase::Approach | Phase::Return => {
                 self.seg.elapsed += dt;
                 if self.arrived(X_OT) {
-                    let target = self.start_pose(self.cut_z(depth));
-                    let from = self.seg.pose(self.travel_speed);
-                    self.travel(&from, &target);
-                    self.go(
-                        t_s,
-                        Phase::Descend,
-                        format!(
-                            "above the curve start: descend to depth {:.1} mm",
-                            depth * 1e3
-                        ),
-                        events,
-                    );
+                    if self.tare_pending {
+                        self.go(
+                            t_s,
+                            Phase::Tare,
+                            "above the curve start: tare the force sensor".into(),
+                            events,
+                        );
+                    } else {
+                        self.begin_descend(t_s, events);
+                    }
                 }
             }
+            Phase::Tare => {}
             Phase::Descend => {
                 self.seg.elapsed += dt;
                 if self.arrived(X_OT) {
@@ -639,7 +675,10 @@ impl PassageMachine {
                 } else {
                     Vector6::zeros()
                 };
-                if matches!(self.phase, Phase::Approach | Phase::Return | Phase::Descend) {
+                if matches!(
+                    self.phase,
+                    Phase::Approach | Phase::Tare | Phase::Return | Phase::Descend
+                ) {
                     self.s_m = 0.0;
                 }
                 Setpoint {
@@ -686,6 +725,9 @@ mod tests {
             t += dt;
             let z = zdot(m.phase(), m.s_m);
             let before = m.phase();
+            if before == Phase::Tare {
+                m.end_tare(t, "tared", &mut events);
+            }
             let sp = m.step(t, dt, &X, z, &mut events);
             if before.cutting() && !m.phase().cutting() {
                 lifts.push(m.lift());
@@ -718,7 +760,7 @@ mod tests {
         use Phase::*;
         assert_eq!(
             phases(&r.events),
-            vec![Approach, Descend, Cut, Retract, Return, Descend, Cut, Retract, Done]
+            vec![Approach, Tare, Descend, Cut, Retract, Return, Descend, Cut, Retract, Done]
         );
         let f = r.m.finish().expect("finished");
         assert!(f.separated, "{f:?}");
@@ -803,6 +845,9 @@ mod tests {
         // cut for 3 s, then withdraw
         while !(m.phase().cutting() && m.s_m > 0.02) {
             t += dt;
+            if m.phase() == Phase::Tare {
+                m.end_tare(t, "tared", &mut events);
+            }
             X = m.step(t, dt, &X, 0.0, &mut events).X_OT;
             assert!(t < 60.0);
         }

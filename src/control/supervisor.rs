@@ -1,7 +1,8 @@
 //! Safety supervisor: independent limit checks on the cutter's command, every tick, after the QP.
 //!
 //! It shares no state with the QP or the control laws: it recomputes the tool point of the
-//! commanded joints with its own kinematic chain, the force magnitude from the raw sensor sample,
+//! commanded joints with its own kinematic chain, the force magnitude from the raw sensor sample
+//! (the calibration's bias and the tool's weight at the measured joints removed),
 //! and the ages from the time stamps. The runner may call [`Supervisor::check`] again on the final
 //! command just before it leaves for the arm.
 //!
@@ -14,7 +15,7 @@
 //! - `Retract`: force magnitude limit, missing, stale or stuck wrench, stale vision during a cut: the blade
 //!   leaves the material along -a (up) at the travel speed, and the passage is abandoned.
 //! - `Withdraw`: the puller's faults (joint speed, its command, the grasp, the wrench the KRC
-//!   estimates on its hooks), the escalation of any fault that outlasts its reaction, and the
+//!   estimates on its hooks), a tare far from the calibration, the escalation of any fault that outlasts its reaction, and the
 //!   operator's stop: the blade leaves the material as for a retract, then the run ends with the
 //!   arm at rest above the block.
 //!
@@ -23,10 +24,11 @@
 //! Every other fault ends, at the latest, in a `Withdraw`.
 #![allow(non_snake_case)]
 
-use nalgebra::{Isometry3, Vector3, Vector6};
+use nalgebra::{Isometry3, UnitQuaternion, Vector3, Vector6};
 use serde::Serialize;
 
 use crate::cell::{CutterCommand, JointState, Joints, PullerCommand, WrenchSample};
+use crate::hw::netft::{tool_weight_S, ToolMass};
 use crate::kinematics::Chain;
 use crate::plan::model::{Plan, DOF};
 
@@ -72,6 +74,10 @@ pub enum ViolationCode {
     PullerGrasp,
     /// The wrench the KRC estimates on the puller's hooks beyond the force limit.
     PullerForce,
+    /// The tare taken above the block before the first cut is far from the calibration's bias,
+    /// or gathered too few samples (reported by the controller): the force path cannot be
+    /// trusted, and the run ends before the blade enters the material.
+    TareFault,
 }
 
 /// What the controller does about it, from the mildest to the most severe.
@@ -112,7 +118,9 @@ impl ViolationCode {
             NonFinite | MissingJoints | StaleJoints | JointPosition | WithdrawTimeout
             | PullerJointPosition => Reaction::Stop,
             // The block is no longer held as planned: the cut cannot go on; the blade leaves.
-            PullerJointVelocity | PullerCommand | PullerGrasp | PullerForce => Reaction::Withdraw,
+            PullerJointVelocity | PullerCommand | PullerGrasp | PullerForce | TareFault => {
+                Reaction::Withdraw
+            }
             JointVelocity | JointAcceleration | Workspace | QpFailure => Reaction::Hold,
             ForceLimit | MissingWrench | StaleWrench | StuckWrench | SensorSaturated
             | StaleVision => Reaction::Retract,
@@ -262,6 +270,10 @@ pub struct Supervisor {
     dt: f64,
     max_force: f64,
     bias_force: Vector3<f64>,
+    /// The tool below the sensor and the sensor's orientation in T: the force limit applies to
+    /// the contact, the tool's weight removed at the measured pose (`hw::netft::tool_weight_S`).
+    tool: ToolMass,
+    R_TS: UnitQuaternion<f64>,
     box_min: Vector3<f64>,
     box_max: Vector3<f64>,
     max_sensor_age: f64,
@@ -352,6 +364,8 @@ impl Supervisor {
             dt,
             max_force: plan.limits.max_force_n,
             bias_force: Vector3::new(b[0], b[1], b[2]),
+            tool: super::force::tool_mass(&plan.calibration.force_sensor),
+            R_TS: (cell.X_FT_cutter.inverse() * plan.calibration.force_sensor.X_FS).rotation,
             // The support under the block: the tip never below its slot (z = -slot depth).
             box_min: {
                 let mut m = plan.limits.workspace_min_O;
@@ -511,7 +525,11 @@ impl Supervisor {
                         ),
                     ));
                 }
-                let f = Vector3::new(w.wrench_S[0], w.wrench_S[1], w.wrench_S[2]) - self.bias_force;
+                let R_WS = self.chain.fk(&i.cutter.q).rotation * self.R_TS;
+                let weight = tool_weight_S(&self.tool, &R_WS);
+                let f = Vector3::new(w.wrench_S[0], w.wrench_S[1], w.wrench_S[2])
+                    - self.bias_force
+                    - Vector3::new(weight[0], weight[1], weight[2]);
                 if f.norm() > self.max_force {
                     out.push(Violation::new(
                         ForceLimit,

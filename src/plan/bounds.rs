@@ -907,6 +907,24 @@ fn build() -> Vec<Bound> {
     );
     add(
         f,
+        "tool_mass_kg",
+        None,
+        "",
+        0.0,
+        10.0,
+        "a blade with its holder (and a camera) weighs a few hundred grams; the LWR 4 carries 7 kg",
+    );
+    add(
+        f,
+        "tool_com_m[]",
+        None,
+        "",
+        -0.5,
+        0.5,
+        "the tool's centre of mass in S, metres: within 0.5 m of the sensor",
+    );
+    add(
+        f,
         "rate",
         Some(Frequency),
         "Hz",

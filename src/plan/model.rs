@@ -467,4 +467,9 @@ pub struct ForceSensorCalibration {
     /// beyond it is saturated.
     pub range_force_n: f64,
     pub range_torque_nm: f64,
+    /// Mass of the tool below the sensor (kg): its weight is removed from the reading
+    /// (`control::force`).
+    pub tool_mass_kg: f64,
+    /// The tool's centre of mass in S (m).
+    pub tool_com_S: Vector3<f64>,
 }

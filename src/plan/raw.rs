@@ -603,4 +603,11 @@ pub struct ForceSensorFile {
     /// Measurement noise standard deviation (dry-run only).
     pub noise: Force,
     pub rate: Frequency,
+    /// Mass of everything below the sensor (blade, holder, camera if mounted there), kg; its
+    /// weight is compensated in the force path (default 0: no tool weight).
+    #[serde(default)]
+    pub tool_mass_kg: f64,
+    /// Centre of mass of that tool in the sensor frame S, metres (default the origin of S).
+    #[serde(default)]
+    pub tool_com_m: [f64; 3],
 }

@@ -569,6 +569,51 @@ pub(crate) fn bias_within_range(
     }
 }
 
+/// The tool's weight m g is at most [`BIAS_FRACTION_OF_RANGE`] of the sensor's force range, and
+/// its moment about S, m g |c_S|, of the torque range: with the bias (held to the same share) a
+/// quarter each, half the range is left to the contact, and a plan's force limit stays
+/// measurable.
+pub(crate) fn tool_weight_within_range(
+    s: &mut Sink,
+    mass_kg: f64,
+    com_m: &[f64; 3],
+    range: (f64, f64),
+) {
+    let g = crate::hw::netft::STANDARD_GRAVITY;
+    let weight = mass_kg * g;
+    let lever = Vector3::from(*com_m).norm();
+    for (path, v, r, unit, what) in [
+        ("tool_mass_kg", weight, range.0, "N", "weight m g"),
+        (
+            "tool_com_m",
+            weight * lever,
+            range.1,
+            "N m",
+            "moment m g |c|",
+        ),
+    ] {
+        let allowed = BIAS_FRACTION_OF_RANGE * r;
+        if v > allowed {
+            s.error(
+                path,
+                format!(
+                    "the tool's {what} {} {unit} is more than {} % of the sensor's range {} {unit}",
+                    num(v),
+                    num(BIAS_FRACTION_OF_RANGE * 100.0),
+                    num(r)
+                ),
+                format!(
+                    "at most {} {unit} (tool_mass_kg {} kg with its centre of mass {} m from S): \
+                     a lighter tool, a centre of mass nearer the sensor, or a larger sensor",
+                    num(allowed),
+                    num(mass_kg),
+                    num(lever)
+                ),
+            );
+        }
+    }
+}
+
 /// The raw counts of a full-range reading fit the RDT record's i32: otherwise the sensor's
 /// output wraps or clips below its range and a limit is blind beyond that.
 pub(crate) fn counts_cover_the_range(

@@ -651,6 +651,9 @@ fn check_force_sensor(
     if !s.has_error_under("range") {
         rules::bias_within_range(s, &force, &torque, range);
         rules::counts_cover_the_range(s, f.counts_per_force, f.counts_per_torque, range);
+        if !s.has_error_under("tool_mass_kg") && !s.has_error_under("tool_com_m") {
+            rules::tool_weight_within_range(s, f.tool_mass_kg, &f.tool_com_m, range);
+        }
     }
     let model = ForceSensorCalibration {
         X_FS: iso(&f.mounting),
@@ -663,6 +666,8 @@ fn check_force_sensor(
         rate_hz: f.rate.0,
         range_force_n: range.0,
         range_torque_nm: range.1,
+        tool_mass_kg: f.tool_mass_kg,
+        tool_com_S: Vector3::from(f.tool_com_m),
     };
     (model, range)
 }

@@ -143,7 +143,8 @@ impl SimCell {
         cell.p_MT_prev = X_MT.translation.vector;
         let contact = cell.material.step(&X_MT, &Vector3::zeros(), 0.0);
         if cell.opts.force_sensor {
-            cell.sensor.tick(0.0, &contact.wrench_T);
+            let R_WT = cell.cutter_chain.fk(&cell.cutter.q()).rotation;
+            cell.sensor.tick(0.0, &contact.wrench_T, &R_WT);
         }
         Ok(cell)
     }
@@ -273,7 +274,8 @@ impl Cell for SimCell {
         self.p_MT_prev = p_MT;
         let contact = self.material.step(&X_MT, &v_T, self.pull_ratio);
         if self.opts.force_sensor {
-            self.sensor.tick(self.t_s, &contact.wrench_T);
+            let R_WT = self.cutter_chain.fk(&self.cutter.q()).rotation;
+            self.sensor.tick(self.t_s, &contact.wrench_T, &R_WT);
         }
         if self.opts.camera && self.t_s + 1e-12 >= self.next_frame_t {
             let pose = self.camera_pose_W();

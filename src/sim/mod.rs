@@ -275,6 +275,8 @@ pub(crate) mod tests {
                     rate_hz: 500.0,
                     range_force_n: 65.0,
                     range_torque_nm: 5.0,
+                    tool_mass_kg: 0.0,
+                    tool_com_S: Vector3::zeros(),
                 },
             },
         }

@@ -3,18 +3,22 @@
 //! # Model
 //! The contact wrench at T in T (the wrench the environment exerts on the tool) is re-expressed at
 //! the sensor origin in S (`X_TS = X_FT^-1 X_FS`): f_S = R_ST f_T, m_S = R_ST (m_T - p_TS x f_T).
-//! The calibration bias (in S) is added, then independent Gaussian noise of `noise_n` (N) on the
+//! The tool's weight is added: gravity (0, 0, -g) in W on the calibrated tool mass at its centre
+//! of mass, rotated into S at the sensor's orientation R_WS = R_WT R_TS, with its moment about S's
+//! origin (`hw::netft::tool_weight_S`). The calibration bias (in S) is added, then independent
+//! Gaussian noise of `noise_n` (N) on the
 //! forces and `noise_n * torque_noise_lever_m` (N m) on the torques, from a ChaCha8 RNG seeded by
 //! the run's seed. The sensor samples at `rate_hz` and holds its last sample in between.
 #![allow(non_snake_case)]
 
-use nalgebra::{Isometry3, Vector3, Vector6};
+use nalgebra::{Isometry3, UnitQuaternion, Vector3, Vector6};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
 use super::{invalid, non_negative, positive, SimError};
 use crate::cell::WrenchSample;
+use crate::hw::netft::{tool_weight_S, ToolMass};
 use crate::plan::model::ForceSensorCalibration;
 
 /// The force sensor.
@@ -22,6 +26,7 @@ use crate::plan::model::ForceSensorCalibration;
 pub struct ForceSensor {
     X_TS: Isometry3<f64>,
     bias: Vector6<f64>,
+    tool: ToolMass,
     noise_force: f64,
     noise_torque: f64,
     period_s: f64,
@@ -44,9 +49,17 @@ impl ForceSensor {
         if !cal.bias.iter().all(|v| v.is_finite()) {
             return Err(invalid("force_sensor.bias", "must be finite"));
         }
+        let mass = non_negative("force_sensor.tool_mass_kg", cal.tool_mass_kg)?;
+        if !cal.tool_com_S.iter().all(|v| v.is_finite()) {
+            return Err(invalid("force_sensor.tool_com_S", "must be finite"));
+        }
         Ok(Self {
             X_TS: X_FT.inverse() * cal.X_FS,
             bias: cal.bias,
+            tool: ToolMass {
+                mass_kg: mass,
+                c_S: cal.tool_com_S,
+            },
             noise_force: noise,
             noise_torque: noise * lever,
             period_s: 1.0 / rate,
@@ -67,16 +80,33 @@ impl ForceSensor {
         Vector6::new(f_S.x, f_S.y, f_S.z, m_S.x, m_S.y, m_S.z)
     }
 
-    /// Offers the current true contact wrench at cell time t; takes a sample when one is due.
-    /// Returns the latest sample (held between samples).
-    pub fn tick(&mut self, t_s: f64, wrench_T: &Vector6<f64>) -> Option<WrenchSample> {
+    /// The tool's weight on the sensor with the tool at orientation R_WT in W, in S about S.
+    pub fn weight_S(&self, R_WT: &UnitQuaternion<f64>) -> Vector6<f64> {
+        tool_weight_S(&self.tool, &(R_WT * self.X_TS.rotation))
+    }
+
+    /// Offers the current true contact wrench at cell time t, with the tool at orientation R_WT
+    /// in W; takes a sample when one is due: contact + weight + bias + noise. Returns the latest
+    /// sample (held between samples).
+    pub fn tick(
+        &mut self,
+        t_s: f64,
+        wrench_T: &Vector6<f64>,
+        R_WT: &UnitQuaternion<f64>,
+    ) -> Option<WrenchSample> {
         if t_s + 1e-12 >= self.next_sample_t {
             let clean = if wrench_T.iter().all(|v| v.is_finite()) {
                 self.wrench_T_to_S(wrench_T)
             } else {
                 Vector6::zeros()
             };
-            let mut w = clean + self.bias;
+            let weight = self.weight_S(R_WT);
+            let weight = if weight.iter().all(|v| v.is_finite()) {
+                weight
+            } else {
+                Vector6::zeros()
+            };
+            let mut w = clean + weight + self.bias;
             for (i, v) in w.iter_mut().enumerate() {
                 let sigma = if i < 3 {
                     self.noise_force
@@ -119,6 +149,8 @@ mod tests {
             rate_hz: rate,
             range_force_n: 65.0,
             range_torque_nm: 5.0,
+            tool_mass_kg: 0.0,
+            tool_com_S: Vector3::zeros(),
         }
     }
 
@@ -156,11 +188,12 @@ mod tests {
         let w = Vector6::zeros();
         let mut times = Vec::new();
         let mut fx = Vec::new();
+        let R = UnitQuaternion::identity();
         for k in 0..40_000 {
             let t = k as f64 * 1e-3;
-            let sa = a.tick(t, &w).unwrap();
-            let sb = b.tick(t, &w).unwrap();
-            let so = other.tick(t, &w).unwrap();
+            let sa = a.tick(t, &w, &R).unwrap();
+            let sb = b.tick(t, &w, &R).unwrap();
+            let so = other.tick(t, &w, &R).unwrap();
             assert_eq!(sa, sb);
             if times.last() != Some(&sa.t_s) {
                 times.push(sa.t_s);
@@ -179,5 +212,38 @@ mod tests {
         // Bias 0.1 N, sigma 0.5 N: standard error of the mean 0.005 N.
         assert!((mean - 0.1).abs() < 0.025, "mean {mean}");
         assert!((sd - 0.5).abs() < 0.02, "sd {sd}");
+    }
+
+    /// The weight of a 0.3 kg tool, by hand: the blade pointing down and tilted by theta about
+    /// y_T (the cutting frame, z_T down), S rotated 0.5 rad about z_F. In T the weight is
+    /// m g (-sin theta, 0, cos theta); the sensor shows it in S with its moment about S, and
+    /// the contact and the bias on top.
+    #[test]
+    fn the_tool_weighs_on_the_sensor_at_its_orientation() {
+        let g = crate::hw::netft::STANDARD_GRAVITY;
+        let mut c = cal(0.0, 1000.0);
+        c.tool_mass_kg = 0.3;
+        c.tool_com_S = Vector3::new(0.0, 0.0, 0.08);
+        let X_FT = Isometry3::translation(0.0, 0.0, 0.2);
+        let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+        for (k, theta) in [-0.26f64, 0.0, 0.087, 0.7].into_iter().enumerate() {
+            let mut s = ForceSensor::new(&c, &X_FT, 1, 0.02).unwrap();
+            let R_WT = down * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), theta);
+            let contact_T = Vector6::new(-2.0, 0.1, 0.5, 0.0, 0.01, 0.0);
+            let got = s.tick(k as f64, &contact_T, &R_WT).unwrap().wrench_S;
+            // S in T: rotated 0.5 rad about z (X_FS), 0.17 m up z_T from T
+            let R_TS = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.5);
+            let f_T = Vector3::new(-0.3 * g * theta.sin(), 0.0, 0.3 * g * theta.cos());
+            let f_S = R_TS.inverse() * f_T;
+            // centre of mass 0.08 m along z_S from S
+            let m_S = Vector3::new(0.0, 0.0, 0.08).cross(&f_S);
+            let weight = Vector6::new(f_S.x, f_S.y, f_S.z, m_S.x, m_S.y, m_S.z);
+            let want = s.wrench_T_to_S(&contact_T) + weight + c.bias;
+            assert!(
+                (got - want).norm() < 1e-12,
+                "theta {theta}: {got} vs {want}"
+            );
+            assert!((s.weight_S(&R_WT) - weight).norm() < 1e-12);
+        }
     }
 }
