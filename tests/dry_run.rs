@@ -7,7 +7,7 @@ mod common;
 
 use std::sync::OnceLock;
 
-use common::{dry_run, f, read_mcap, root, Run};
+use common::{dry_run, f, read_mcap, root, topic_messages, Run};
 use serde_json::Value;
 use std::process::Command;
 
@@ -40,6 +40,85 @@ shared_run!(
     &["--seed", "1", "--no-pull"]
 );
 shared_run!(wave, "wave", "tasks/wave-slab.yaml", &["--seed", "1"]);
+
+/// The calibration the plans use carries the 0.3 kg tool these runs are about.
+fn calibrated_tool() -> (f64, [f64; 3]) {
+    let text = std::fs::read_to_string(root().join("calibrations/force-sensor.yaml"))
+        .expect("calibrations/force-sensor.yaml");
+    let value = |key: &str| {
+        text.lines()
+            .find_map(|l| l.strip_prefix(key))
+            .unwrap_or_else(|| panic!("{key} in the calibration"))
+            .trim()
+            .to_string()
+    };
+    let mass: f64 = value("tool_mass_kg:").parse().expect("a number");
+    let com: Vec<f64> = value("tool_com_m:")
+        .trim_matches(|c| c == '[' || c == ']')
+        .split(',')
+        .map(|v| v.trim().parse().expect("a number"))
+        .collect();
+    (mass, [com[0], com[1], com[2]])
+}
+
+/// The bias the tare found, from its event: "tared over N samples: bias (fx, fy, fz) N, ...".
+fn tare_of(r: &Run) -> (usize, [f64; 3]) {
+    for (_, v) in topic_messages(&r.dir.join("run.mcap"), "/events") {
+        let msg = v["message"].as_str().unwrap_or("");
+        if let Some(rest) = msg.split("tared over ").nth(1) {
+            let n: usize = rest
+                .split_whitespace()
+                .next()
+                .and_then(|n| n.parse().ok())
+                .expect("sample count");
+            let inner = rest
+                .split("bias (")
+                .nth(1)
+                .and_then(|b| b.split(')').next())
+                .expect("bias");
+            let b: Vec<f64> = inner
+                .split(',')
+                .map(|v| v.trim().parse().expect("number"))
+                .collect();
+            return (n, [b[0], b[1], b[2]]);
+        }
+    }
+    panic!("no tare event in the recording");
+}
+
+/// What a cut with the calibrated 0.3 kg tool must show: separated by the controller's own end
+/// test despite the weight, and the tare at the calibrated bias.
+fn check_weighing_tool(r: &Run, what: &str) {
+    let s = &r.summary;
+    assert_eq!(r.code, 0, "{what}: exit 0 (separated): {s}\n{}", r.stderr);
+    assert_eq!(s["separated"], true, "{what}: {s}");
+    assert_eq!(s["limit_violations"], 0, "{what}: {s}");
+    assert_eq!(f(s, "global_deformation_events"), 0.0, "{what}: {s}");
+    // The controller itself declared the cut done: a final-depth passage ran out lifted by less
+    // than 2 mm, with the weight and the sensor's noise (0.05 N) on every reading.
+    let last = s["per_passage"]
+        .as_array()
+        .and_then(|p| p.last())
+        .expect("passages");
+    let end = last.to_string();
+    assert!(
+        end.contains("run-out past the curve end reached at the final depth"),
+        "{what}: {end}"
+    );
+    // The tare found the calibrated bias (the simulated sensor has it exactly): within 5
+    // standard errors of 500 samples of 0.05 N noise.
+    let (n, b) = tare_of(r);
+    assert_eq!(n, 500, "{what}: 0.5 s at 1 kHz");
+    let calibrated = [0.12, -0.08, 0.35];
+    let se = 0.05 / (n as f64).sqrt();
+    for i in 0..3 {
+        // (the event prints 3 decimals)
+        assert!(
+            (b[i] - calibrated[i]).abs() < 5.0 * se + 5e-4,
+            "{what}: tare {b:?} vs {calibrated:?}"
+        );
+    }
+}
 
 #[test]
 fn the_paper_plan_separates_the_block_passage_after_passage_without_defects() {
@@ -117,6 +196,11 @@ fn the_paper_plan_separates_the_block_passage_after_passage_without_defects() {
     assert!(s["dropped_log_messages"].is_u64());
     assert!(r.stdout.contains("passage  depth"), "{}", r.stdout);
     assert!(r.stdout.contains(": separated"), "{}", r.stdout);
+    // The tool weighs on the sensor: the calibration carries it, the tare removes it.
+    let (mass, com) = calibrated_tool();
+    assert_eq!(mass, 0.3);
+    assert_eq!(com, [0.0, 0.0, 0.08]);
+    check_weighing_tool(r, "foam-block");
 }
 
 #[test]
@@ -176,6 +260,7 @@ fn the_second_example_plan_separates_too() {
     assert_eq!(r.summary["limit_violations"], 0);
     assert_eq!(r.summary["global_deformation_events"], 0);
     assert!(f(&r.summary, "cut_deviation_rms_mm") <= 0.5);
+    check_weighing_tool(r, "wave-slab");
 }
 
 #[test]

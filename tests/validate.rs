@@ -712,3 +712,55 @@ fn the_duration_cap_grows_with_the_passages_and_slower_moves() {
     plan.passages.travel_speed_m_s /= 2.0;
     assert!(plan.duration_cap_s() > doubled);
 }
+
+/// `validate` holds the tool's weight to a quarter of the sensor's range (65 N, 5 N m): 2 kg
+/// weighs 19.6 N > 16.25 N; 0.3 kg at 0.5 m is 1.47 N m > 1.25 N m; a negative mass is outside
+/// the bounds table.
+#[test]
+fn validate_refuses_a_tool_the_sensor_cannot_carry() {
+    let base = std::fs::read_to_string(root().join("calibrations/force-sensor.yaml"))
+        .expect("calibration");
+    let dir = std::env::temp_dir().join(format!("softcut-ctrl-tool-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    for (name, from, to, path, says) in [
+        (
+            "heavy",
+            "tool_mass_kg: 0.3",
+            "tool_mass_kg: 2.0",
+            "tool_mass_kg",
+            "19.6133 N",
+        ),
+        (
+            "lever",
+            "tool_com_m: [0, 0, 0.08]",
+            "tool_com_m: [0, 0, 0.5]",
+            "tool_com_m",
+            "1.471 N m",
+        ),
+        (
+            "negative",
+            "tool_mass_kg: 0.3",
+            "tool_mass_kg: -0.1",
+            "tool_mass_kg",
+            "0 to 10",
+        ),
+    ] {
+        assert!(base.contains(from));
+        let file = dir.join(format!("{name}.yaml"));
+        std::fs::write(&file, base.replace(from, to)).expect("write");
+        let out = softcut(&["validate", "--format", "json", &file.display().to_string()]);
+        assert_eq!(out.status.code(), Some(1), "{name}");
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+        let d = &v["diagnostics"][0];
+        assert_eq!(d["path"], path, "{name}: {v}");
+        let line = base
+            .lines()
+            .position(|l| l.starts_with(path))
+            .expect("line")
+            + 1;
+        assert_eq!(d["line"], line, "{name}: {v}");
+        let text = format!("{} {}", d["message"], d["help"]);
+        assert!(text.contains(says), "{name}: {text}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
