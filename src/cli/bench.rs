@@ -125,7 +125,8 @@ pub struct Step {
 
 /// The cutter's controller in closed loop along a plan on a perfect plant: every command
 /// `q_cmd`, `qdot_cmd` is the next measured joint state, the force sensor reads its calibrated
-/// bias (zero contact wrench) with a fresh timestamp every tick, there is no vision, and the
+/// bias and the calibrated tool's weight at the measured orientation (zero contact wrench) with a
+/// fresh timestamp every tick, there is no vision, and the
 /// puller rests at its grasp. Starts from [`runner::start_configurations`]; when the plan
 /// finishes or is stopped, it starts over from there (time keeps running).
 pub struct ClosedLoop<'a> {
@@ -138,6 +139,9 @@ pub struct ClosedLoop<'a> {
     q_preferred: Joints,
     dt: f64,
     bias_S: Vector6<f64>,
+    /// The calibrated tool, and the sensor frame in the tool frame (X_FT^-1 X_FS).
+    tool: crate::hw::netft::ToolMass,
+    X_TS: Isometry3<f64>,
     /// One count of the sensor's force output (N).
     count_n: f64,
     k: u64,
@@ -173,6 +177,8 @@ impl<'a> ClosedLoop<'a> {
             q_preferred: Joints::from_iterator(cal.cutter.q_preferred.iter().copied()),
             dt: cal.cell.control_period_s,
             bias_S: cal.force_sensor.bias,
+            tool: crate::control::force::tool_mass(&cal.force_sensor),
+            X_TS: cal.cell.X_FT_cutter.inverse() * cal.force_sensor.X_FS,
             count_n: 1.0 / cal.force_sensor.counts_per_force.max(1.0),
             k: 0,
             cutter: JointState {
@@ -225,11 +231,15 @@ impl<'a> ClosedLoop<'a> {
                 q: self.q0_puller,
                 qdot: Joints::zeros(),
             },
-            // The sensor's bias and its last-count flicker (a live reading never repeats for
-            // long: the supervisor takes one that does as stuck).
+            // The sensor's bias, the tool's weight and its last-count flicker (a live reading
+            // never repeats for long: the supervisor takes one that does as stuck).
             wrench: Some(WrenchSample {
                 t_s: t,
                 wrench_S: self.bias_S
+                    + crate::hw::netft::tool_weight_S(
+                        &self.tool,
+                        &(self.chain.fk(&self.cutter.q).rotation * self.X_TS.rotation),
+                    )
                     + Vector6::new(self.count_n * (self.k % 2) as f64, 0.0, 0.0, 0.0, 0.0, 0.0),
             }),
             puller_wrench: None,
