@@ -258,10 +258,8 @@ fn segment_pose(plan: &Plan, curve: &Curve, seg: &Segment, t: f64) -> (Isometry3
 pub fn check(plan: &Plan) -> Result<Feasibility, FeasibilityError> {
     let curve = Curve::new(&plan.curve).map_err(|e| FeasibilityError::Curve(e.to_string()))?;
     let cal = &plan.calibration;
-    let cutter: Chain<DOF> = Chain::new(&cal.cutter, cal.cell.X_WB_cutter, cal.cell.X_FT_cutter)
-        .map_err(|e| FeasibilityError::Model(e.to_string()))?;
-    let puller: Chain<DOF> = Chain::new(&cal.puller, cal.cell.X_WB_puller, cal.cell.X_FG_puller)
-        .map_err(|e| FeasibilityError::Model(e.to_string()))?;
+    let cutter = Chain::cutter(cal).map_err(|e| FeasibilityError::Model(e.to_string()))?;
+    let puller = Chain::puller(cal).map_err(|e| FeasibilityError::Model(e.to_string()))?;
     let limits = JointLimits::from_model(&cal.cutter, &plan.limits)
         .map_err(|e| FeasibilityError::Model(e.to_string()))?;
     let mut qp = VelocityQp::new(limits.clone(), QpSettings::default())

@@ -13,7 +13,7 @@ use nalgebra::{
     Isometry3, Matrix6, Rotation3, SMatrix, SVector, Translation3, UnitQuaternion, Vector3, Vector6,
 };
 
-use crate::plan::model::RobotModel;
+use crate::plan::model::{Calibration, RobotModel, DOF};
 
 /// Why a kinematic chain could not be built or evaluated.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -76,6 +76,19 @@ pub struct Chain<const N: usize> {
 fn iso_finite(X: &Isometry3<f64>) -> bool {
     X.translation.vector.iter().all(|v| v.is_finite())
         && X.rotation.coords.iter().all(|v| v.is_finite())
+}
+
+impl Chain<DOF> {
+    /// The cutter as the calibration describes it: its robot model on its base in the cell, the
+    /// blade's point T in its flange. (The simulator's cell is another world: it builds its own.)
+    pub fn cutter(cal: &Calibration) -> Result<Self, KinematicsError> {
+        Self::new(&cal.cutter, cal.cell.X_WB_cutter, cal.cell.X_FT_cutter)
+    }
+
+    /// The puller as the calibration describes it, the hooks' frame G in its flange.
+    pub fn puller(cal: &Calibration) -> Result<Self, KinematicsError> {
+        Self::new(&cal.puller, cal.cell.X_WB_puller, cal.cell.X_FG_puller)
+    }
 }
 
 impl<const N: usize> Chain<N> {

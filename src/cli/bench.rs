@@ -162,8 +162,7 @@ impl<'a> ClosedLoop<'a> {
     pub fn new(plan: &'a Plan) -> Result<Self, BenchError> {
         let (q0_cutter, q0_puller) = runner::start_configurations(plan)?;
         let cal = &plan.calibration;
-        let chain = Chain::<DOF>::new(&cal.cutter, cal.cell.X_WB_cutter, cal.cell.X_FT_cutter)
-            .map_err(|e| BenchError::Plan(e.to_string()))?;
+        let chain = Chain::cutter(cal).map_err(|e| BenchError::Plan(e.to_string()))?;
         if cal.cutter.q_preferred.len() != DOF {
             return Err(BenchError::Plan("q_preferred must have 7 entries".into()));
         }
@@ -336,8 +335,7 @@ impl VisionBench {
         let detector = DotDetector::new(&cal.camera, range).map_err(|e| verr(&e))?;
         let curve = Curve::new(&plan.curve).map_err(|e| verr(&e))?;
         let X_OW = plan.object.X_WO.inverse();
-        let chain = Chain::<DOF>::new(&cal.cutter, cal.cell.X_WB_cutter, cal.cell.X_FT_cutter)
-            .map_err(|e| verr(&e))?;
+        let chain = Chain::cutter(cal).map_err(|e| verr(&e))?;
         let x_tool = (X_OW * chain.fk(&q0_cutter)).translation.x;
         Ok(Self {
             frames,

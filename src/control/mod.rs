@@ -197,8 +197,7 @@ pub(crate) mod fixture {
         use crate::kinematics::Chain;
         use crate::qp::{JointLimits, QpSettings, VelocityQp};
         let cal = &plan.calibration;
-        let chain: Chain<DOF> =
-            Chain::new(&cal.puller, cal.cell.X_WB_puller, cal.cell.X_FG_puller).expect("chain");
+        let chain = Chain::puller(cal).expect("chain");
         let limits = JointLimits::from_model(&cal.puller, &plan.limits).expect("limits");
         let mut qp = VelocityQp::new(limits, QpSettings::default()).expect("qp");
         let seed = crate::cell::Joints::from_iterator(cal.puller.q_preferred.iter().copied());

@@ -455,12 +455,10 @@ impl<'a> Drive<'a> {
             pull: opts.pull,
         });
         let curve_length = controller.curve().length();
-        let cutter_chain: Chain<DOF> =
-            Chain::new(&cal.cutter, cal.cell.X_WB_cutter, cal.cell.X_FT_cutter)
-                .map_err(|e| RunError::Infeasible(e.to_string()))?;
-        let puller_chain: Chain<DOF> =
-            Chain::new(&cal.puller, cal.cell.X_WB_puller, cal.cell.X_FG_puller)
-                .map_err(|e| RunError::Infeasible(e.to_string()))?;
+        let infeasible =
+            |e: crate::kinematics::KinematicsError| RunError::Infeasible(e.to_string());
+        let cutter_chain = Chain::cutter(cal).map_err(infeasible)?;
+        let puller_chain = Chain::puller(cal).map_err(infeasible)?;
 
         // The recording: plan and calibrations attached, metadata saying what produced it.
         let plan_ref = PlanRef {

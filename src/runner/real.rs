@@ -305,12 +305,9 @@ pub fn run_on_cell(
     let mut config = real_config(run.connection, plan)?;
     config.puller_priority = Some(crate::hw::realtime::CONTROL_PRIORITY + 1);
     let (q_start, q_grasp) = start_configurations(plan)?;
-    let cutter_chain: Chain<DOF> =
-        Chain::new(&cal.cutter, cal.cell.X_WB_cutter, cal.cell.X_FT_cutter)
-            .map_err(|e| RunError::Infeasible(e.to_string()))?;
-    let puller_chain: Chain<DOF> =
-        Chain::new(&cal.puller, cal.cell.X_WB_puller, cal.cell.X_FG_puller)
-            .map_err(|e| RunError::Infeasible(e.to_string()))?;
+    let infeasible = |e: crate::kinematics::KinematicsError| RunError::Infeasible(e.to_string());
+    let cutter_chain = Chain::cutter(cal).map_err(infeasible)?;
+    let puller_chain = Chain::puller(cal).map_err(infeasible)?;
     let X_BW = cal.cell.X_WB_puller.inverse();
     let X_BG_grasp = X_BW * puller_chain.fk(&q_grasp);
     let hold_stiffness = config.puller_hold_stiffness;
