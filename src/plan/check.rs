@@ -37,28 +37,11 @@ fn join(path: &str, key: &str) -> String {
     }
 }
 
-/// Edit distance, for "did you mean" hints.
-pub fn levenshtein(a: &str, b: &str) -> usize {
-    let b: Vec<char> = b.chars().collect();
-    let mut prev: Vec<usize> = (0..=b.len()).collect();
-    for (i, ca) in a.chars().enumerate() {
-        let mut cur = vec![i + 1];
-        for (j, cb) in b.iter().enumerate() {
-            let sub = prev.get(j).copied().unwrap_or(0) + usize::from(ca != *cb);
-            let del = prev.get(j + 1).copied().unwrap_or(0) + 1;
-            let ins = cur.get(j).copied().unwrap_or(0) + 1;
-            cur.push(sub.min(del).min(ins));
-        }
-        prev = cur;
-    }
-    prev.last().copied().unwrap_or(0)
-}
-
-/// Closest allowed name to `name`, if reasonably close.
+/// Closest allowed name to `name`, if reasonably close (Levenshtein distance, `strsim`).
 pub fn closest<'b>(name: &str, allowed: &[&'b str]) -> Option<&'b str> {
     allowed
         .iter()
-        .map(|a| (levenshtein(&name.to_lowercase(), a), *a))
+        .map(|a| (strsim::levenshtein(&name.to_lowercase(), a), *a))
         .filter(|(d, a)| *d <= (a.len() / 2).max(2) || a.contains(name) || name.contains(a))
         .min_by_key(|(d, _)| *d)
         .map(|(_, a)| a)
@@ -507,15 +490,14 @@ mod tests {
     use super::*;
 
     #[test]
-    fn edit_distance_and_suggestions() {
-        // Classic closed values.
-        assert_eq!(levenshtein("kitten", "sitting"), 3);
-        assert_eq!(levenshtein("", "abc"), 3);
-        assert_eq!(levenshtein("flaw", "lawn"), 2);
+    fn suggestions_are_the_close_names_only() {
         let allowed = ["cutting_angle", "curve", "calibration", "force"];
         assert_eq!(closest("cuting_angle", &allowed), Some("cutting_angle"));
         assert_eq!(closest("Force", &allowed), Some("force"));
         assert_eq!(closest("zzzzzzzz", &allowed), None);
+        // Two edits from "force" (of 5 letters: at most 2 allowed), three are too many.
+        assert_eq!(closest("farce", &allowed), Some("force"));
+        assert_eq!(closest("fxrxx", &allowed), None);
     }
 
     #[test]
