@@ -80,7 +80,7 @@ fn piped_run_prints_a_line_per_passage_and_a_heartbeat() {
     );
     // Not verbose: no event dumps, no transitions.
     assert!(!err.contains("Phase {"), "{err}");
-    assert!(!err.contains("approach -> descend"), "{err}");
+    assert!(!err.contains("tare -> descend"), "{err}");
 }
 
 #[test]
@@ -101,10 +101,11 @@ fn verbose_and_its_old_spelling_print_readable_events() {
     ] {
         let (out, _) = short_run(name, pre, env);
         let err = stderr(&out);
-        // Approach -> descend of passage 0, with the time and the reason, no Debug dump.
+        // Tare -> descend of passage 0 (after the tare above the curve start), with the time and
+        // the reason, no Debug dump.
         let line = err
             .lines()
-            .find(|l| l.contains("passage 0: approach -> descend: "))
+            .find(|l| l.contains("passage 0: tare -> descend: tared over "))
             .unwrap_or_else(|| panic!("{name}: no transition line in:\n{err}"));
         let t: f64 = line
             .split(" s ")
