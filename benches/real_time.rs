@@ -28,18 +28,7 @@ fn machine_pacing(n: usize) -> (bool, Vec<f64>) {
         let mut deadline = Instant::now();
         for _ in 0..n {
             deadline += Duration::from_millis(1);
-            loop {
-                let now = Instant::now();
-                if now >= deadline {
-                    break;
-                }
-                let left = deadline - now;
-                if left > Duration::from_micros(300) {
-                    std::thread::sleep(left - Duration::from_micros(200));
-                } else {
-                    std::hint::spin_loop();
-                }
-            }
+            softcut::sim_cell::pace_until(deadline);
             over.push(deadline.elapsed().as_secs_f64());
         }
         over.sort_by(f64::total_cmp);

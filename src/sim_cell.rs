@@ -866,8 +866,9 @@ fn sim_joints(sim: &mut SimCell) -> Joints {
         .unwrap_or_else(|_| Joints::zeros())
 }
 
-/// Sleeps until `deadline` (the last 200 us spun, for a real-time cycle).
-fn pace_until(deadline: Instant) {
+/// Sleeps until `deadline` (the last 200 us spun, for a real-time cycle). Also what
+/// `benches/real_time.rs` measures the machine with.
+pub fn pace_until(deadline: Instant) {
     loop {
         let now = Instant::now();
         if now >= deadline {
