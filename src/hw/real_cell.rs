@@ -391,6 +391,19 @@ struct Arm {
     jitter: Histogram,
 }
 
+/// A timed FRI read that ended without a datagram: its timeout; an ICMP "port unreachable" of
+/// an earlier answer (the KRC not listening yet); or a signal (Ctrl-C), which ends a socket read
+/// that has a timeout (the kernel never restarts those: the loop looks at the stop flag).
+fn nothing_read(e: &io::Error) -> bool {
+    matches!(
+        e.kind(),
+        io::ErrorKind::WouldBlock
+            | io::ErrorKind::TimedOut
+            | io::ErrorKind::ConnectionRefused
+            | io::ErrorKind::Interrupted
+    )
+}
+
 fn io_err(device: &'static str) -> impl Fn(io::Error) -> CellError {
     move |source| CellError::Io { device, source }
 }
@@ -584,17 +597,7 @@ impl Arm {
                         return Ok(true);
                     }
                 }
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        io::ErrorKind::WouldBlock
-                            | io::ErrorKind::TimedOut
-                            | io::ErrorKind::ConnectionRefused
-                            // A signal (Ctrl-C) ends a socket read that has a timeout: the
-                            // kernel never restarts those. The loop looks at the stop flag.
-                            | io::ErrorKind::Interrupted
-                    ) =>
-                {
+                Err(e) if nothing_read(&e) => {
                     if !running {
                         self.session.poll(clock.elapsed().as_secs_f64());
                     }
@@ -839,14 +842,7 @@ fn spawn_puller(
                     Ok((n, from)) => {
                         lock(&shared).on_datagram(buf.get(..n).unwrap_or(&[]), from, &clock)
                     }
-                    Err(e)
-                        if matches!(
-                            e.kind(),
-                            io::ErrorKind::WouldBlock
-                                | io::ErrorKind::TimedOut
-                                | io::ErrorKind::Interrupted
-                                | io::ErrorKind::ConnectionRefused
-                        ) => {}
+                    Err(e) if nothing_read(&e) => {}
                     Err(e) => {
                         // A broken socket: the control loop learns it at its next cycle.
                         lock(&shared).fail(io_err(PULLER)(e));
