@@ -37,6 +37,7 @@ fn bench_dry_run(c: &mut Criterion) {
         force: true,
         vision: true,
         pull: true,
+        mismatch: true,
         faults: vec![stop_at],
         out_dir: dir.path().to_path_buf(),
         command_line: vec!["bench".into()],

@@ -302,6 +302,7 @@ fn in_process_dry_runs_alone() {
             force: true,
             vision: true,
             pull: true,
+            mismatch: true,
             faults: vec![FaultSpec::parse(SHORT).expect("fault")],
             out_dir: dir.path().to_path_buf(),
             command_line: vec!["soak".into()],

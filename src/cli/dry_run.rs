@@ -32,6 +32,11 @@ pub struct DryRunArgs {
     /// Switch the pulling robot's wrench off (eqs. 7-8).
     #[arg(long)]
     pub no_pull: bool,
+    /// Simulate the ideal cell, exactly as calibrated (by default the simulated cell differs from
+    /// the calibration files within stated tolerances, drawn from --seed; see summary.json's
+    /// model_mismatch).
+    #[arg(long)]
+    pub no_mismatch: bool,
     /// Inject a fault, e.g. `wrench-dropout@5s`, `force-spike@8s:80N`, `camera-dropout@3s`,
     /// `joint-freeze@4s`, `stop@10s` (operator stop). Repeatable.
     #[arg(long = "fault", value_name = "SPEC")]
@@ -79,6 +84,7 @@ pub fn run(args: &DryRunArgs) -> u8 {
         force: !args.no_force,
         vision: !args.no_vision,
         pull: !args.no_pull,
+        mismatch: !args.no_mismatch,
         faults,
         out_dir: out.clone(),
         command_line,

@@ -31,7 +31,7 @@ use crate::plan::model::{Plan, DOF};
 use crate::qp::{JointLimits, QpSettings, VelocityQp};
 use crate::record::{fox, Attachment, RecordMeta, Recorder};
 use crate::sim::camera::{Renderer, TopSurface};
-use crate::sim::{SimCell, SimOptions};
+use crate::sim::{mismatch, SimCell, SimOptions, World};
 use crate::trajectory::{desired_frame, Curve};
 use crate::vision::{self, DotDetector};
 use recording::RunRecorder;
@@ -46,6 +46,9 @@ pub struct RunOptions {
     pub force: bool,
     pub vision: bool,
     pub pull: bool,
+    /// Whether the simulated cell differs from its calibrations (`sim::mismatch`, drawn from
+    /// the seed); `false` is the ideal cell (`--no-mismatch`). Only the dry run reads it.
+    pub mismatch: bool,
     pub faults: Vec<FaultSpec>,
     pub out_dir: PathBuf,
     pub command_line: Vec<String>,
@@ -260,7 +263,9 @@ impl PassageLog {
 
 /// Run the whole cut on the simulated cell: the loop of [`drive`] with a [`SimCell`], its images
 /// rendered on the camera thread and detected by the OpenCV pipeline; the material's truth fills
-/// the summary.
+/// the summary. The cell and the renderer are built from the world `sim::mismatch` draws from the
+/// seed (or the ideal one with `mismatch` off); the controller, the detector and everything the
+/// loop computes keep the plan's calibrations. summary.json's `model_mismatch` says what was drawn.
 pub fn dry_run(
     plan: &Plan,
     plan_path: &Path,
@@ -271,18 +276,28 @@ pub fn dry_run(
     let wall0 = Instant::now();
     let cal = &plan.calibration;
     let (q0_c, q0_p) = start_configurations(plan)?;
+    let world = if opts.mismatch {
+        mismatch::draw(plan, &mismatch::Tolerances::default(), opts.seed)
+            .map_err(|e| RunError::Sim(e.to_string()))?
+    } else {
+        World::ideal(plan)
+    };
     let sim_opts = SimOptions {
         seed: opts.seed,
         pull: opts.pull,
         camera: opts.vision,
         ..SimOptions::default()
     };
-    let mut sim =
-        SimCell::new(plan, sim_opts, q0_c, q0_p).map_err(|e| RunError::Sim(e.to_string()))?;
+    let mut sim = SimCell::in_world(plan, &world, sim_opts, q0_c, q0_p)
+        .map_err(|e| RunError::Sim(e.to_string()))?;
+    // The real camera renders; the detector knows only the calibrated one.
+    let real_camera = &world.calibration.camera;
     let renderer =
-        Renderer::new(&cal.camera, opts.seed).map_err(|e| RunError::Sim(e.to_string()))?;
+        Renderer::new(real_camera, opts.seed).map_err(|e| RunError::Sim(e.to_string()))?;
+    // The block's face where the block really is (its placement error; the dots also carry the
+    // pull's shift, which the face's outline does not).
     let top = TopSurface {
-        X_WO: plan.object.X_WO,
+        X_WO: sim.X_WM(),
         size: plan.object.size,
     };
     let dot_d = plan.object.markers.diameter_m;
@@ -291,7 +306,7 @@ pub fn dry_run(
         renderer,
         top,
         dot_d,
-        (cal.camera.width, cal.camera.height),
+        (real_camera.width, real_camera.height),
         1.0 / plan.vision.camera_rate_hz,
     );
     sim.set_camera(thread.producer());
@@ -303,7 +318,9 @@ pub fn dry_run(
     let run = drive(
         &mut sim, &mut eyes, plan, plan_path, opts, q0_c, stop, progress,
     )?;
-    Ok(run.summary(opts, wall0.elapsed().as_secs_f64()))
+    let mut summary = run.summary(opts, wall0.elapsed().as_secs_f64());
+    summary.model_mismatch = world.drawn;
+    Ok(summary)
 }
 
 /// Where a run's loop ended and what it saw, for the summary.
@@ -363,6 +380,7 @@ impl LoopEnd {
             recording_error: self.recording_error.clone(),
             final_tool_z_m: self.blade.z_m,
             blade_in_material_at_end: self.blade.in_material,
+            model_mismatch: Vec::new(),
             end: finish_kind.map(|k| match k {
                 FinishKind::Completed => "completed",
                 FinishKind::Withdrawn => "withdrawn",

@@ -70,6 +70,10 @@ pub struct Summary {
     /// How the run ended: "completed" (the plan's end, blade lifted out), "withdrawn" (stopped,
     /// blade lifted out first) or "emergency" (stopped where the arm was).
     pub end: Option<&'static str>,
+    /// How the simulated cell differed from its calibrations (`sim::mismatch`): one entry per
+    /// quantity with its value, unit and tolerance; empty for the ideal cell (`--no-mismatch`)
+    /// and for a real cell.
+    pub model_mismatch: Vec<crate::sim::MismatchEntry>,
 }
 
 /// Which controllers were on.

@@ -9,7 +9,12 @@
 //!    the period, in T) drive the material ([`super::material`]);
 //! 5. the force sensor samples the contact wrench when due ([`super::sensor`]);
 //! 6. the camera producer (if set and enabled) renders a frame when due, from
-//!    [`SimCell::camera_pose_W`] and [`SimCell::dots_W`].
+//!    [`SimCell::camera_pose_W`] and [`SimCell::dots_W`] as they were the world's camera latency
+//!    earlier (the image is exposed before the time it is stamped with).
+//!
+//! The cell is built from a [`World`] (`super::mismatch`): the cell as it really is, which may
+//! differ from the plan's calibrations (hand-eye, intrinsics, joint zeros, the blade's mounting,
+//! the sensor's bias and its drift, the camera's latency). [`SimCell::new`] is the ideal cell.
 //!
 //! `measure` returns the state after the last command (the first one at t = 0 with a sensor sample
 //! taken at construction). The puller's joints are held at `q0_puller` (Cartesian-only model).
@@ -20,6 +25,7 @@ use nalgebra::{Isometry3, Point3, Vector3};
 use super::arm::{LaggedArm, Puller};
 use super::deformation::Deformation;
 use super::material::{ContactState, Material};
+use super::mismatch::World;
 use super::sensor::ForceSensor;
 use super::{invalid, non_negative, positive, SimError, SimOptions};
 use crate::cell::{
@@ -64,6 +70,12 @@ pub struct SimCell {
     pending_frame: Option<CameraFrame>,
     p_MT_prev: Vector3<f64>,
     pull_ratio: f64,
+    /// Drift of the sensor's bias from t = 0, in S (per s).
+    bias_drift_S_per_s: nalgebra::Vector6<f64>,
+    /// The camera latency in control periods, and the camera pose and material frame of the
+    /// last that many ticks (oldest first), to expose a frame at its past.
+    latency_ticks: usize,
+    past_views: std::collections::VecDeque<(Isometry3<f64>, Isometry3<f64>)>,
 }
 
 fn finite_joints(q: &Joints) -> bool {
@@ -71,9 +83,23 @@ fn finite_joints(q: &Joints) -> bool {
 }
 
 impl SimCell {
-    /// Builds the simulated cell for `plan` with the arms at rest at `q0_cutter`, `q0_puller`.
+    /// Builds the ideal simulated cell for `plan` (exactly its calibrations) with the arms at
+    /// rest at `q0_cutter`, `q0_puller`.
     pub fn new(
         plan: &Plan,
+        opts: SimOptions,
+        q0_cutter: Joints,
+        q0_puller: Joints,
+    ) -> Result<SimCell, SimError> {
+        Self::in_world(plan, &World::ideal(plan), opts, q0_cutter, q0_puller)
+    }
+
+    /// Builds the simulated cell of `plan` as `world` says the cell really is (its calibrations
+    /// replace the plan's; the plan gives the block, the material and the pull), with the arms at
+    /// rest at `q0_cutter`, `q0_puller` (the joints as their encoders read them).
+    pub fn in_world(
+        plan: &Plan,
+        world: &World,
         opts: SimOptions,
         q0_cutter: Joints,
         q0_puller: Joints,
@@ -81,10 +107,21 @@ impl SimCell {
         if !finite_joints(&q0_cutter) || !finite_joints(&q0_puller) {
             return Err(invalid("q0", "initial joints must be finite"));
         }
-        let cal = &plan.calibration;
+        if !world.bias_drift_S_per_s.iter().all(|v| v.is_finite()) {
+            return Err(invalid("world.bias_drift_S_per_s", "must be finite"));
+        }
+        let latency = non_negative("world.camera_latency_s", world.camera_latency_s)?;
+        let cal = &world.calibration;
         let dt = positive("cell.control_period_s", cal.cell.control_period_s)?;
         let lag = non_negative("cell.joint_lag_s", cal.cell.joint_lag_s)?;
         let camera_rate = positive("vision.camera_rate_hz", plan.vision.camera_rate_hz)?;
+        let latency_ticks = (latency / dt).round();
+        if latency_ticks > 1.0e4 {
+            return Err(invalid(
+                "world.camera_latency_s",
+                format!("{latency} s is more than 10^4 control periods"),
+            ));
+        }
         let cutter_chain =
             Chain::<DOF>::new(&cal.cutter, cal.cell.X_WB_cutter, cal.cell.X_FT_cutter).map_err(
                 |e| SimError::Kinematics {
@@ -133,6 +170,9 @@ impl SimCell {
             pending_frame: None,
             p_MT_prev: Vector3::zeros(),
             pull_ratio: 0.0,
+            bias_drift_S_per_s: world.bias_drift_S_per_s,
+            latency_ticks: latency_ticks as usize,
+            past_views: std::collections::VecDeque::new(),
             cutter_chain,
             opts,
         };
@@ -184,14 +224,14 @@ impl SimCell {
         SimTruth {
             material: MaterialTruth {
                 t_s: self.t_s,
-                separated: self.material.separated(self.opts.bottom_tolerance_m),
+                separated: self.material.separated(self.opts.self_tearing_ligament_m),
                 global_deformation_events: self.material.deformation_events(),
                 cut_deviation_rms_mm: rms * 1e3,
                 cut_deviation_max_mm: max * 1e3,
                 peak_resistive_force_n: self.material.peak_resistive_force(),
                 peak_friction_force_n: self.material.peak_friction_force(),
                 mean_friction_force_n: self.material.mean_friction_force(),
-                reached_s_m: self.material.reached_s(self.opts.bottom_tolerance_m),
+                reached_s_m: self.material.reached_s(self.opts.self_tearing_ligament_m),
             },
             deformation_shift_m: self.deformation.shift(),
             pull_ratio: self.pull_ratio,
@@ -238,7 +278,10 @@ impl Cell for SimCell {
                 qdot: Joints::zeros(),
             },
             wrench: if self.opts.force_sensor {
-                self.sensor.latest()
+                self.sensor.latest().map(|mut w| {
+                    w.wrench_S += self.bias_drift_S_per_s * w.t_s;
+                    w
+                })
             } else {
                 None
             },
@@ -275,9 +318,20 @@ impl Cell for SimCell {
         if self.opts.force_sensor {
             self.sensor.tick(self.t_s, &contact.wrench_T);
         }
+        if self.opts.camera && self.latency_ticks > 0 {
+            self.past_views
+                .push_back((self.camera_pose_W(), self.deformation.X_WM()));
+            while self.past_views.len() > self.latency_ticks + 1 {
+                self.past_views.pop_front();
+            }
+        }
         if self.opts.camera && self.t_s + 1e-12 >= self.next_frame_t {
-            let pose = self.camera_pose_W();
-            let dots = self.deformation.dots_W();
+            // Exposed the latency ago (the oldest view kept; the first frames of a run see the
+            // earliest state there is).
+            let (pose, dots) = match self.past_views.front() {
+                Some((X_WC, X_WM)) => (*X_WC, self.deformation.dots_in(X_WM)),
+                None => (self.camera_pose_W(), self.deformation.dots_W()),
+            };
             if let Some(producer) = self.camera.as_mut() {
                 self.pending_frame = Some(CameraFrame {
                     t_s: self.t_s,
@@ -522,6 +576,98 @@ mod tests {
             "{t:?}"
         );
         assert!((t.material.cut_deviation_max_mm - 3.0).abs() < 1e-3);
+    }
+
+    #[test]
+    fn a_blade_mounted_off_its_calibration_cuts_where_the_real_blade_is() {
+        // The controller's kinematics (the plan's X_FT) put the tip on the curve; the real blade
+        // sits 0.4 mm further along y_T = -y_O (theta = 0), so it cuts 0.4 mm right of the curve.
+        let (plan, q0) = plan_around_tool(0.0, 0.010);
+        let mut world = World::ideal(&plan);
+        world.calibration.cell.X_FT_cutter *= Isometry3::translation(0.0, 0.4e-3, 0.0);
+        let opts = SimOptions {
+            pull: false,
+            ..SimOptions::default()
+        };
+        let mut cell = SimCell::in_world(&plan, &world, opts.clone(), q0, Joints::zeros()).unwrap();
+        drive(&mut cell, &plan, 0.01, -0.005, 2000);
+        let t = cell.truth();
+        assert!(
+            (t.material.cut_deviation_rms_mm - 0.4).abs() < 1e-3,
+            "{t:?}"
+        );
+        assert!((t.material.cut_deviation_max_mm - 0.4).abs() < 1e-3);
+        // The ideal cell of the same plan cuts on the curve.
+        let mut ideal = SimCell::new(&plan, opts, q0, Joints::zeros()).unwrap();
+        drive(&mut ideal, &plan, 0.01, -0.005, 2000);
+        assert!(ideal.truth().material.cut_deviation_rms_mm < 1e-3);
+    }
+
+    #[test]
+    fn the_sensor_reads_the_real_bias_and_its_drift() {
+        // Blade 20 mm above the top: no contact, the reading is the bias alone (noise off).
+        let (plan, q0) = plan_around_tool(0.0, -0.020);
+        let mut world = World::ideal(&plan);
+        world.calibration.force_sensor.noise_n = 0.0;
+        world.calibration.force_sensor.bias[0] += 0.1;
+        world.bias_drift_S_per_s[0] = 0.01;
+        world.bias_drift_S_per_s[5] = -0.002;
+        let mut cell =
+            SimCell::in_world(&plan, &world, SimOptions::default(), q0, Joints::zeros()).unwrap();
+        let ms = drive(&mut cell, &plan, 0.0, 0.0, 2000);
+        let w = ms.last().unwrap().wrench.unwrap();
+        let b = plan.calibration.force_sensor.bias;
+        assert!((w.wrench_S[0] - (b[0] + 0.1 + 0.01 * w.t_s)).abs() < 1e-12);
+        assert!((w.wrench_S[5] - (b[5] - 0.002 * w.t_s)).abs() < 1e-12);
+        assert!((w.wrench_S[1] - b[1]).abs() < 1e-12);
+        assert!(w.t_s > 1.99);
+    }
+
+    #[test]
+    fn a_late_camera_shows_the_world_as_it_was_its_latency_ago() {
+        let (plan, q0) = plan_around_tool(-0.02, -0.02);
+        let mut world = World::ideal(&plan);
+        world.camera_latency_s = 0.007;
+        // Hand-eye off by 1 mm along x_C: the real camera pose is the flange's times the real X_FC.
+        world.calibration.camera.X_FC *= Isometry3::translation(1e-3, 0.0, 0.0);
+        let mut cell =
+            SimCell::in_world(&plan, &world, SimOptions::default(), q0, Joints::zeros()).unwrap();
+        let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let s2 = seen.clone();
+        cell.set_camera(Box::new(move |pose, _dots| {
+            s2.lock().unwrap().push(*pose);
+            GrayImage {
+                width: 1,
+                height: 1,
+                data: vec![0],
+            }
+        }));
+        // Moving at 10 mm/s, log the true camera pose after every tick.
+        let chain = Chain::<DOF>::new(
+            &world.calibration.cutter,
+            world.calibration.cell.X_WB_cutter,
+            world.calibration.cell.X_FT_cutter,
+        )
+        .unwrap();
+        let mut poses = Vec::new();
+        let mut frames = Vec::new();
+        for k in 0..200 {
+            let m = drive(&mut cell, &plan, 0.01, 0.0, 1).pop().unwrap();
+            poses.push(chain.flange(&m.cutter.q) * world.calibration.camera.X_FC);
+            if m.frame.is_some() {
+                frames.push(k);
+            }
+        }
+        let seen = seen.lock().unwrap();
+        assert_eq!(seen.len(), frames.len());
+        assert!(frames.len() >= 6);
+        for (pose, &k) in seen.iter().zip(&frames).skip(1) {
+            // The view of 7 ticks earlier, not the current one (the camera has moved since).
+            let d = (pose.translation.vector - poses[k - 7].translation.vector).norm();
+            assert!(d < 1e-12, "frame at tick {k}: {d}");
+            let lag = (poses[k].translation.vector - pose.translation.vector).norm();
+            assert!(lag > 5e-6, "lag {lag}");
+        }
     }
 
     #[test]

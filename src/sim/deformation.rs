@@ -142,8 +142,12 @@ impl Deformation {
 
     /// Marker dot centres in W, where the camera sees them.
     pub fn dots_W(&self) -> Vec<Point3<f64>> {
-        let X = self.X_WM();
-        self.dots_M.iter().map(|p| X * p).collect()
+        self.dots_in(&self.X_WM())
+    }
+
+    /// Marker dot centres in W for the material frame at `X_WM` (a past pose of it).
+    pub fn dots_in(&self, X_WM: &Isometry3<f64>) -> Vec<Point3<f64>> {
+        self.dots_M.iter().map(|p| X_WM * p).collect()
     }
 }
 

@@ -16,6 +16,8 @@
 //! - [`sensor`]: the contact wrench mapped from T to the sensor frame S, plus bias and seeded Gaussian
 //!   noise, sample-and-hold at its own rate.
 //! - [`cell`]: [`SimCell`], the `crate::cell::Cell` implementation tying them together.
+//! - [`mismatch`]: the [`World`] the cell is built from, the plan's calibrations perturbed within
+//!   stated tolerances from the seed (the controller keeps the calibration files).
 #![allow(non_snake_case)]
 
 pub mod arm;
@@ -23,10 +25,12 @@ pub mod camera;
 pub mod cell;
 pub mod deformation;
 pub mod material;
+pub mod mismatch;
 pub mod sensor;
 
 pub use cell::{CameraProducer, SimCell, SimTruth};
 pub use material::ContactState;
+pub use mismatch::{MismatchEntry, Tolerances, World};
 
 /// What the dry-run simulates and how finely. Every field has a documented default.
 #[derive(Debug, Clone, PartialEq)]
@@ -50,9 +54,11 @@ pub struct SimOptions {
     pub grid_ds_m: f64,
     /// Height row size of the cut-surface grid (m). Default 1 mm.
     pub grid_dz_m: f64,
-    /// Rows whose centre lies below this height are not required for separation (m). Default 2 mm,
-    /// matching the controller's own end test (`control::passage::FINAL_DEPTH_TOL_M`).
-    pub bottom_tolerance_m: f64,
+    /// A property of the simulated foam, not of any controller: the bottom ligament thinner than
+    /// this tears by itself when the block is lifted off the support (the pull and the offcut's
+    /// weight), so rows whose centre lies below this height are not required for separation (m).
+    /// Default 2 mm.
+    pub self_tearing_ligament_m: f64,
     /// Torque noise standard deviation = `noise_n` times this lever arm (m). Default 20 mm.
     pub torque_noise_lever_m: f64,
     /// Time constant of the pull deformation's response to the applied pull (s). Default 0.2 s.
@@ -70,7 +76,7 @@ impl Default for SimOptions {
             deformation_min_engaged_m: 0.010,
             grid_ds_m: 0.5e-3,
             grid_dz_m: 1.0e-3,
-            bottom_tolerance_m: 2.0e-3,
+            self_tearing_ligament_m: 2.0e-3,
             torque_noise_lever_m: 0.020,
             deformation_lag_s: 0.2,
         }
