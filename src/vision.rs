@@ -10,7 +10,10 @@
 //!
 //! Two detection methods are available ([`DetectionMethod`]):
 //! - `Components` (default): one fixed threshold, the outer boundary of each 8-connected dark
-//!   component (`findContours`, filled back into a mask of its box with `drawContours`), shape
+//!   component wherever it lies, also inside a bright region that is itself inside a dark one
+//!   (the dots on the foam's face when the whole block is in view, with the dark surroundings
+//!   around it: `findContours` in two-level `RETR_CCOMP` mode, every outer boundary kept, the
+//!   holes' boundaries skipped), filled back into a mask of its box with `drawContours`, shape
 //!   filters from the second moments of each component, then a grey-level weighted centroid with
 //!   local background removal over a window around the component (sub-pixel).
 //! - `Blob`: OpenCV `SimpleBlobDetector` tuned to two threshold levels and `minRepeatability = 1`
@@ -311,6 +314,8 @@ pub struct DotDetector {
     params: DetectorParams,
     bin: Mat,
     contours: Vector<Vector<core::Point>>,
+    /// OpenCV's contour hierarchy: (next, previous, first child, parent) per contour.
+    hierarchy: Vector<core::Vec4i>,
     blob: Option<core::Ptr<features2d::SimpleBlobDetector>>,
     keypoints: Vector<core::KeyPoint>,
 }
@@ -387,6 +392,7 @@ impl DotDetector {
             params,
             bin: Mat::default(),
             contours: Vector::new(),
+            hierarchy: Vector::new(),
             blob,
             keypoints: Vector::new(),
         })
@@ -457,16 +463,26 @@ impl DotDetector {
                 "binary image has the wrong size".into(),
             ));
         }
-        // The outer boundary of every dark component (8-connected), traced by OpenCV; only the
-        // boundaries are walked, so the large dark background costs its perimeter, not its area.
+        // The boundaries of every dark component (8-connected) and of its holes, traced by
+        // OpenCV; only the boundaries are walked, so the large dark background costs its
+        // perimeter, not its area. RETR_CCOMP puts every component's outer boundary at the top
+        // level, also a dot inside the bright face inside the dark background (a hole's
+        // component), and the holes' boundaries below it: those are skipped.
         self.contours.clear();
-        imgproc::find_contours(
+        self.hierarchy.clear();
+        imgproc::find_contours_with_hierarchy(
             &self.bin,
             &mut self.contours,
-            imgproc::RETR_EXTERNAL,
+            &mut self.hierarchy,
+            imgproc::RETR_CCOMP,
             imgproc::CHAIN_APPROX_SIMPLE,
             core::Point::new(0, 0),
         )?;
+        if self.hierarchy.len() != self.contours.len() {
+            return Err(VisionError::OpenCv(
+                "findContours returned a hierarchy of the wrong length".into(),
+            ));
+        }
         let bin: &[u8] = self.bin.data_bytes()?;
         let margin = self.params.border_margin_px as i64;
         let cm = self.params.centroid_margin_px as i64;
@@ -476,6 +492,10 @@ impl DotDetector {
             (2.0 * (self.max_area_px / std::f64::consts::FRAC_PI_4).sqrt()).ceil() as i64 + 2;
         let mut found: Vec<((i64, i64), [f64; 2])> = Vec::new();
         for idx in 0..self.contours.len() {
+            // A hole's boundary (it has a parent): the bright region inside a component.
+            if self.hierarchy.get(idx)?[3] >= 0 {
+                continue;
+            }
             let contour = self.contours.get(idx)?;
             let r = imgproc::bounding_rect(&contour)?;
             let (l, t, bw, bh) = (r.x as i64, r.y as i64, r.width as i64, r.height as i64);
@@ -909,6 +929,108 @@ mod tests {
         assert_eq!(with, without);
         let mut det = DotDetector::new(&cam, (4.0, 40.0)).unwrap();
         assert!(det.detect(&without).unwrap().is_empty());
+    }
+
+    /// A block of `size` (x, y, h) at yaw `yaw` about its corner, a curved row of 4 mm dots
+    /// 10 mm apart across its top face, seen from 0.3 m above the face's centre (slightly
+    /// off-axis): the view, the dots in W and the block.
+    fn block_scene(
+        size: (f64, f64),
+        yaw: f64,
+        shift: (f64, f64),
+    ) -> (Isometry3<f64>, TopSurface, Vec<Point3<f64>>) {
+        let (sx, sy, h) = (size.0, size.1, 0.08);
+        let top = TopSurface {
+            X_WO: Isometry3::from_parts(
+                Translation3::new(0.4, -0.1, 0.0),
+                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw),
+            ),
+            size: Vector3::new(sx, sy, h),
+        };
+        let dots: Vec<Point3<f64>> = (0..)
+            .map(|k| 0.01 + 0.01 * k as f64)
+            .take_while(|x| *x <= sx - 0.01)
+            .map(|x| {
+                let y = 0.5 * sy + 0.015 + 0.01 * (x / sx * std::f64::consts::PI).sin();
+                top.X_WO * Point3::new(x, y, h)
+            })
+            .collect();
+        let centre = top.X_WO * Point3::new(0.5 * sx, 0.5 * sy, h);
+        // (never straight down: look_at needs the view off the vertical)
+        let eye = centre.coords + Vector3::new(shift.0, shift.1 - 0.01, 0.30);
+        (look_at(eye, centre.coords), top, dots)
+    }
+
+    #[test]
+    fn dots_are_found_wherever_they_lie_also_on_a_block_fully_in_view() {
+        let cam = calib([-0.05, 0.01, 0.0, 0.0, 0.0]);
+        let range = diameter_range_px(&cam, 0.004, (0.2, 0.5)).unwrap();
+        let dim = RenderOptions {
+            foam_level: 140.0,
+            texture_amplitude: 8.0,
+            background_level: 30.0,
+            dot_level: 15.0,
+            ..RenderOptions::default()
+        };
+        let bright = RenderOptions {
+            foam_level: 230.0,
+            texture_amplitude: 12.0,
+            background_level: 150.0,
+            dot_level: 60.0,
+            noise_sigma: 3.0,
+            ..RenderOptions::default()
+        };
+        let lights = [
+            ("default", RenderOptions::default()),
+            ("dim", dim),
+            ("bright", bright),
+        ];
+        // (size, yaw, camera offset, whole block in view)
+        let scenes = [
+            ((0.15, 0.12), 0.0, (0.0, 0.0), true),
+            ((0.15, 0.12), 0.5, (0.02, -0.03), true),
+            ((0.10, 0.08), -0.3, (-0.03, 0.02), true),
+            ((0.20, 0.20), 0.2, (0.01, 0.0), true),
+            ((0.20, 0.20), 0.0, (0.12, 0.0), true),
+            ((0.40, 0.30), 0.0, (0.0, 0.0), false),
+        ];
+        for (name, opts) in lights {
+            for (k, (size, yaw, shift, whole)) in scenes.iter().enumerate() {
+                let (X_WC, top, dots_W) = block_scene(*size, *yaw, *shift);
+                let mut ren = Renderer::with_options(&cam, 11 + k as u64, opts).unwrap();
+                let img = ren.render(&X_WC, &top, &dots_W, 0.004).unwrap();
+                // The scene is what it claims: the image's corners see the block or not.
+                let corner = img.data[0].max(img.data[img.data.len() - 1]) as f64;
+                let dark_around = corner < 0.5 * (opts.background_level + opts.foam_level);
+                assert_eq!(dark_around, *whole, "{name} scene {k}: corner {corner}");
+                let all = project_cv(&cam, &X_WC, &dots_W);
+                let m = 15.0;
+                let exp: Vec<[f64; 2]> = all
+                    .iter()
+                    .copied()
+                    .filter(|p| {
+                        p[0] > m
+                            && p[1] > m
+                            && p[0] < cam.width as f64 - m
+                            && p[1] < cam.height as f64 - m
+                    })
+                    .collect();
+                assert!(
+                    exp.len() >= 8,
+                    "{name} scene {k}: {} dots in view",
+                    exp.len()
+                );
+                let mut det = DotDetector::new(&cam, range).unwrap();
+                let found = det.detect(&img).unwrap();
+                let err = max_match_error(&exp, &all, &found);
+                assert!(
+                    err < 0.3,
+                    "{name} scene {k}: {} of {} dots, max error {err} px",
+                    found.len(),
+                    exp.len()
+                );
+            }
+        }
     }
 
     #[test]
