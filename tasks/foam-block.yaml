@@ -32,8 +32,8 @@ object:
 curve:
   order: ascending      # coefficients[k] multiplies x^k
   coefficients: [0.096523, 0.40077, -5.49, 18.3]
-  start: "10 mm"        # b
-  end: "190 mm"         # a
+  start: 0              # b, on the near face (the passages are not extended to the faces)
+  end: "200 mm"         # a, on the far face: the cut surface runs from face to face
 
 passages:
   feed: "10 mm/s"

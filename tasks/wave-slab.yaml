@@ -22,8 +22,8 @@ object:
 curve:
   order: descending     # [a2, a1, a0]: highest power first
   coefficients: [-0.3, 0.09, 0.05832]
-  start: "20 mm"
-  end: "280 mm"
+  start: 0              # face to face: the block separates only if the cut reaches both faces
+  end: "300 mm"
 
 passages:
   feed: "8 mm/s"

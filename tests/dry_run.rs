@@ -81,7 +81,7 @@ fn the_paper_plan_separates_the_block_passage_after_passage_without_defects() {
         reached.windows(2).all(|w| w[1] + 1e-3 >= w[0]),
         "each passage cuts further along the curve: {reached:?}"
     );
-    let length = 0.1816;
+    let length = 0.2027;
     assert!(
         reached[0] < 0.75 * length,
         "the first passage slices out early: {reached:?}"
@@ -411,4 +411,28 @@ fn ctrl_c_stops_the_run_and_leaves_a_finished_recording() {
     let (topics, summary_section) = read_mcap(&dir.join("run.mcap"));
     assert!(topics["/control/terms"].1 > 0);
     assert!(summary_section.stats.is_some());
+}
+
+/// One rule for the separation and the tear: a block counted as separated has no uncut area
+/// left on its face-to-face cut surface, and a block not separated has some.
+#[test]
+fn separated_exactly_when_no_area_is_left_uncut() {
+    for (name, r) in [
+        ("paper", paper()),
+        ("no-vision", no_vision()),
+        ("no-force", no_force()),
+        ("no-pull", no_pull()),
+        ("wave", wave()),
+    ] {
+        let s = &r.summary;
+        let uncut = f(s, "uncut_area_mm2");
+        let separated = s["separated"].as_bool().unwrap_or(false);
+        assert_eq!(
+            separated,
+            uncut == 0.0,
+            "{name}: separated {separated}, {uncut} mm^2 uncut"
+        );
+        // At most the whole surface: the block's length (face to face along the curve) x height.
+        assert!((0.0..=300.5 * 100.0).contains(&uncut), "{name}: {uncut}");
+    }
 }

@@ -128,11 +128,11 @@ fn paper_plan_is_feasible_and_its_samples_match_an_independent_fk() {
         Some(true)
     );
     assert_eq!(v["plan"]["sha256"].as_str().map(str::len), Some(64));
-    // The curve y = 0.096523 + 0.40077 x - 5.49 x^2 + 18.3 x^3 over [0.01, 0.19]: arc length by
+    // The curve y = 0.096523 + 0.40077 x - 5.49 x^2 + 18.3 x^3 over [0, 0.2]: arc length by
     // composite Simpson on 20,000 panels, independent of the crate's quadrature.
     let dy = |x: f64| 0.40077 - 2.0 * 5.49 * x + 3.0 * 18.3 * x * x;
     let f = |x: f64| (1.0 + dy(x) * dy(x)).sqrt();
-    let (a, b, n) = (0.01, 0.19, 20_000);
+    let (a, b, n) = (0.0, 0.2, 20_000);
     let h = (b - a) / n as f64;
     let mut s = f(a) + f(b);
     for i in 1..n {

@@ -493,7 +493,8 @@ fn loaded_plan_is_in_si_units() {
         vec![0.096523, 0.40077, -5.49, 18.3]
     );
     assert!((plan.pull.wrench_O[1] - 8.0).abs() < 1e-12);
-    // The cubic is written so that y(b) and y(a) are both 0.1 m (roots at b, a and mid-x).
+    // The cubic is written so that y is 0.1 m at x = 10 and 190 mm and mid-x (its roots), and
+    // the cut runs on from face to face: b = 0, a = 200 mm.
     let y = |x: f64| {
         plan.curve
             .coefficients
@@ -502,6 +503,7 @@ fn loaded_plan_is_in_si_units() {
             .fold(0.0, |acc, c| acc * x + c)
     };
     assert!((y(0.01) - 0.1).abs() < 1e-4 && (y(0.19) - 0.1).abs() < 1e-4);
+    assert_eq!((plan.curve.x_start_m, plan.curve.x_end_m), (0.0, 0.2));
     // The robot model: flange at 1.1785 m above the base at q = 0 (sum of the offsets).
     let r = &plan.calibration.cutter;
     let z: f64 =
@@ -515,7 +517,7 @@ fn loaded_plan_is_in_si_units() {
     // 10 mm/s + twice the 0.5 s ramp, + descent and retract over 30 + 100 mm and the return over
     // at most the curve and its run-out, at the 50 mm/s peak of a quintic: / 1.875) + 60 s.
     let dy = |x: f64| 0.40077 - 2.0 * 5.49 * x + 3.0 * 18.3 * x * x;
-    let (a, b, n) = (0.01, 0.19, 20_000);
+    let (a, b, n) = (0.0, 0.2, 20_000);
     let h = (b - a) / n as f64;
     let f = |x: f64| (1.0 + dy(x) * dy(x)).sqrt();
     let simpson: f64 = (1..n)
@@ -706,4 +708,55 @@ fn the_duration_cap_grows_with_the_passages_and_slower_moves() {
     assert!(plan.duration_cap_s() > doubled);
     plan.passages.travel_speed_m_s /= 2.0;
     assert!(plan.duration_cap_s() > doubled);
+}
+
+/// The material runs from face to face and the passages are not extended beyond b and a: a curve
+/// that stops short of a face leaves a wall the blade never cuts, and validate says so with the
+/// wall's thickness, from the trajectory's own frames.
+#[test]
+fn a_curve_short_of_the_faces_warns_that_the_block_cannot_separate() {
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let text = std::fs::read_to_string(root().join("tasks/foam-block.yaml")).unwrap_or_default();
+    let cal = root().join("calibrations");
+    let text = text.replace("../calibrations", &cal.to_string_lossy());
+    // The paper's plan reaches both faces: no warning.
+    let full = dir.path().join("full.yaml");
+    std::fs::write(&full, &text).unwrap_or_else(|e| panic!("{e}"));
+    let (code, json) = validate_json(&[full.to_string_lossy().as_ref()]);
+    assert_eq!(
+        (code, json["warning_count"].as_u64()),
+        (0, Some(0)),
+        "{json:#}"
+    );
+    // b = 10 mm: the tip descends 10 mm inside the near face, along the start tangent
+    // y'(0.01) = 0.29655 that is 10 mm sqrt(1 + y'^2) = 10.43 mm of wall at the bottom (the
+    // edge above trails the tip, towards the face). a = 190 mm: the run-out carries the whole
+    // edge 5 mm past a, the far face lies 10.43 mm past a: 5.43 mm of wall at the top.
+    let short = text
+        .replace("start: 0 ", "start: \"10 mm\" ")
+        .replace("end: \"200 mm\"", "end: \"190 mm\"");
+    assert_ne!(short, text);
+    let plan = dir.path().join("short.yaml");
+    std::fs::write(&plan, &short).unwrap_or_else(|e| panic!("{e}"));
+    let (code, json) = validate_json(&[plan.to_string_lossy().as_ref()]);
+    assert_eq!(code, 0, "a warning, not an error: {json:#}");
+    assert_eq!(json["warning_count"].as_u64(), Some(2), "{json:#}");
+    let slope = 0.40077 - 2.0 * 5.49 * 0.01 + 3.0 * 18.3 * 0.0001;
+    let wall_near = 10.0 * (1.0f64 + slope * slope).sqrt();
+    let slope_a = 0.40077 - 2.0 * 5.49 * 0.19 + 3.0 * 18.3 * 0.19 * 0.19;
+    let wall_far = 10.0 * (1.0f64 + slope_a * slope_a).sqrt() - 5.0;
+    let diags = json["diagnostics"].as_array().cloned().unwrap_or_default();
+    for (path, wall) in [("curve.start", wall_near), ("curve.end", wall_far)] {
+        let d = diags
+            .iter()
+            .find(|d| d["path"] == path)
+            .unwrap_or_else(|| panic!("no warning at {path}: {json:#}"));
+        assert_eq!(d["severity"], "warning");
+        let m = d["message"].as_str().unwrap_or_default();
+        assert!(m.contains("cannot separate"), "{m}");
+        assert!(
+            m.contains(&format!("{wall:.1} mm")),
+            "{path}: want {wall:.1} mm: {m}"
+        );
+    }
 }

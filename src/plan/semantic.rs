@@ -311,6 +311,9 @@ fn check_plan(
     if box_ok && curve_ok && ok(&["object", "curve", "passages"]) {
         rules::workspace_holds_the_cut(s, &curve, &passages, size.z, theta, &wmin, &wmax);
     }
+    if curve_ok && ok(&["object", "curve", "passages", "cutting_angle"]) {
+        passages_reach_the_faces(s, &curve, &passages, &size, theta);
+    }
 
     // ---- calibrations
     if !ok(&["calibration"]) {
@@ -671,4 +674,101 @@ fn validate_cal<R: CalFile, M>(
     };
     let (_, diagnostics) = checked_cal(path, &bytes, check);
     Outcome::failed(diagnostics, false, std::mem::take(&mut reader.files))
+}
+
+/// Thickest wall (m) left between the blade and a face that still counts as none (rounding).
+pub(crate) const FACE_WALL_TOLERANCE_M: f64 = 1e-4;
+
+/// The material runs from face to face, and the passages start at the curve's start b and run
+/// out past its end a along the end tangent (`trajectory::run_out`); they are not extended to the
+/// faces. Warns when the deepest passage's edge, descending at b or at the end of its run-out,
+/// leaves a wall of material between itself and a face: the cut surface then never reaches that
+/// face and the block cannot separate by cutting. The wall at height z is how far the extended
+/// end tangent still runs inside the block beyond the edge point at z (along the tangent).
+fn passages_reach_the_faces(
+    s: &mut Sink,
+    curve: &CurveSpec,
+    passages: &PassageSpec,
+    size: &Vector3<f64>,
+    theta: f64,
+) {
+    use crate::trajectory::{cut_frame, desired_frame, run_out, Curve};
+    let Ok(c) = Curve::new(curve) else {
+        return;
+    };
+    let deepest = passages.depths_m.iter().copied().fold(0.0, f64::max);
+    let h = size.z;
+    if !(deepest > 0.0 && deepest <= h && theta.is_finite()) {
+        return;
+    }
+    let p_z = h - deepest;
+    let (b, a) = (c.x_start(), c.x_end());
+    let ends = [
+        (
+            desired_frame(&c, b, p_z, theta),
+            b,
+            -1.0,
+            "curve.start",
+            "near",
+            "b = 0",
+        ),
+        (
+            cut_frame(&c, c.length() + run_out(deepest, theta), p_z, theta).0,
+            a,
+            1.0,
+            "curve.end",
+            "far",
+            "a = the block length",
+        ),
+    ];
+    for (X, x, sign, path, which, reach) in ends {
+        let p = Vector3::new(x, c.y(x), 0.0);
+        let t = c.tangent(x) * sign;
+        let inside = (0.0..=size.x).contains(&p.x) && (0.0..=size.y).contains(&p.y);
+        // How far the outward end tangent runs inside the footprint from p.
+        let exit = |v: f64, d: f64, hi: f64| {
+            if d > 1e-12 {
+                (hi - v) / d
+            } else if d < -1e-12 {
+                -v / d
+            } else {
+                f64::INFINITY
+            }
+        };
+        let to_face = exit(p.x, t.x, size.x).min(exit(p.y, t.y, size.y));
+        if !(inside && to_face.is_finite()) {
+            continue;
+        }
+        let e = -(X.rotation * Vector3::z());
+        let tip = X.translation.vector;
+        if e.z <= 1e-9 {
+            continue;
+        }
+        let mut wall: f64 = 0.0;
+        for k in 0..=100 {
+            let z = h * k as f64 / 100.0;
+            let u = (z - tip.z) / e.z;
+            if u < 0.0 {
+                continue;
+            }
+            let q = tip + e * u;
+            let along = (q - p).x * t.x + (q - p).y * t.y;
+            wall = wall.max(to_face - along);
+        }
+        if wall > FACE_WALL_TOLERANCE_M {
+            s.warning(
+                path,
+                format!(
+                    "the block cannot separate: the deepest passage's edge stays up to {:.1} mm \
+                     from the {which} face (along the curve's end tangent), and the passages are \
+                     not extended to the faces: that wall of material is never cut",
+                    wall * 1e3
+                ),
+                format!(
+                    "let the curve reach the {which} face ({reach}), so that the edge leaves \
+                     the block through it"
+                ),
+            );
+        }
+    }
 }

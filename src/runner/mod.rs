@@ -320,6 +320,7 @@ pub fn dry_run(
     )?;
     let mut summary = run.summary(opts, wall0.elapsed().as_secs_f64());
     summary.model_mismatch = world.drawn;
+    summary.uncut_area_mm2 = Some(sim.uncut_area_mm2());
     Ok(summary)
 }
 
@@ -381,6 +382,7 @@ impl LoopEnd {
             final_tool_z_m: self.blade.z_m,
             blade_in_material_at_end: self.blade.in_material,
             model_mismatch: Vec::new(),
+            uncut_area_mm2: None,
             end: finish_kind.map(|k| match k {
                 FinishKind::Completed => "completed",
                 FinishKind::Withdrawn => "withdrawn",

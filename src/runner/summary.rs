@@ -74,6 +74,9 @@ pub struct Summary {
     /// quantity with its value, unit and tolerance; empty for the ideal cell (`--no-mismatch`)
     /// and for a real cell.
     pub model_mismatch: Vec<crate::sim::MismatchEntry>,
+    /// The area of the face-to-face cut surface the run left uncut (mm^2), measured in the
+    /// simulated material; 0 for a separated block, null for a real cell.
+    pub uncut_area_mm2: Option<f64>,
 }
 
 /// Which controllers were on.
@@ -135,6 +138,9 @@ impl Summary {
             "  defects           {} global deformation, {} limit violations",
             self.global_deformation_events, self.limit_violations
         );
+        if let Some(a) = self.uncut_area_mm2 {
+            let _ = writeln!(s, "  uncut             {a:.0} mm^2 of the cut surface");
+        }
         if self.dropped_log_messages > 0 {
             let _ = writeln!(
                 s,

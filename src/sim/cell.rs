@@ -135,6 +135,7 @@ impl SimCell {
             opts.deformation_min_engaged_m,
             opts.grid_ds_m,
             opts.grid_dz_m,
+            opts.self_tearing_ligament_m,
         )?;
         let deformation = Deformation::new(plan, material.curve(), opts.deformation_lag_s)?;
         let sensor = ForceSensor::new(
@@ -224,14 +225,14 @@ impl SimCell {
         SimTruth {
             material: MaterialTruth {
                 t_s: self.t_s,
-                separated: self.material.separated(self.opts.self_tearing_ligament_m),
+                separated: self.material.separated(),
                 global_deformation_events: self.material.deformation_events(),
                 cut_deviation_rms_mm: rms * 1e3,
                 cut_deviation_max_mm: max * 1e3,
                 peak_resistive_force_n: self.material.peak_resistive_force(),
                 peak_friction_force_n: self.material.peak_friction_force(),
                 mean_friction_force_n: self.material.mean_friction_force(),
-                reached_s_m: self.material.reached_s(self.opts.self_tearing_ligament_m),
+                reached_s_m: self.material.reached_s(),
             },
             deformation_shift_m: self.deformation.shift(),
             pull_ratio: self.pull_ratio,
@@ -248,6 +249,11 @@ impl SimCell {
             t_s: self.t_s,
             wrench_S: nalgebra::Vector6::new(f_G.x, f_G.y, f_G.z, 0.0, 0.0, 0.0),
         }
+    }
+
+    /// The area of the face-to-face cut surface not cut yet (mm^2), for summary.json.
+    pub fn uncut_area_mm2(&self) -> f64 {
+        self.material.uncut_area() * 1e6
     }
 
     /// The material (crack fronts, toughness), read-only.

@@ -1,15 +1,18 @@
 //! The cutting material: crack fronts on the cut surface, press/slice rupture, face friction.
 //!
 //! # Model (all in the material frame M, the real undeformed object; SI units)
-//! - The crack surface lies under the PLANNED curve C (eqs. 9-10) in M. It is discretised in arc
-//!   length s in [0, D] (cells of `ds`, used for toughness and deviation bookkeeping) and height
-//!   z in [0, h] (rows of `dz`). Row j (centre z_j) has a crack front `s_front[j]`: material with
-//!   s < s_front is cut.
+//! - The crack surface lies under the PLANNED curve C (eqs. 9-10) in M, extended from the curve's
+//!   ends along its end tangents to the block's faces (the material exists from face to face): arc
+//!   length s in [s_lo, s_hi], s_lo = -(distance from the start b back to the face along the start
+//!   tangent) <= 0, s_hi = D + (distance from the end a on to the face) >= D (no extension at an end
+//!   that lies outside the block). It is discretised in s (cells of `ds`, used for toughness and
+//!   deviation bookkeeping) and height z in [0, h] (rows of `dz`). Row j (centre z_j) has a crack
+//!   front `s_front[j]`, starting at the near face s_lo: material with s < s_front is cut.
 //! - The blade is a straight edge from the tip T along -z_T of length `blade_length`. Each row it
 //!   crosses inside the block footprint (plus [`FOOTPRINT_MARGIN_M`]) gives an edge point q_j,
 //!   projected onto C: s_edge(z_j) and the lateral offset n(z_j) along the left normal (-y', 1)/N.
-//! - Engaged rows (s_edge > s_front, front < D) carry the indentation
-//!   delta = min(s_edge, D) - s_front and the elastic (Mahvash-Hayward 2001) force k delta dz; w = sum of dz over engaged rows.
+//! - Engaged rows (s_edge > s_front, front < s_hi) carry the indentation
+//!   delta = min(s_edge, s_hi) - s_front and the elastic (Mahvash-Hayward 2001) force k delta dz; w = sum of dz over engaged rows.
 //! - Rupture (paper eqs. 3-5, Atkins 2004): a row ruptures when its contact force per unit length
 //!   k_row delta reaches R/(1+xi^2), with xi = |v_z|/v_x of the blade relative to M in T while
 //!   v_x > 0 (xi = 0 otherwise, capped at [`XI_MAX`]). A row never cut yet (front at 0) meets the
@@ -20,8 +23,13 @@
 //!   the stiffness [`PROPAGATION_STIFFNESS_FACTOR`] k, and the front keeps R/(factor k (1+xi^2))
 //!   behind the edge, so that steady cutting gives F_x = R w/(1+xi^2) and F_z = xi F_x (the
 //!   frictionless closed form) whether the blade arrives at a front in this passage or a later
-//!   one. When the edge reaches the end of the curve (s_edge >= D) a rupture tears the remaining
-//!   ligament: the row's front goes to D.
+//!   one. When the edge reaches the far face (s_edge >= s_hi) a rupture tears the remaining
+//!   ligament: the row's front goes to s_hi.
+//! - Separation (one rule for the tear and the test): the block is separated when every row above
+//!   the self-tearing ligament (a property of the simulated foam, `SimOptions`) is cut through to
+//!   the far face; the rows below it then tear by themselves (their fronts go to s_hi), so a block
+//!   counted as separated has no uncut area left. The uncut area is the sum over the rows of
+//!   (s_hi - front) dz.
 //! - Toughness R(s) is `material.toughness_n_per_m` except in `material.regions` (x in O mapped to
 //!   s through the planned curve; later regions override earlier ones); a row uses R at its front.
 //! - Friction (eq. 6): 2 L tau_f w_c opposing the blade's motion in its plane (x_T, z_T), with
@@ -217,7 +225,47 @@ impl PlannedCurve {
         Vector2::new(-d, 1.0) / (1.0 + d * d).sqrt()
     }
 
-    /// Closest point of the curve to q (Newton on the distance from `x_guess`):
+    /// Unit tangent (1, y')/N at x, pointing towards increasing s.
+    pub fn tangent(&self, x: f64) -> Vector2<f64> {
+        let d = self.dy(x);
+        Vector2::new(1.0, d) / (1.0 + d * d).sqrt()
+    }
+
+    /// How far the end tangents run inside the footprint `[0, size_x] x [0, size_y]` before they
+    /// leave it through a face: (back from the start b, on from the end a) (m); 0 for an end
+    /// outside the footprint.
+    pub fn extensions_to_faces(&self, size_x: f64, size_y: f64) -> (f64, f64) {
+        let exit = |p: Vector2<f64>, d: Vector2<f64>| -> f64 {
+            let inside = p.x >= 0.0 && p.x <= size_x && p.y >= 0.0 && p.y <= size_y;
+            if !inside {
+                return 0.0;
+            }
+            let along = |p: f64, d: f64, hi: f64| {
+                if d > 1e-12 {
+                    (hi - p) / d
+                } else if d < -1e-12 {
+                    -p / d
+                } else {
+                    f64::INFINITY
+                }
+            };
+            let t = along(p.x, d.x, size_x).min(along(p.y, d.y, size_y));
+            if t.is_finite() {
+                t.max(0.0)
+            } else {
+                0.0
+            }
+        };
+        let p0 = Vector2::new(self.x_start, self.y(self.x_start));
+        let p1 = Vector2::new(self.x_end, self.y(self.x_end));
+        (
+            exit(p0, -self.tangent(self.x_start)),
+            exit(p1, self.tangent(self.x_end)),
+        )
+    }
+
+    /// Closest point of the curve, extended along its end tangents, to q (Newton on the
+    /// distance from `x_guess`; beyond an end, the projection on that end's tangent line):
     /// returns (x, s, lateral offset of q along the left normal).
     pub fn project(&self, q: &Vector2<f64>, x_guess: f64) -> (f64, f64, f64) {
         let mut x = if x_guess.is_finite() { x_guess } else { q.x };
@@ -230,6 +278,18 @@ impl PlannedCurve {
             x -= step;
             if step.abs() < 1e-12 {
                 break;
+            }
+        }
+        for (x_end, s_end, beyond) in [
+            (self.x_start, 0.0, x < self.x_start),
+            (self.x_end, self.length, x > self.x_end),
+        ] {
+            if beyond {
+                let p = Vector2::new(x_end, self.y(x_end));
+                let t = self.tangent(x_end);
+                let along = (q - p).dot(&t);
+                let lateral = (q - p).dot(&self.left_normal(x_end));
+                return (p.x + along * t.x, s_end + along, lateral);
             }
         }
         let c = Vector2::new(x, self.y(x));
@@ -280,6 +340,16 @@ pub struct MaterialParams {
     pub min_engaged: f64,
 }
 
+/// The arc-length cell (of `n` cells of `ds` from `s_lo`) holding s, clamped to the grid.
+fn cell_of(s: f64, s_lo: f64, ds: f64, n: usize) -> usize {
+    let i = (s - s_lo) / ds;
+    if i.is_finite() && i > 0.0 {
+        (i as usize).min(n.saturating_sub(1))
+    } else {
+        0
+    }
+}
+
 /// The cut surface and the contact law.
 #[derive(Debug, Clone)]
 pub struct Material {
@@ -288,8 +358,21 @@ pub struct Material {
     size: Vector3<f64>,
     ds: f64,
     dz: f64,
+    /// The cut surface runs from the near face s_lo (<= 0) to the far face s_hi (>= D) (m).
+    s_lo: f64,
+    s_hi: f64,
+    /// Rows whose centre lies below this height tear by themselves once the rows above are cut
+    /// through (m): a property of the simulated foam.
+    self_tearing_ligament: f64,
     /// Crack front per height row (s, m).
     front: Vec<f64>,
+    /// Where each row's cut begins (s, m): s_lo when the row was cut from the near face, else
+    /// where the blade plunged into it from the top (the wall before it is uncut).
+    start: Vec<f64>,
+    /// Where the edge crossed each row at the previous tick (s, m; NaN where it did not cross
+    /// the row within the footprint): an edge that enters a row from the top, not through the
+    /// near face, plunges into it.
+    last_edge: Vec<f64>,
     /// Toughness per arc-length cell (N/m).
     toughness: Vec<f64>,
     dev_sum_sq: f64,
@@ -305,13 +388,15 @@ pub struct Material {
 }
 
 impl Material {
-    /// Builds the cut surface for the plan's object, curve and material block.
+    /// Builds the cut surface for the plan's object, curve and material block, from face to
+    /// face; `self_tearing_ligament`: the height of the bottom ligament that tears by itself.
     pub fn new(
         plan: &Plan,
         blade_length: f64,
         min_engaged: f64,
         ds: f64,
         dz: f64,
+        self_tearing_ligament: f64,
     ) -> Result<Self, SimError> {
         let m = &plan.object.material;
         let params = MaterialParams {
@@ -338,9 +423,12 @@ impl Material {
         }
         let ds = positive("grid_ds_m", ds)?;
         let dz = positive("grid_dz_m", dz)?;
+        let self_tearing_ligament = non_negative("self_tearing_ligament_m", self_tearing_ligament)?;
         let curve = PlannedCurve::new(&plan.curve)?;
+        let (ext_lo, ext_hi) = curve.extensions_to_faces(size.x, size.y);
+        let (s_lo, s_hi) = (-ext_lo, curve.length() + ext_hi);
         let n_rows_f = (size.z / dz).ceil();
-        let n_cells_f = (curve.length() / ds).ceil();
+        let n_cells_f = ((s_hi - s_lo) / ds).ceil();
         let cells = n_rows_f * n_cells_f;
         if !cells.is_finite() || cells > MAX_GRID_CELLS as f64 {
             return Err(invalid(
@@ -358,7 +446,7 @@ impl Material {
         }
         let toughness = (0..n_cells)
             .map(|i| {
-                let x = curve.x_at((i as f64 + 0.5) * ds);
+                let x = curve.x_at(s_lo + (i as f64 + 0.5) * ds);
                 m.regions
                     .iter()
                     .rev()
@@ -372,7 +460,12 @@ impl Material {
             size,
             ds,
             dz,
-            front: vec![0.0; n_rows],
+            s_lo,
+            s_hi,
+            self_tearing_ligament,
+            front: vec![s_lo; n_rows],
+            start: vec![s_lo; n_rows],
+            last_edge: vec![f64::NAN; n_rows],
             toughness,
             dev_sum_sq: 0.0,
             dev_count: 0,
@@ -394,12 +487,15 @@ impl Material {
 
     /// Toughness at arc length s (N/m).
     pub fn toughness_at(&self, s: f64) -> f64 {
-        let i = if s.is_finite() && s > 0.0 {
-            ((s / self.ds) as usize).min(self.toughness.len().saturating_sub(1))
-        } else {
-            0
-        };
-        self.toughness.get(i).copied().unwrap_or(0.0)
+        self.toughness
+            .get(cell_of(s, self.s_lo, self.ds, self.toughness.len()))
+            .copied()
+            .unwrap_or(0.0)
+    }
+
+    /// The cut surface's extent in s, from the near face to the far face (m).
+    pub fn extent(&self) -> (f64, f64) {
+        (self.s_lo, self.s_hi)
     }
 
     /// Crack fronts per row (row j centred at (j + 0.5) dz).
@@ -433,7 +529,7 @@ impl Material {
         let R_MT = X_MT.rotation.to_rotation_matrix();
         let e_M: Vector3<f64> = -R_MT.matrix().column(2).into_owned();
         let tip = X_MT.translation.vector;
-        let D = self.curve.length();
+        let (s_lo, s_hi) = (self.s_lo, self.s_hi);
         let h = self.size.z;
         let mut w = 0.0;
         let mut contact = 0.0;
@@ -444,7 +540,9 @@ impl Material {
         let mut x_guess = f64::NAN;
         let finite_pose = tip.iter().all(|v| v.is_finite()) && e_M.iter().all(|v| v.is_finite());
         let crosses = finite_pose && e_M.z > 1e-6;
-        for (j, front) in self.front.iter_mut().enumerate() {
+        let lig = self.self_tearing_ligament;
+        for (j, (front, last)) in self.front.iter_mut().zip(&mut self.last_edge).enumerate() {
+            let previous = std::mem::replace(last, f64::NAN);
             let z = (j as f64 + 0.5) * self.dz;
             let u = if crosses { (z - tip.z) / e_M.z } else { -1.0 };
             if !(z < h && u >= 0.0 && u <= p.blade_length) {
@@ -457,33 +555,55 @@ impl Material {
             }
             let (xp, s_edge, lateral) = self.curve.project(&Vector2::new(q.x, q.y), x_guess);
             x_guess = xp;
-            if !(s_edge.is_finite() && s_edge > 0.0) {
+            if !s_edge.is_finite() {
                 continue;
             }
-            if *front < D && s_edge > *front {
-                let edge = s_edge.min(D);
+            *last = s_edge;
+            if s_edge <= s_lo {
+                continue;
+            }
+            let Some(start) = self.start.get_mut(j) else {
+                continue;
+            };
+            if *front <= s_lo && !previous.is_finite() && s_edge - s_lo > self.ds {
+                // A row never cut that the edge enters from the top (it did not cross the row
+                // at the previous tick), not through the near face: the blade plunged in. It
+                // slits the row where it is; the wall between the face and the slit stays uncut.
+                *start = s_edge.min(s_hi);
+                *front = *start;
+            } else if s_edge < *start {
+                // The edge inside a row's uncut wall: it slits the wall there, and is taken to
+                // cut on to the earlier slit as it advances.
+                *start = s_edge;
+            }
+            if *start - s_lo <= lig {
+                // A wall thinner than the self-tearing ligament tears by itself.
+                *start = s_lo;
+            }
+            if *front < s_hi && s_edge > *front {
+                let edge = s_edge.min(s_hi);
                 let mut delta = edge - *front;
-                let i = ((*front / self.ds) as usize).min(self.toughness.len().saturating_sub(1));
+                let i = cell_of(*front, s_lo, self.ds, self.toughness.len());
                 let threshold = self.toughness.get(i).copied().unwrap_or(0.0) * slice_factor;
                 // A row that has been cut at all ends in a sharp crack front; a row never cut
                 // meets the blade with the block's free face (initiation, blunt loading).
-                let sharp = *front > 0.0;
+                let sharp = *front > s_lo;
                 let k_row = if sharp {
                     p.stiffness * PROPAGATION_STIFFNESS_FACTOR
                 } else {
                     p.stiffness
                 };
                 if k_row * delta >= threshold {
-                    // At the end of the cut (edge at or beyond D) the ligament left ahead of
-                    // the edge has nothing behind it and tears through.
-                    let new_front = if sharp && s_edge < D {
+                    // At the far face (edge at or beyond s_hi) the ligament left ahead of the
+                    // edge has nothing behind it and tears through.
+                    let new_front = if sharp && s_edge < s_hi {
                         (edge - threshold / k_row).max(*front)
                     } else {
                         edge
                     };
                     // Deviation of every cell centre the front passes.
-                    let c0 = (*front / self.ds + 0.5).floor();
-                    let c1 = (new_front / self.ds + 0.5).floor();
+                    let c0 = ((*front - s_lo) / self.ds + 0.5).floor();
+                    let c1 = ((new_front - s_lo) / self.ds + 0.5).floor();
                     if c1 > c0 {
                         let n = c1 - c0;
                         self.dev_sum_sq += n * lateral * lateral;
@@ -499,9 +619,13 @@ impl Material {
                 w += self.dz;
                 contact += self.dz;
                 delta_max = delta_max.max(delta);
-            } else if s_edge <= *front && s_edge <= D {
+            } else if s_edge <= *front && s_edge <= s_hi {
                 contact += self.dz;
                 in_cut += self.dz;
+            }
+            if s_hi - *front <= lig {
+                // So does a ligament at the far face.
+                *front = s_hi;
             }
         }
         let f_slice = xi * f_press;
@@ -555,6 +679,11 @@ impl Material {
             self.friction_ticks += 1;
         }
         self.contact = state;
+        // Once every row above the self-tearing ligament is through, the ligament below tears.
+        if self.separated() {
+            self.front.iter_mut().for_each(|f| *f = s_hi);
+            self.start.iter_mut().for_each(|f| *f = s_lo);
+        }
         state
     }
 
@@ -599,33 +728,60 @@ impl Material {
         }
     }
 
-    fn required_rows(&self, bottom_tolerance: f64) -> impl Iterator<Item = &f64> {
-        let dz = self.dz;
-        self.front
+    /// The rows that must be cut through for separation: those whose centre lies at or above the
+    /// self-tearing ligament.
+    fn required_rows(&self) -> impl Iterator<Item = (f64, f64)> + '_ {
+        let (dz, lig) = (self.dz, self.self_tearing_ligament);
+        self.start
             .iter()
+            .zip(&self.front)
             .enumerate()
-            .filter(move |(j, _)| (*j as f64 + 0.5) * dz >= bottom_tolerance)
-            .map(|(_, f)| f)
+            .filter(move |(j, _)| (*j as f64 + 0.5) * dz >= lig)
+            .map(|(_, (a, f))| (*a, *f))
     }
 
-    /// Deepest full-height front: the s up to which every required row is cut (m).
-    pub fn reached_s(&self, bottom_tolerance: f64) -> f64 {
-        self.required_rows(bottom_tolerance)
-            .fold(f64::INFINITY, |a, &f| a.min(f))
+    /// Where each row's cut begins (s, m): the near face s_lo, or where the blade plunged in.
+    pub fn starts(&self) -> &[f64] {
+        &self.start
+    }
+
+    /// Deepest full-height front along the planned curve: the s up to which the crack fronts of
+    /// every required row have run, within [0, D] (m) (an uncut wall behind a plunge does not
+    /// hold it back: see [`Material::uncut_area`]).
+    pub fn reached_s(&self) -> f64 {
+        self.required_rows()
+            .map(|(_, f)| f)
+            .fold(f64::INFINITY, f64::min)
             .min(self.curve.length())
             .max(0.0)
     }
 
-    /// Whether every row above the bottom tolerance is cut through (front within one cell of D).
-    pub fn separated(&self, bottom_tolerance: f64) -> bool {
-        self.reached_s(bottom_tolerance) >= self.curve.length() - self.ds
+    /// Whether every row above the self-tearing ligament is cut through to the far face (the
+    /// same rule tears the ligament below, see [`Material::step`]).
+    pub fn separated(&self) -> bool {
+        self.required_rows()
+            .all(|(a, f)| a <= self.s_lo && f >= self.s_hi)
+    }
+
+    /// The area of the face-to-face cut surface not cut yet (m^2).
+    pub fn uncut_area(&self) -> f64 {
+        self.start
+            .iter()
+            .zip(&self.front)
+            .map(|(a, f)| ((a - self.s_lo).max(0.0) + (self.s_hi - f).max(0.0)) * self.dz)
+            .sum()
     }
 
     /// Fraction of the cut surface already cut (0..1).
     pub fn separated_fraction(&self) -> f64 {
-        let D = self.curve.length();
+        let span = self.s_hi - self.s_lo;
         let n = self.front.len().max(1) as f64;
-        self.front.iter().map(|f| f.clamp(0.0, D)).sum::<f64>() / (D * n)
+        self.start
+            .iter()
+            .zip(&self.front)
+            .map(|(a, f)| (f - a).clamp(0.0, span))
+            .sum::<f64>()
+            / (span * n)
     }
 }
 
@@ -647,7 +803,7 @@ pub(crate) mod tests {
     }
 
     pub(crate) fn test_material(plan: &Plan) -> Material {
-        match Material::new(plan, 0.12, 0.005, 0.5e-3, 1e-3) {
+        match Material::new(plan, 0.12, 0.005, 0.5e-3, 1e-3, 1e-3) {
             Ok(m) => m,
             Err(e) => panic!("material: {e}"),
         }
@@ -938,11 +1094,137 @@ pub(crate) mod tests {
         drive(&mut m, 0.1, h, 0.0, D - 0.001, 0.01, -0.01, 0.0);
         let d_c = plan.object.material.toughness_n_per_m
             / (2.0 * m.params.stiffness * PROPAGATION_STIFFNESS_FACTOR);
-        assert!(!m.separated(1e-3));
-        assert!((m.reached_s(1e-3) - (D - 0.001 - d_c)).abs() < 1e-4);
+        assert!(!m.separated());
+        assert!((m.reached_s() - (D - 0.001 - d_c)).abs() < 1e-4);
         drive(&mut m, 0.1, h, D - 0.001, D + 0.0005, 0.01, -0.01, 0.0);
-        assert!(m.separated(1e-3), "reached {}", m.reached_s(1e-3));
+        assert!(m.separated(), "reached {}", m.reached_s());
         assert!((m.separated_fraction() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_end_tangents_reach_the_faces_at_their_closed_form_distances() {
+        // y = 0.105 + 0.25 (x - 0.02) on [0.02, 0.18] in a 0.2 x 0.2 footprint: both ends leave
+        // through the x faces, 20 mm along x away, i.e. 0.02 sqrt(1 + 0.25^2) along the tangent.
+        let c = PlannedCurve::new(&CurveSpec {
+            coefficients: vec![0.1, 0.25],
+            x_start_m: 0.02,
+            x_end_m: 0.18,
+        })
+        .unwrap();
+        let (lo, hi) = c.extensions_to_faces(0.2, 0.2);
+        let want = 0.02 * (1.0f64 + 0.0625).sqrt();
+        assert!(
+            (lo - want).abs() < 1e-12 && (hi - want).abs() < 1e-12,
+            "{lo} {hi}"
+        );
+        // Beyond the start, a point projects on the start tangent: s < 0, the offset along n.
+        let n = c.left_normal(0.02);
+        let t = c.tangent(0.02);
+        let q = Vector2::new(0.02, 0.105) - 0.01 * t + 0.003 * n;
+        let (_, s, lateral) = c.project(&q, 0.02);
+        assert!(
+            (s + 0.01).abs() < 1e-9 && (lateral - 0.003).abs() < 1e-9,
+            "{s} {lateral}"
+        );
+        // An end outside the footprint is not extended.
+        assert_eq!(c.extensions_to_faces(0.15, 0.2).1, 0.0);
+    }
+
+    /// The test plan with the curve y = 0.1 on [0.02, 0.18]: 20 mm from each face.
+    fn short_curve_plan() -> Plan {
+        let mut plan = crate::sim::tests::test_plan();
+        plan.curve.x_start_m = 0.02;
+        plan.curve.x_end_m = 0.18;
+        plan
+    }
+
+    #[test]
+    fn the_material_runs_face_to_face_and_only_a_cut_from_face_to_face_separates_it() {
+        let plan = short_curve_plan();
+        let h = plan.object.size.z;
+        let mut m = test_material(&plan);
+        let (lo, hi) = m.extent();
+        assert!(
+            (lo + 0.02).abs() < 1e-9 && (hi - 0.18).abs() < 1e-9,
+            "{lo} {hi}"
+        );
+        assert!(
+            (m.uncut_area() - 0.2 * h).abs() < 1e-9,
+            "{}",
+            m.uncut_area()
+        );
+        // A full-height blade from outside the near face to past the far face: through.
+        drive(&mut m, 0.1, h, -0.003, 0.203, 0.01, -0.01, 0.0);
+        assert!(m.separated());
+        assert_eq!(m.uncut_area(), 0.0);
+        assert!(m.deviation().0 < 1e-12);
+    }
+
+    #[test]
+    fn a_blade_plunged_inside_the_block_leaves_the_wall_to_the_face_uncut() {
+        // The curve y = 0.1 from x = b to 0.18; the blade descends from above the top at b, then
+        // cuts along the curve and out through the far face. Also at b = 5 mm, less than the
+        // initiation indentation R/k = 10 mm from the face: the blade never pressed the wall.
+        for b in [0.005, 0.02] {
+            let mut plan = short_curve_plan();
+            plan.curve.x_start_m = b;
+            let h = plan.object.size.z;
+            let mut m = test_material(&plan);
+            for i in 0..=1100 {
+                let z_tip = h + 0.01 - 1e-4 * i as f64;
+                m.step(
+                    &blade_pose(b, 0.1, z_tip.max(0.0)),
+                    &Vector3::new(0.0, 0.0, 0.1),
+                    0.0,
+                );
+            }
+            drive(&mut m, 0.1, h, b, 0.203, 0.01, -0.01, 0.0);
+            assert!(!m.separated(), "b = {b}");
+            // Every row keeps its wall of b (a band b long and h high), the rest is cut.
+            let wall = b * h;
+            assert!(
+                (m.uncut_area() - wall).abs() < 0.5e-3 * h,
+                "b = {b}: {}",
+                m.uncut_area()
+            );
+            assert!(
+                m.starts().iter().all(|a| a.abs() < 1e-3),
+                "{:?}",
+                m.starts()
+            );
+            let s_hi = m.extent().1;
+            assert!(m.fronts().iter().all(|f| *f == s_hi), "{:?}", m.fronts());
+        }
+    }
+
+    #[test]
+    fn a_ligament_thinner_than_the_self_tearing_one_tears_and_none_thicker_counts_as_cut() {
+        let plan = crate::sim::tests::test_plan();
+        let h = plan.object.size.z;
+        let lig = 2e-3;
+        let mut m = Material::new(&plan, 0.12, 0.005, 0.5e-3, 1e-3, lig).unwrap();
+        let (_, s_hi) = m.extent();
+        // Stop 3 mm short of the far face: the front lags the edge by the process zone
+        // R / (20 k) = 0.5 mm, so 3.5 mm of ligament stay: not separated, 3.5 mm x h uncut.
+        drive(&mut m, 0.1, h, -0.003, s_hi - 0.003, 0.01, 0.0, 0.0);
+        assert!(!m.separated());
+        let left = m.uncut_area() / h;
+        assert!((left - 0.0035).abs() < 2e-4, "{left}");
+        // 1.8 mm further the ligament is 1.7 mm < 2 mm: it tears, the block is through.
+        drive(&mut m, 0.1, h, s_hi - 0.003, s_hi - 0.0012, 0.01, 0.0, 0.0);
+        assert!(m.separated());
+        assert_eq!(m.uncut_area(), 0.0);
+        // Counted as separated, it is torn: the next passage meets no material to cut.
+        let again = drive(&mut m, 0.1, h, 0.0, s_hi + 0.001, 0.01, 0.0, 0.0);
+        assert!(again
+            .iter()
+            .all(|(_, c)| c.w_m == 0.0 && c.f_press_n == 0.0));
+        // The ligament left ahead of the front when the blade stops 0.3 mm short of the face
+        // is the process zone plus 0.3 mm, 0.8 mm: thinner than 2 mm, so it tears (at the
+        // default 2 mm also the sub-0.5 mm ligament a sharp front leaves tears).
+        let mut m = Material::new(&plan, 0.12, 0.005, 0.5e-3, 1e-3, lig).unwrap();
+        drive(&mut m, 0.1, h, -0.003, s_hi - 0.0003, 0.01, -0.01, 0.0);
+        assert!(m.separated());
     }
 
     #[test]
