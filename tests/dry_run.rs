@@ -7,7 +7,7 @@ mod common;
 
 use std::sync::OnceLock;
 
-use common::{dry_run, f, read_mcap, root, Run};
+use common::{dry_run, f, read_mcap, root, topic_messages, Run};
 use serde_json::Value;
 use std::process::Command;
 
@@ -117,6 +117,51 @@ fn the_paper_plan_separates_the_block_passage_after_passage_without_defects() {
     assert!(s["dropped_log_messages"].is_u64());
     assert!(r.stdout.contains("passage  depth"), "{}", r.stdout);
     assert!(r.stdout.contains(": separated"), "{}", r.stdout);
+}
+
+/// Figs. 5 and 7 plot each passage's progress as the material's crack front through the whole
+/// height, not as the controller's set-point: the front lags the set-point (by the rows the
+/// passage sliced out of, at least the process zone), and the block counts as cut through the
+/// whole curve only at the end.
+#[test]
+fn per_passage_progress_is_the_crack_front_in_the_material() {
+    let r = paper();
+    let per = r.summary["per_passage"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default();
+    let mut set_point = vec![0.0_f64; per.len()];
+    for (_, t) in topic_messages(&r.dir.join("run.mcap"), "/control/terms") {
+        let k = t["passage"].as_u64().unwrap_or(u64::MAX) as usize;
+        let phase = t["phase"].as_str().unwrap_or_default();
+        if let (Some(sp), true) = (set_point.get_mut(k), phase == "cut" || phase == "slice") {
+            *sp = sp.max(f(&t, "s_m").min(0.2027));
+        }
+    }
+    let reached: Vec<f64> = per.iter().map(|p| f(p, "reached_s_m")).collect();
+    for (k, (r, sp)) in reached.iter().zip(&set_point).enumerate() {
+        assert!(
+            *r <= sp + 1e-3,
+            "passage {k}: front {r} beyond the set-point {sp}"
+        );
+    }
+    // The first passage slices out of the block early: the bottom rows it left keep the
+    // full-height front well behind where the tool got.
+    assert!(
+        reached[0] < set_point[0] - 0.010,
+        "front {} m, set-point {} m",
+        reached[0],
+        set_point[0]
+    );
+    assert!(
+        reached.last().is_some_and(|r| (r - 0.2027).abs() < 1e-3),
+        "{reached:?}"
+    );
+    assert_eq!(
+        f(&r.summary, "uncut_area_mm2"),
+        0.0,
+        "separated: nothing left"
+    );
 }
 
 #[test]

@@ -578,7 +578,13 @@ pub fn drive<C: Cell + ?Sized>(
         }
         if let Some(p) = log.entry(plan, out.terms.passage) {
             if out.terms.phase == "cut" || out.terms.phase == "slice" {
-                p.reached_s_m = p.reached_s_m.max(out.terms.s_m.min(curve_length));
+                // Figs. 5 and 7: how far the crack runs through the whole height, measured in
+                // the material where the cell knows it (the simulator), else the set-point.
+                let reached = match cell.material_truth() {
+                    Some(truth) => truth.reached_s_m,
+                    None => out.terms.s_m.min(curve_length),
+                };
+                p.reached_s_m = p.reached_s_m.max(reached);
                 p.peak_force_n = p.peak_force_n.max(-out.terms.resistive_force_n);
                 peak_measured = peak_measured.max(-out.terms.resistive_force_n);
             }

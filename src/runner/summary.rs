@@ -28,7 +28,9 @@ pub struct PlanRef {
 pub struct PassageSummary {
     pub index: usize,
     pub depth_m: f64,
-    /// Arc length along the curve the blade reached in this passage.
+    /// Arc length along the curve up to which the cut runs through the whole height at the end
+    /// of this passage: the material's crack front on a simulated cell, the set-point's progress
+    /// on a real one.
     pub reached_s_m: f64,
     pub peak_force_n: f64,
     /// How the passage ended (e.g. "rose above the top", "reached the end", "stopped").
