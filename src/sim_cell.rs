@@ -55,7 +55,7 @@ use crate::plan::connection::Connection;
 use crate::plan::model::{Plan, DOF};
 use crate::runner::faults::{FaultKind, FaultSpec};
 use crate::runner::FaultState;
-use crate::sim::{SimCell, SimOptions, SimTruth};
+use crate::sim::{MismatchEntry, SimCell, SimOptions, SimTruth, World};
 
 /// How the simulated KRCs pace their measurements.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -191,6 +191,9 @@ fn parse_seconds(s: &str) -> Option<f64> {
 pub struct ServeOptions {
     pub pacing: Pacing,
     pub seed: u64,
+    /// Whether the served cell differs from its calibrations (`sim::mismatch`, drawn from the
+    /// seed); false serves the ideal cell (`--no-mismatch`).
+    pub mismatch: bool,
     /// The dry run's faults, applied to what is sent (`stop` and `joint-freeze` are the client's
     /// and the dry run's only: refused by [`ServeOptions::check`]).
     pub faults: Vec<FaultSpec>,
@@ -279,6 +282,10 @@ pub struct ServeStats {
 pub struct ServeEnd {
     pub why: EndWhy,
     pub truth: SimTruth,
+    /// How the served cell differed from its calibrations (empty with `--no-mismatch`).
+    pub model_mismatch: Vec<MismatchEntry>,
+    /// The cut surface left uncut (mm^2), measured in the material.
+    pub uncut_area_mm2: f64,
     pub stats: ServeStats,
     /// Where the real (world) blade tip ended, in the world's O (m).
     pub final_tool_z_m: f64,
@@ -464,7 +471,10 @@ pub fn serve(
     log: &mut dyn FnMut(&str),
 ) -> Result<ServeEnd, ServeError> {
     opts.check().map_err(ServeError::Options)?;
-    let cal = &world.calibration;
+    // The cell as it really is (model mismatch drawn from the seed), not its calibration files.
+    let real = World::of_run(world, opts.mismatch, opts.seed)
+        .map_err(|e| ServeError::World(e.to_string()))?;
+    let cal = &real.calibration;
     let dt = cal.cell.control_period_s;
     let (q0_c, q0_p) = initial_joints(world).map_err(ServeError::World)?;
     let sim_opts = SimOptions {
@@ -472,22 +482,11 @@ pub fn serve(
         camera: opts.camera && camera.is_some(),
         ..SimOptions::default()
     };
-    let mut sim =
-        SimCell::new(world, sim_opts, q0_c, q0_p).map_err(|e| ServeError::World(e.to_string()))?;
+    let mut sim = SimCell::in_world(world, &real, sim_opts, q0_c, q0_p)
+        .map_err(|e| ServeError::World(e.to_string()))?;
     let mut frames = if opts.camera && camera.is_some() {
-        let renderer = crate::sim::camera::Renderer::new(&cal.camera, opts.seed)
+        let thread = crate::runner::camera::CameraThread::attach(&mut sim, &real, world, opts.seed)
             .map_err(|e| ServeError::World(e.to_string()))?;
-        let thread = crate::runner::camera::CameraThread::spawn(
-            renderer,
-            crate::sim::camera::TopSurface {
-                X_WO: world.object.X_WO,
-                size: world.object.size,
-            },
-            world.object.markers.diameter_m,
-            (cal.camera.width, cal.camera.height),
-            1.0 / world.vision.camera_rate_hz,
-        );
-        sim.set_camera(thread.producer());
         Some(thread)
     } else {
         None
@@ -495,9 +494,6 @@ pub fn serve(
     let mut camera = camera;
     let puller_chain: Chain<DOF> =
         Chain::new(&cal.puller, cal.cell.X_WB_puller, cal.cell.X_FG_puller)
-            .map_err(|e| ServeError::World(e.to_string()))?;
-    let cutter_chain: Chain<DOF> =
-        Chain::new(&cal.cutter, cal.cell.X_WB_cutter, cal.cell.X_FT_cutter)
             .map_err(|e| ServeError::World(e.to_string()))?;
     let X_BW_p = cal.cell.X_WB_puller.inverse();
     let X_BG_of = |q: &Joints| X_BW_p * puller_chain.fk(q);
@@ -848,22 +844,17 @@ pub fn serve(
     stats.cutter_interpolation_errors = cutter.model.interpolation_errors();
     stats.puller_interpolation_errors = puller.model.interpolation_errors();
     // Where the real blade ended, in the real (deformed, placed) block's frame.
-    let X_WT = cutter_chain.fk(&sim_joints(&mut sim));
-    let X_OT = sim.X_WM().inverse() * X_WT;
+    let X_OT = sim.X_MT();
     let blade = crate::runner::BladeAtEnd::new(world, &X_OT);
     Ok(ServeEnd {
         why: why.unwrap_or(EndWhy::Stopped),
         truth: sim.truth(),
+        model_mismatch: real.drawn,
+        uncut_area_mm2: sim.uncut_area_mm2(),
         stats,
         final_tool_z_m: blade.z_m,
         blade_in_material_at_end: blade.in_material,
     })
-}
-
-fn sim_joints(sim: &mut SimCell) -> Joints {
-    sim.measure()
-        .map(|m| m.cutter.q)
-        .unwrap_or_else(|_| Joints::zeros())
 }
 
 /// Sleeps until `deadline` (the last 200 us spun, for a real-time cycle). Also what
@@ -953,6 +944,8 @@ pub struct TruthFile {
     pub reached_s_m: f64,
     pub final_tool_z_m: f64,
     pub blade_in_material_at_end: bool,
+    pub uncut_area_mm2: f64,
+    pub model_mismatch: Vec<MismatchEntry>,
     pub served: ServeStats,
 }
 
@@ -976,6 +969,8 @@ impl TruthFile {
             reached_s_m: m.reached_s_m,
             final_tool_z_m: end.final_tool_z_m,
             blade_in_material_at_end: end.blade_in_material_at_end,
+            uncut_area_mm2: end.uncut_area_mm2,
+            model_mismatch: end.model_mismatch.clone(),
             served: end.stats,
         }
     }

@@ -160,7 +160,7 @@ fn the_paper_plan_separates_the_block_passage_after_passage_without_defects() {
         reached.windows(2).all(|w| w[1] + 1e-3 >= w[0]),
         "each passage cuts further along the curve: {reached:?}"
     );
-    let length = 0.1816;
+    let length = 0.2027;
     assert!(
         reached[0] < 0.75 * length,
         "the first passage slices out early: {reached:?}"
@@ -201,6 +201,51 @@ fn the_paper_plan_separates_the_block_passage_after_passage_without_defects() {
     assert_eq!(mass, 0.3);
     assert_eq!(com, [0.0, 0.0, 0.08]);
     check_weighing_tool(r, "foam-block");
+}
+
+/// Figs. 5 and 7 plot each passage's progress as the material's crack front through the whole
+/// height, not as the controller's set-point: the front lags the set-point (by the rows the
+/// passage sliced out of, at least the process zone), and the block counts as cut through the
+/// whole curve only at the end.
+#[test]
+fn per_passage_progress_is_the_crack_front_in_the_material() {
+    let r = paper();
+    let per = r.summary["per_passage"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default();
+    let mut set_point = vec![0.0_f64; per.len()];
+    for (_, t) in topic_messages(&r.dir.join("run.mcap"), "/control/terms") {
+        let k = t["passage"].as_u64().unwrap_or(u64::MAX) as usize;
+        let phase = t["phase"].as_str().unwrap_or_default();
+        if let (Some(sp), true) = (set_point.get_mut(k), phase == "cut" || phase == "slice") {
+            *sp = sp.max(f(&t, "s_m").min(0.2027));
+        }
+    }
+    let reached: Vec<f64> = per.iter().map(|p| f(p, "reached_s_m")).collect();
+    for (k, (r, sp)) in reached.iter().zip(&set_point).enumerate() {
+        assert!(
+            *r <= sp + 1e-3,
+            "passage {k}: front {r} beyond the set-point {sp}"
+        );
+    }
+    // The first passage slices out of the block early: the bottom rows it left keep the
+    // full-height front well behind where the tool got.
+    assert!(
+        reached[0] < set_point[0] - 0.010,
+        "front {} m, set-point {} m",
+        reached[0],
+        set_point[0]
+    );
+    assert!(
+        reached.last().is_some_and(|r| (r - 0.2027).abs() < 1e-3),
+        "{reached:?}"
+    );
+    assert_eq!(
+        f(&r.summary, "uncut_area_mm2"),
+        0.0,
+        "separated: nothing left"
+    );
 }
 
 #[test]
@@ -468,4 +513,28 @@ fn ctrl_c_stops_the_run_and_leaves_a_finished_recording() {
     let (topics, summary_section) = read_mcap(&dir.join("run.mcap"));
     assert!(topics["/control/terms"].1 > 0);
     assert!(summary_section.stats.is_some());
+}
+
+/// One rule for the separation and the tear: a block counted as separated has no uncut area
+/// left on its face-to-face cut surface, and a block not separated has some.
+#[test]
+fn separated_exactly_when_no_area_is_left_uncut() {
+    for (name, r) in [
+        ("paper", paper()),
+        ("no-vision", no_vision()),
+        ("no-force", no_force()),
+        ("no-pull", no_pull()),
+        ("wave", wave()),
+    ] {
+        let s = &r.summary;
+        let uncut = f(s, "uncut_area_mm2");
+        let separated = s["separated"].as_bool().unwrap_or(false);
+        assert_eq!(
+            separated,
+            uncut == 0.0,
+            "{name}: separated {separated}, {uncut} mm^2 uncut"
+        );
+        // At most the whole surface: the block's length (face to face along the curve) x height.
+        assert!((0.0..=300.5 * 100.0).contains(&uncut), "{name}: {uncut}");
+    }
 }

@@ -65,6 +65,9 @@ pub struct SimCellArgs {
     /// Serve no camera stream.
     #[arg(long)]
     pub no_camera: bool,
+    /// Serve the ideal cell: exactly its calibration files, no model mismatch.
+    #[arg(long)]
+    pub no_mismatch: bool,
 }
 
 pub fn run(args: &SimCellArgs) -> u8 {
@@ -121,6 +124,7 @@ pub fn run(args: &SimCellArgs) -> u8 {
             PacingArg::LockStep => Pacing::LockStep,
         },
         seed: args.seed.unwrap_or(simulated.seed),
+        mismatch: !args.no_mismatch,
         faults,
         protocol_faults,
         wait_client_s: args.wait,

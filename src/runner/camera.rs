@@ -16,8 +16,10 @@ use std::thread::JoinHandle;
 use nalgebra::{Isometry3, Point3};
 
 use crate::cell::GrayImage;
+use crate::plan::model::Plan;
 use crate::sim::camera::{Renderer, TopSurface};
 use crate::sim::cell::CameraProducer;
+use crate::sim::{SimCell, World};
 use crate::vision::DotDetector;
 
 /// The dots of one camera image, ready for the controller.
@@ -146,6 +148,35 @@ impl CameraThread {
             },
             black,
         }
+    }
+
+    /// The simulated cell's camera: the renderer of the camera as it really is (`world`'s, not
+    /// the calibration's), the block's top face where the block really is, frames delivered one
+    /// camera period of `plan` after capture; plugged into `sim`. The dry run and `sim-cell`
+    /// both see the cell through it.
+    pub fn attach(
+        sim: &mut SimCell,
+        world: &World,
+        plan: &Plan,
+        seed: u64,
+    ) -> Result<CameraThread, crate::vision::VisionError> {
+        let real_camera = &world.calibration.camera;
+        let renderer = Renderer::new(real_camera, seed)?;
+        // The face where the block really is (its placement error; the dots also carry the
+        // pull's shift, which the face's outline does not).
+        let top = TopSurface {
+            X_WO: sim.X_WM(),
+            size: plan.object.size,
+        };
+        let thread = CameraThread::spawn(
+            renderer,
+            top,
+            plan.object.markers.diameter_m,
+            (real_camera.width, real_camera.height),
+            1.0 / plan.vision.camera_rate_hz,
+        );
+        sim.set_camera(thread.producer());
+        Ok(thread)
     }
 
     /// The producer to plug into the simulated cell: it sends the request to the thread and

@@ -28,7 +28,9 @@ pub struct PlanRef {
 pub struct PassageSummary {
     pub index: usize,
     pub depth_m: f64,
-    /// Arc length along the curve the blade reached in this passage.
+    /// Arc length along the curve up to which the cut runs through the whole height at the end
+    /// of this passage: the material's crack front on a simulated cell, the set-point's progress
+    /// on a real one.
     pub reached_s_m: f64,
     pub peak_force_n: f64,
     /// How the passage ended (e.g. "rose above the top", "reached the end", "stopped").
@@ -74,6 +76,13 @@ pub struct Summary {
     /// loop's timing. Absent from a dry run.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub cell: Option<super::real::CellReport>,
+    /// How the simulated cell differed from its calibrations (`sim::mismatch`): one entry per
+    /// quantity with its value, unit and tolerance; empty for the ideal cell (`--no-mismatch`)
+    /// and for a real cell.
+    pub model_mismatch: Vec<crate::sim::MismatchEntry>,
+    /// The area of the face-to-face cut surface the run left uncut (mm^2), measured in the
+    /// simulated material; 0 for a separated block, null for a real cell.
+    pub uncut_area_mm2: Option<f64>,
 }
 
 /// Which controllers were on.
@@ -171,6 +180,9 @@ impl Summary {
             "  defects           {} global deformation, {} limit violations",
             self.global_deformation_events, self.limit_violations
         );
+        if let Some(a) = self.uncut_area_mm2 {
+            let _ = writeln!(s, "  uncut             {a:.0} mm^2 of the cut surface");
+        }
         if self.dropped_log_messages > 0 {
             let _ = writeln!(
                 s,
