@@ -341,10 +341,26 @@ pub fn curve_rotation(slope: f64) -> Rotation3<f64> {
     Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[s, nn, a]))
 }
 
-/// X_OT^d of eq. 11: [s n a p] * RotY(theta) with p = (x, y(x), p_z) (eq. 12), the rotation of
-/// eqs. 13-15 (eq. 14 fixed, n = a x s) evaluated at x, and theta the cutting angle about y_T.
+/// ^cT_t(theta) of eq. 11: the cutting angle theta about y_T, in the sense that leans the top of
+/// the edge forward: RotY(-theta), so that z_T = cos(theta) a - sin(theta) s and
+/// x_T = cos(theta) s + sin(theta) a.
+///
+/// Section III-B wants the angle and eq. 16's slice to raise the same press/slice ratio
+/// xi = dz_T / dx_T (eq. 5) of the blade's motion, counted along -z_T, the direction eq. 16 moves
+/// the blade (zdot_T = min(0, k_z f_x) <= 0). The feed v s moves the tool by v cos(theta) along
+/// x_T and by -v sin(theta) along z_T: xi = tan(theta) from the angle alone, and
+/// xi = tan(theta) + |zdot_T| / (v cos(theta)) with the slice. (With RotY(+theta) the feed moved the
+/// edge along +z_T and the slice first cancelled it.) The edge runs from the tip along -z_T, up and
+/// forward: at depth d its top leads the tip by d tan(theta).
+pub fn cutting_tilt(theta: f64) -> Rotation3<f64> {
+    Rotation3::from_axis_angle(&Vector3::y_axis(), -theta)
+}
+
+/// X_OT^d of eq. 11: [s n a p] * ^cT_t(theta) with p = (x, y(x), p_z) (eq. 12), the rotation of
+/// eqs. 13-15 (eq. 14 fixed, n = a x s) evaluated at x, and theta the cutting angle about y_T
+/// ([`cutting_tilt`]: the top of the edge leading).
 pub fn desired_frame(curve: &Curve, x: f64, p_z: f64, theta: f64) -> Isometry3<f64> {
-    let R = curve_rotation(curve.slope(x)) * Rotation3::from_axis_angle(&Vector3::y_axis(), theta);
+    let R = curve_rotation(curve.slope(x)) * cutting_tilt(theta);
     Isometry3::from_parts(
         Translation3::new(x, curve.y(x), p_z),
         UnitQuaternion::from_rotation_matrix(&R),
@@ -358,13 +374,13 @@ pub const RUN_OUT_MARGIN_M: f64 = 5e-3;
 /// Run-out of a passage at `depth` below the top: how far the tool point continues past the
 /// curve's end, along the end tangent, so that the whole edge leaves the cut surface.
 ///
-/// With the cutting angle theta > 0 the edge leans back from the tip (z_T of eq. 11 tilts
-/// forward), so at the curve's end the edge at the top surface still lies `depth tan(theta)`
-/// behind the tip; a tip that stops at the end leaves that wedge uncut. With theta <= 0 the tip
-/// is the last point of the edge to reach the end and only the margin is added.
+/// With the cutting angle theta >= 0 the top of the edge leads the tip ([`cutting_tilt`]): the
+/// tip is the last point of the edge to reach the curve's end, and only the margin is added. A
+/// negative theta (not allowed by validation) leans the edge back: at the curve's end its top
+/// still lies `depth tan(-theta)` behind the tip, and the run-out carries it past the end too.
 pub fn run_out(depth: f64, theta: f64) -> f64 {
-    let lean = if theta.is_finite() && theta > 0.0 {
-        theta.tan()
+    let lean = if theta.is_finite() && theta < 0.0 {
+        (-theta).tan()
     } else {
         0.0
     };
@@ -568,10 +584,19 @@ mod tests {
         };
         let curve = Curve::new(&spec).expect("curve");
         let theta = 0.3_f64;
-        // The edge's top at depth d trails the tip by d tan(theta) along x_T.
-        assert!((run_out(0.1, theta) - (0.1 * theta.tan() + RUN_OUT_MARGIN_M)).abs() < 1e-15);
+        // The edge's top at depth d leads the tip: the tip is the last to reach the end.
+        assert_eq!(run_out(0.1, theta), RUN_OUT_MARGIN_M);
         assert_eq!(run_out(0.1, 0.0), RUN_OUT_MARGIN_M);
-        assert_eq!(run_out(0.1, -0.2), RUN_OUT_MARGIN_M);
+        // Leaning back (theta < 0), the top trails by d tan(-theta).
+        assert!((run_out(0.1, -0.2) - (0.1 * 0.2f64.tan() + RUN_OUT_MARGIN_M)).abs() < 1e-15);
+        // The edge point at the top surface, d above the tip along -z_T, is d tan(theta) ahead
+        // of the tip along the tangent when the tip is at the curve's end.
+        let d = 0.1;
+        let (X_end, _) = cut_frame(&curve, curve.length(), 0.1 - d, theta);
+        let top = X_end.translation.vector - X_end.rotation * Vector3::z() * (d / theta.cos());
+        assert!((top.z - 0.1).abs() < 1e-12);
+        let ahead = (top - X_end.translation.vector).dot(&curve.tangent(0.2));
+        assert!((ahead - d * theta.tan()).abs() < 1e-12, "{ahead}");
         let D = curve.length();
         // Continuous at D, and beyond it a straight line along the end tangent y'(0.2) = -0.2.
         let (at_end, _) = cut_frame(&curve, D, 0.05, theta);
@@ -690,7 +715,7 @@ mod tests {
                 assert!((R.transpose() * R - Matrix3::identity()).norm() < 1e-12);
                 assert!((R.determinant() - 1.0).abs() < 1e-12);
                 // Undo the cutting angle: [s n a] itself.
-                let S = R * Rotation3::from_axis_angle(&Vector3::y_axis(), -theta).into_inner();
+                let S = R * Rotation3::from_axis_angle(&Vector3::y_axis(), theta).into_inner();
                 let s = S.column(0).into_owned();
                 // tangent by central finite differences of the curve
                 let h = 1e-6;
@@ -742,5 +767,37 @@ mod tests {
         assert!((short.distance(short.duration()) - 0.001).abs() < 1e-15);
         assert!(short.speed(short.duration() / 2.0) <= 0.01 + 1e-15);
         assert!(Interpolation::new(model::Interpolation::Quintic, 0.2, 0.0).is_err());
+    }
+
+    /// Eq. 5's xi of the feed and eq. 16's slice, from the desired frame itself: the velocity of
+    /// the tool at the feed v along s plus the slice zdot_T along z_T, expressed in T, has
+    /// xi = -v_z / v_x = tan(theta) + |zdot_T| / (v cos(theta)): both raise it, and xi grows
+    /// with the resistive force at every angle. (The old RotY(+theta) gave
+    /// xi = -tan(theta) + |zdot_T| / (v cos(theta)): 0 at k_z |f_x| = v sin(theta).)
+    #[test]
+    fn the_feed_and_the_slice_both_raise_xi() {
+        let c = curve(vec![0.1, 0.3, -2.0], 0.0, 0.2);
+        let v = 0.01;
+        for &theta in &[0.0f64, 0.087, 0.26, 0.6] {
+            for &x in &[0.02, 0.1, 0.18] {
+                let X = desired_frame(&c, x, 0.05, theta);
+                let R_TO = X.rotation.inverse();
+                let z_T = X.rotation * Vector3::z();
+                let mut last = f64::NEG_INFINITY;
+                for &zdot in &[0.0, -0.0005, -0.002, -0.01] {
+                    // feed along the tangent plus the slice along z_T (eq. 16), in O
+                    let v_O = c.tangent(x) * v + z_T * zdot;
+                    let v_T = R_TO * v_O;
+                    let xi = -v_T.z / v_T.x;
+                    let want = theta.tan() + zdot.abs() / (v * theta.cos());
+                    assert!((xi - want).abs() < 1e-12, "theta {theta} zdot {zdot}: {xi}");
+                    assert!(xi >= theta.tan() - 1e-12 && xi > last);
+                    last = xi;
+                }
+                // the feed alone moves the edge along -z_T, as the slice does
+                assert!(z_T.dot(&c.tangent(x)) <= 1e-15);
+                assert!((z_T.dot(&c.tangent(x)) + theta.sin()).abs() < 1e-12);
+            }
+        }
     }
 }

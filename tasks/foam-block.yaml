@@ -43,7 +43,7 @@ passages:
   approach_height: "30 mm"
   travel_speed: "50 mm/s"
 
-cutting_angle: "5 deg"    # the edge trails the tip by depth x tan(theta): small on a curved cut
+cutting_angle: "5 deg"    # the edge leads the tip by depth x tan(theta): small on a curved cut
 
 force:
   k_z: "6 (mm/s)/N"     # eq. 16: zdot_T = min(0, k_z f_x)

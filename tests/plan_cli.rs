@@ -148,9 +148,9 @@ fn paper_plan_is_feasible_and_its_samples_match_an_independent_fk() {
         assert_eq!(p["index"], k);
         let depth = p["depth_m"].as_f64().expect("depth");
         assert!((depth - 0.100).abs() < 1e-12, "passage {k}: {depth}");
-        // At least the cut itself: the curve and the run-out past its end (100 mm tan 5 deg
-        // + 5 mm) at 10 mm/s.
-        let run_out = 0.100 * 5f64.to_radians().tan() + 0.005;
+        // At least the cut itself: the curve and the run-out past its end (5 mm: the top of
+        // the tilted edge leads the tip) at 10 mm/s.
+        let run_out = 0.005;
         assert!(p["duration_s"].as_f64().expect("duration") > (length + run_out) / 0.010);
     }
     let margin = v["min_joint_margin_rad"].as_f64().expect("margin");

@@ -532,7 +532,8 @@ fn loaded_plan_is_in_si_units() {
         + f(b);
     let length = simpson * h / 3.0;
     assert!((plan.curve.arc_length_m() - length).abs() < 1e-6);
-    let run_out = 0.1 * 5f64.to_radians().tan() + 0.005;
+    // the run-out: 5 mm past the end (the top of the tilted edge leads the tip, which leaves last)
+    let run_out = 0.005;
     let passage = (length + run_out) / 0.010
         + 2.0 * 0.5
         + 1.875 * (2.0 * (0.030 + 0.100) + length + run_out) / 0.050;

@@ -1396,9 +1396,9 @@ mod tests {
     /// A 0.3 kg tool, a sensor 0.3-0.4 N off its calibrated bias and 0.05 N of noise: the tare
     /// above the block finds the true bias, the weight is removed at every orientation, and the
     /// one final-depth passage (12 s through nothing) runs out lifted by less than 2 mm: the cut
-    /// completes. Uncompensated, the weight alone (-m g sin(theta) = -0.58 N in f_x) would lift
-    /// the blade 0.58 mm/s, 7 mm over the passage. A calibration that leaves the tool out is
-    /// caught by the tare (2.9 N from the calibrated bias) and the run withdraws before the cut.
+    /// completes. Untared, the bias 0.3 N off in f_x alone would slice the blade up at
+    /// 0.3 mm/s, 4 mm over the 13 s passage. A calibration that leaves the tool out is caught by the
+    /// tare (2.9 N from the calibrated bias) and the run withdraws before the cut.
     #[test]
     fn a_weighing_tool_on_a_biased_noisy_sensor_still_completes_the_final_passage() {
         use rand::SeedableRng;
@@ -1408,7 +1408,7 @@ mod tests {
         fs.tool_mass_kg = 0.3;
         fs.tool_com_S = Vector3::new(0.0, 0.0, 0.08);
         fs.noise_n = 0.05;
-        let bias_true = fs.bias + Vector6::new(0.3, -0.4, 0.35, 0.01, -0.005, 0.0);
+        let bias_true = fs.bias + Vector6::new(-0.3, -0.4, 0.35, 0.01, -0.005, 0.0);
         let run = |plan: &Plan| {
             let mut c = CutterController::new(plan).expect("controller");
             let h = plan.object.size.z;

@@ -471,11 +471,11 @@ mod tests {
         assert!((c.slicing_velocity() - (-0.008)).abs() < 1e-15);
     }
 
-    /// The cutting frame of eqs. 11-15 at heading psi and cutting angle theta (about y_T): the
-    /// tool's weight in T is m g (-sin theta, 0, cos theta) for RotY(theta) with z_T down
-    /// (x_T = cos(theta) s - sin(theta) a, a = down: the issue's -m g sin(theta) in f_x), and its
-    /// moment about T is c_T x f_T with the centre of mass 0.08 m down z_S from S (0.05 m in F),
-    /// T at 0.15 m in F: c_T = (0, 0, -0.02).
+    /// The cutting frame of eqs. 11-15 at heading psi and cutting angle theta
+    /// (`trajectory::cutting_tilt`, z_T down, x_T = cos(theta) s + sin(theta) a with a = down):
+    /// the tool's weight in T is m g (sin theta, 0, cos theta), and its moment about T is
+    /// c_T x f_T with the centre of mass 0.08 m down z_S from S (0.05 m in F), T at 0.15 m in F:
+    /// c_T = (0, 0, -0.02).
     #[test]
     fn tool_weight_in_the_cutting_frame_matches_the_closed_form() {
         let m = 0.3;
@@ -485,13 +485,14 @@ mod tests {
         let X_TS = X_FT.inverse() * sensor(m, 0.0).X_FS;
         for psi in [0.0, 0.7, -2.0] {
             for theta in [-0.35, -0.087, 0.0, 0.087, 0.26, 1.2] {
-                // [s n a] with a = (0, 0, -1), n = a x s, then RotY(theta)
+                // [s n a] with a = (0, 0, -1), n = a x s, then the cutting angle
                 let R_WU = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), psi)
                     * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
-                let R_WT = R_WU * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), theta);
+                let R_WT = R_WU
+                    * UnitQuaternion::from_rotation_matrix(&crate::trajectory::cutting_tilt(theta));
                 let G_T = wrench_in_frame(&X_TS, &c.tool_weight_S(&R_WT));
                 let (st, ct) = theta.sin_cos();
-                let f = Vector3::new(-m * g * st, 0.0, m * g * ct);
+                let f = Vector3::new(m * g * st, 0.0, m * g * ct);
                 // c_T = (0, 0, -0.02): c x f = (0.02 f_y, -0.02 f_x, 0) with f_y = 0
                 let want = Vector6::new(f.x, f.y, f.z, 0.0, -0.02 * f.x, 0.0);
                 assert!(

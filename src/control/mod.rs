@@ -318,11 +318,17 @@ pub(crate) mod fixture {
                     cx: 640.0,
                     cy: 480.0,
                     distortion: [-0.2, 0.05, 0.0, 0.0, 0.0],
-                    // 0.05 m ahead along x_F, looking along z_F (down), tilted forward a little.
-                    X_FC: Isometry3::from_parts(
-                        Translation3::new(0.05, 0.0, 0.0),
-                        UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 0.15),
-                    ),
+                    // Where a camera 0.05 m ahead along x_F, tilted 0.15 rad forward, sat
+                    // when the blade leaned back by the cutting angle 0.2 rad: the flange now
+                    // leans the other way (the top of the edge leading), so the camera turns
+                    // by 2 x 0.2 rad about y through the tip to see the same dots ahead.
+                    X_FC: X_FT
+                        * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 0.4)
+                        * X_FT.inverse()
+                        * Isometry3::from_parts(
+                            Translation3::new(0.05, 0.0, 0.0),
+                            UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 0.15),
+                        ),
                 },
                 camera_capture: Default::default(),
                 force_sensor: ForceSensorCalibration {

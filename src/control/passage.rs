@@ -811,18 +811,14 @@ mod tests {
             }
         }
         assert!(beyond > 0);
-        // two passages, each over D + depth tan(theta) + 5 mm at 10 mm/s plus the ramp, dt = 0.01
-        let theta = plan.cutting_angle_rad;
+        // two passages, each over D + 5 mm at 10 mm/s plus the ramp, dt = 0.01 (the top of the
+        // tilted edge leads the tip: the tip is the last to leave the cut)
         let expect: f64 = [0.01, 0.02]
             .iter()
-            .map(|d: &f64| {
-                Interpolation::new(
-                    plan.passages.interpolation,
-                    D + d * theta.tan() + 0.005,
-                    0.01,
-                )
-                .expect("i")
-                .duration()
+            .map(|_| {
+                Interpolation::new(plan.passages.interpolation, D + 0.005, 0.01)
+                    .expect("i")
+                    .duration()
                     / 0.01
             })
             .sum();
@@ -982,5 +978,66 @@ mod tests {
                 assert!(d.x.abs() < 1e-12 && d.y.abs() < 1e-12 && d.z >= 0.0);
             }
         }
+    }
+
+    /// Eq. 5 on the set-point the controller follows: in the cut, the machine's feed-forward
+    /// twist expressed in the set-point's own T has xi = |v_z| / v_x = tan(theta) + |zdot_T| /
+    /// (v cos(theta)) (the fixture's theta = 0.2, feed v = 10 mm/s, zdot_T of eq. 16 growing with
+    /// the resistive force from 0 at the curve start). xi grows with the force law from the first
+    /// tick of resistance: with the former RotY(+theta) the feed's v sin(theta) along +z_T made
+    /// it fall first, to 0 at |zdot_T| = v sin(theta) = 2 mm/s.
+    #[test]
+    fn the_force_law_raises_xi_from_the_start_of_the_cut() {
+        let plan = fixture::plan();
+        let theta = plan.cutting_angle_rad;
+        let v = plan.passages.feed_m_s;
+        // zdot_T = k_z f_x with f_x growing linearly with s over the first 40 mm, then constant
+        let zdot = |ph: Phase, s: f64| {
+            if ph.cutting() {
+                -0.004 * (s / 0.04).min(1.0)
+            } else {
+                0.0
+            }
+        };
+        let r = run(&plan, &zdot, 20.0);
+        let mut last_xi = f64::NEG_INFINITY;
+        let mut max_xi = 0.0f64;
+        let mut checked = 0;
+        for w in r.setpoints.windows(2) {
+            let ((_, ph0, prev), (_, ph, sp)) = (&w[0], &w[1]);
+            // the feed at its constant speed, on the curve itself (not the run-out)
+            let v_O = Vector3::new(sp.V_ff[0], sp.V_ff[1], sp.V_ff[2]);
+            let v_T = sp.X_OT.rotation.inverse() * v_O;
+            if !ph0.cutting() {
+                last_xi = f64::NEG_INFINITY;
+            }
+            if !(ph0.cutting() && ph.cutting())
+                || sp.s_m > r.m.curve().length()
+                || (v_T.x - v * theta.cos()).abs() > 1e-12
+            {
+                continue;
+            }
+            // the slicing speed this step was given (run() evaluates it before the step)
+            let z = zdot(*ph0, prev.s_m);
+            let xi = v_T.z.abs() / v_T.x;
+            let want = theta.tan() + z.abs() / (v * theta.cos());
+            assert!(
+                v_T.z < 0.0,
+                "the feed and the slice both move the edge along -z_T"
+            );
+            assert!((xi - want).abs() < 1e-9, "s {} xi {xi} want {want}", sp.s_m);
+            assert!(
+                xi >= theta.tan() - 1e-12 && xi >= last_xi - 1e-12,
+                "xi fell at s {}",
+                sp.s_m
+            );
+            last_xi = xi;
+            max_xi = max_xi.max(xi);
+            checked += 1;
+        }
+        assert!(checked > 100, "{checked}");
+        // and it rose by the force law's share: at |zdot_T| = 4 mm/s, tan(0.2) + 0.4 / cos(0.2)
+        let top = theta.tan() + 0.004 / (v * theta.cos());
+        assert!((max_xi - top).abs() < 1e-9, "{max_xi} vs {top}");
     }
 }

@@ -8,7 +8,7 @@
 //! (eq. 18), dR = R^d (R^v)^T (eq. 19).
 #![allow(non_snake_case)]
 
-use nalgebra::{Isometry3, Point3, Rotation3, Vector2, Vector3};
+use nalgebra::{Isometry3, Point3, Vector2, Vector3};
 
 use crate::plan::model::{CameraCalibration, Plan};
 use crate::trajectory::{desired_frame, Curve};
@@ -246,7 +246,7 @@ impl VisionGeometry {
         let slope_v = dir.y / dir.x;
         let X_d = desired_frame(curve, x_i, self.h, self.theta);
         let R_v = crate::trajectory::curve_rotation(slope_v)
-            * Rotation3::from_axis_angle(&Vector3::y_axis(), self.theta);
+            * crate::trajectory::cutting_tilt(self.theta);
         let dp_y = X_d.translation.y - y_v;
         let dR = (X_d.rotation.to_rotation_matrix() * R_v.inverse()).scaled_axis();
         if !(dp_y.is_finite() && dR.iter().all(|v| v.is_finite())) {

@@ -366,7 +366,7 @@ fn build() -> Vec<Bound> {
         250.0,
         "the LWR 4+ moves a hand-held blade at up to a few hundred mm/s near a block",
     );
-    add(p, "cutting_angle", Some(Angle), "deg", 0.0, 60.0, "theta rotates the blade about y_T; steeper, the edge trails the tip by more than 1.7 x the depth (the paper's plan uses 5 deg)");
+    add(p, "cutting_angle", Some(Angle), "deg", 0.0, 60.0, "theta rotates the blade about y_T, the top of the edge leading; steeper, it leads the tip by more than 1.7 x the depth (the paper's plan uses 5 deg)");
     add(
         p,
         "force.k_z",

@@ -214,8 +214,8 @@ mod tests {
         assert!((sd - 0.5).abs() < 0.02, "sd {sd}");
     }
 
-    /// The weight of a 0.3 kg tool, by hand: the blade pointing down and tilted by theta about
-    /// y_T (the cutting frame, z_T down), S rotated 0.5 rad about z_F. In T the weight is
+    /// The weight of a 0.3 kg tool, by hand: the blade pointing down (z_T down) and turned by
+    /// RotY(theta) about y_T, either way, S rotated 0.5 rad about z_F. In T the weight is
     /// m g (-sin theta, 0, cos theta); the sensor shows it in S with its moment about S, and
     /// the contact and the bias on top.
     #[test]
