@@ -99,6 +99,10 @@ pub struct CutterController {
     machine: PassageMachine,
     supervisor: Supervisor,
     qdot_prev: Joints,
+    /// The QP's speed scale of the last command (1 far from singularities, 0 at one): the share
+    /// of the period by which the passage clock advances, so that the set-point follows the
+    /// progress the scaled command achieved instead of running away from the tool.
+    progress_rate: f64,
     /// Recent measured cutter joints (time, q), oldest first.
     history: std::collections::VecDeque<(f64, Joints)>,
     /// The previous command's velocity as it was before the current tick (runner re-check).
@@ -227,6 +231,7 @@ impl CutterController {
             machine,
             supervisor,
             qdot_prev: Joints::zeros(),
+            progress_rate: 1.0,
             history: std::collections::VecDeque::with_capacity(JOINT_HISTORY),
             qdot_before_tick: Joints::zeros(),
             last_cmd: None,
@@ -281,6 +286,7 @@ impl CutterController {
     pub fn start(&mut self, t_s: f64, q0: &Joints) -> Vec<Event> {
         self.started = Some(t_s);
         self.qdot_prev = Joints::zeros();
+        self.progress_rate = 1.0;
         self.holding = false;
         self.hold_since = None;
         self.last_retract = None;
@@ -487,7 +493,14 @@ impl CutterController {
 
         // 4. passage machine
         let phase_before = self.machine.phase();
-        let step_dt = if self.holding { 0.0 } else { self.dt };
+        // The clock follows the achieved progress: it stops while the supervisor holds, and
+        // otherwise advances by the share of the period that the last command's speed scale let
+        // the tool move (0 at a singularity).
+        let step_dt = if self.holding {
+            0.0
+        } else {
+            self.dt * self.progress_rate
+        };
         // The machine judges arrival and progress on the planned path: the vision offset that
         // the tool follows is taken out of the measured pose first.
         let X_OT_planned = self.offset.remove(&X_OT);
@@ -568,6 +581,11 @@ impl CutterController {
                     condition_number: s.condition_number,
                     speed_scale: s.speed_scale,
                 };
+                self.progress_rate = if s.speed_scale.is_finite() {
+                    s.speed_scale.clamp(0.0, 1.0)
+                } else {
+                    0.0
+                };
                 (
                     CutterCommand {
                         q_cmd: q + s.qdot * self.dt,
@@ -578,6 +596,7 @@ impl CutterController {
             }
             Err(e) => {
                 terms.qp.status = format!("error: {e}");
+                self.progress_rate = 0.0;
                 (
                     self.supervisor.hold_command(&q, &self.qdot_prev),
                     Some(Violation {
@@ -1478,6 +1497,93 @@ mod tests {
         assert!(!f.separated);
         assert!(f.reason.contains("TareFault"), "{f:?}");
         assert!(lift.is_none(), "the blade never entered: {events:?}");
+    }
+
+    /// Near a singularity the QP scales V* to 0 (`speed_scale`); here it is forced to 0 for
+    /// 500 ticks (0.5 s) in the middle of the cut, by a QP whose slow-down begins at condition
+    /// number 1. The passage clock follows the achieved progress: the set-point stays where it
+    /// was (one tick of feed at most) instead of running 10 mm ahead at the 20 mm/s feed, and
+    /// once the scale is back the cut goes on from there and completes. (The tool itself drifts
+    /// about 2 mm in 0.3 s meanwhile: at scale 0 the QP's posture term still moves it.)
+    #[test]
+    fn the_passage_clock_waits_while_the_qp_scales_the_motion_to_zero() {
+        let plan = short_plan();
+        let mut c = CutterController::new(&plan).expect("controller");
+        let limits = JointLimits::from_model(&plan.calibration.cutter, &plan.limits).expect("l");
+        let qp = |settings: QpSettings| VelocityQp::new(limits.clone(), settings).expect("qp");
+        let stalled = QpSettings {
+            cond_slowdown: 1.0,
+            cond_stop: 1.001,
+            ..QpSettings::default()
+        };
+        let h = plan.object.size.z;
+        let X0 = desired_frame(
+            c.curve(),
+            plan.curve.x_start_m,
+            h + 0.03,
+            plan.cutting_angle_rad,
+        );
+        let mut q = ik(&plan, &X0);
+        let q_p = fixture::puller_q(&plan);
+        let dt = plan.calibration.cell.control_period_s;
+        let v = plan.passages.feed_m_s;
+        let bias = plan.calibration.force_sensor.bias;
+        let n_stall = 500;
+        // (tick of the stall's start, s and the set-point there)
+        let mut stall: Option<(usize, f64, [f64; 3])> = None;
+        let mut worst_sp: f64 = 0.0;
+        let mut worst_ds: f64 = 0.0;
+        let mut finished = None;
+        for k in 0..20_000 {
+            let t = k as f64 * dt;
+            let out = c.tick(&TickInput {
+                t_s: t,
+                cutter: state(t, q),
+                puller: state(t, q_p),
+                puller_wrench: None,
+                wrench: Some(WrenchSample {
+                    t_s: t,
+                    wrench_S: bias,
+                }),
+                vision: (k % 33 == 0).then(|| VisionObservation {
+                    t_s: t,
+                    points_px: dots(&c, &plan, &q, 0.0),
+                }),
+            });
+            assert!(out.safety.is_none(), "safety at t = {t}: {:?}", out.safety);
+            match stall {
+                None if out.terms.phase == "cut" && out.terms.s_m > 0.02 => {
+                    stall = Some((k, out.terms.s_m, out.terms.p_OT_desired));
+                    c.qp = qp(stalled.clone());
+                }
+                Some((k0, s0, pd0)) if k < k0 + n_stall => {
+                    assert_eq!(out.terms.qp.speed_scale, 0.0);
+                    worst_ds = worst_ds.max(out.terms.s_m - s0);
+                    // the set-point stays where it was when the scale fell to 0
+                    let d = (0..3)
+                        .map(|i| (out.terms.p_OT_desired[i] - pd0[i]).powi(2))
+                        .sum::<f64>();
+                    worst_sp = worst_sp.max(d.sqrt());
+                }
+                Some((k0, ..)) if k == k0 + n_stall => c.qp = qp(QpSettings::default()),
+                _ => {}
+            }
+            q = out.cutter.q_cmd;
+            if let Some(f) = out.finished {
+                finished = Some(f);
+                break;
+            }
+        }
+        assert!(stall.is_some(), "the cut began");
+        // one tick of feed at most (the tick that met the first zero scale was set by the last
+        // scale of 1), where the former clock ran n_stall dt v = 10 mm ahead
+        assert!(
+            worst_ds <= v * dt + 1e-9,
+            "the set-point moved {worst_ds} m along C"
+        );
+        assert!(worst_sp < 1e-4, "the set-point moved {worst_sp} m");
+        let f = finished.expect("finished within 20 s");
+        assert!(f.separated && f.kind == FinishKind::Completed, "{f:?}");
     }
 
     proptest! {

@@ -124,6 +124,12 @@ pub struct Finish {
     pub reason: String,
 }
 
+/// Largest lag of the tool behind the cut's set-point, along the path, before the passage clock
+/// waits for it (m). The controller advances the clock at the QP's speed scale, so the set-point
+/// follows the achieved progress near singularities; this bound holds it when anything else (a
+/// joint bound of the QP, a slow arm) keeps the tool back: 0.1 s of the paper's 10 mm/s feed.
+pub const MAX_LAG_M: f64 = 1e-3;
+
 /// A straight travel move at constant speed, orientation slerped with the same fraction.
 #[derive(Debug, Clone, Copy)]
 struct Segment {
@@ -194,6 +200,8 @@ pub struct PassageMachine {
     passage: usize,
     seg: Segment,
     cut_clock: f64,
+    /// The cut's clock waited this step: the tool lags the set-point by more than [`MAX_LAG_M`].
+    waiting: bool,
     lift: f64,
     s_m: f64,
     finish: Option<Finish>,
@@ -243,6 +251,7 @@ impl PassageMachine {
                 elapsed: 0.0,
             },
             cut_clock: 0.0,
+            waiting: false,
             lift: 0.0,
             s_m: 0.0,
             finish: None,
@@ -332,6 +341,19 @@ impl PassageMachine {
         let dp = (X_OT.translation.vector - self.seg.to).norm();
         let dR = (self.seg.R_to * X_OT.rotation.inverse()).angle();
         self.seg.fraction(self.travel_speed) >= 1.0 && dp < ARRIVE_TOL_M && dR < ARRIVE_TOL_RAD
+    }
+
+    /// How far the tool `X_OT` lags the last set-point along the path: the distance from the
+    /// tool to the set-point along the horizontal part of x_T (the curve's tangent s, since
+    /// x_T = cos(theta) s + sin(theta) a); negative when the tool is ahead.
+    fn lag(&self, X_OT: &Isometry3<f64>) -> f64 {
+        let x_T = self.last.rotation * Vector3::x();
+        let s = Vector3::new(x_T.x, x_T.y, 0.0);
+        let n = s.norm();
+        if !n.is_finite() || n <= 1e-9 {
+            return 0.0;
+        }
+        (self.last.translation.vector - X_OT.translation.vector).dot(&s) / n
     }
 
     /// Abandon the passage now (the supervisor's Retract reaction): go straight up to the approach
@@ -479,8 +501,11 @@ impl PassageMachine {
         (X, Vector6::new(v.x, v.y, v.z, 0.0, 0.0, w_z), s)
     }
 
-    /// Advance by `dt` (0 while the supervisor holds) with the measured tool pose `X_OT`, the
-    /// slicing velocity `zdot_T` of eq. 16 and the depth schedule of `plan`.
+    /// Advance the clocks by `dt` (0 while the supervisor holds; the controller passes the
+    /// period times the QP's speed scale, so that the set-point follows the achieved progress)
+    /// with the measured tool pose `X_OT`, the slicing velocity `zdot_T` of eq. 16 and the depth
+    /// schedule of `plan`. In the cut the clock also waits while the tool lags the set-point by
+    /// more than [`MAX_LAG_M`] along the path.
     pub fn step(
         &mut self,
         t_s: f64,
@@ -550,7 +575,8 @@ impl PassageMachine {
                 } else {
                     0.0
                 };
-                if dt > 0.0 {
+                self.waiting = dt > 0.0 && self.lag(X_OT) > MAX_LAG_M;
+                if dt > 0.0 && !self.waiting {
                     self.cut_clock += dt;
                     self.lift += zdot * dt;
                 }
@@ -654,7 +680,8 @@ impl PassageMachine {
                     0.0
                 };
                 V.fixed_rows_mut::<3>(0).add_assign(&(z_T * zdot));
-                if dt <= 0.0 {
+                // a set-point that waits does not move: no feed-forward
+                if dt <= 0.0 || self.waiting {
                     V = Vector6::zeros();
                 }
                 self.s_m = s;
@@ -1039,5 +1066,60 @@ mod tests {
         // and it rose by the force law's share: at |zdot_T| = 4 mm/s, tan(0.2) + 0.4 / cos(0.2)
         let top = theta.tan() + 0.004 / (v * theta.cos());
         assert!((max_xi - top).abs() < 1e-9, "{max_xi} vs {top}");
+    }
+
+    /// A tool that stops in the middle of the cut (a QP bound, a stalled arm: anything but the
+    /// speed scale the controller already passes in): the passage clock runs on only until the
+    /// set-point leads the tool by MAX_LAG_M along the path, then waits; the set-point's
+    /// feed-forward is zero while it waits, and the cut resumes when the tool catches up. The
+    /// former clock ran 300 x 0.01 s x 10 mm/s = 30 mm ahead, off the curve's end.
+    #[test]
+    fn the_cut_set_point_waits_for_a_tool_that_lags() {
+        let plan = fixture::plan();
+        let curve = Curve::new(&plan.curve).expect("curve");
+        let mut m = PassageMachine::new(&plan, curve).expect("machine");
+        let X0 = m.start_pose(m.approach_z);
+        let mut events = m.start(0.0, &X0);
+        let dt = 0.01;
+        let mut X = X0;
+        let mut t = 0.0;
+        // perfect tracking until 20 mm into the first cut
+        while !(m.phase().cutting() && m.s_m > 0.02) {
+            t += dt;
+            if m.phase() == Phase::Tare {
+                m.end_tare(t, "tared", &mut events);
+            }
+            X = m.step(t, dt, &X, 0.0, &mut events).X_OT;
+            assert!(t < 60.0, "{events:?}");
+        }
+        let stuck = X;
+        let s0 = m.s_m;
+        let mut waited = 0;
+        for _ in 0..300 {
+            t += dt;
+            let sp = m.step(t, dt, &stuck, 0.0, &mut events);
+            assert!(m.phase().cutting());
+            assert!(m.lag(&stuck) <= MAX_LAG_M + 0.01 * dt + 1e-6);
+            if m.waiting {
+                assert_eq!(sp.V_ff, Vector6::zeros());
+                waited += 1;
+            }
+        }
+        assert!(waited > 250, "{waited}");
+        assert!(
+            m.s_m - s0 < MAX_LAG_M + 0.01 * dt + 1e-6,
+            "{} m",
+            m.s_m - s0
+        );
+        // the tool catches up: the cut goes on to its end and the run completes
+        X = m.last;
+        while m.finish().is_none() && t < 200.0 {
+            t += dt;
+            if m.phase() == Phase::Tare {
+                m.end_tare(t, "tared", &mut events);
+            }
+            X = m.step(t, dt, &X, 0.0, &mut events).X_OT;
+        }
+        assert!(m.finish().is_some_and(|f| f.separated), "{events:?}");
     }
 }
