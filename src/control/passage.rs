@@ -127,8 +127,12 @@ pub struct Finish {
 /// Largest lag of the tool behind the cut's set-point, along the path, before the passage clock
 /// waits for it (m). The controller advances the clock at the QP's speed scale, so the set-point
 /// follows the achieved progress near singularities; this bound holds it when anything else (a
-/// joint bound of the QP, a slow arm) keeps the tool back: 0.1 s of the paper's 10 mm/s feed.
-pub const MAX_LAG_M: f64 = 1e-3;
+/// joint bound of the QP, a slow arm) keeps the tool back: 0.5 s of the paper's 10 mm/s feed.
+/// It is a guard against a set-point running away, not a throttle: the tool's ordinary tracking
+/// error (about 1 mm along the path and 2 mm along z_T while the cut's feed and the slicing lift
+/// start, on the paper's plan) stays below it. At 1 mm the clock waited on most ticks of the
+/// paper's plan and its passages took 4 times as long.
+pub const MAX_LAG_M: f64 = 5e-3;
 
 /// A straight travel move at constant speed, orientation slerped with the same fraction.
 #[derive(Debug, Clone, Copy)]
@@ -1105,7 +1109,8 @@ mod tests {
                 waited += 1;
             }
         }
-        assert!(waited > 250, "{waited}");
+        // 5 mm at 10 mm/s: the clock runs for 50 ticks of 10 ms, then waits
+        assert!(waited > 200, "{waited}");
         assert!(
             m.s_m - s0 < MAX_LAG_M + 0.01 * dt + 1e-6,
             "{} m",

@@ -329,11 +329,6 @@ pub fn dry_run(
     let mut summary = run.summary(opts, wall0.elapsed().as_secs_f64());
     summary.model_mismatch = world.drawn;
     summary.uncut_area_mm2 = Some(sim.uncut_area_mm2());
-    // Where the blade really ended, in the real block (the loop's figure is the controller's
-    // estimate from the calibrated kinematics).
-    let blade = BladeAtEnd::new(plan, &sim.X_MT());
-    summary.final_tool_z_m = blade.z_m;
-    summary.blade_in_material_at_end = blade.in_material;
     Ok(summary)
 }
 
