@@ -15,7 +15,7 @@ use crate::kinematics::{self, Chain};
 use crate::plan::model::{Plan, DOF, DURATION_CAP_EXTRA_S, DURATION_CAP_FACTOR};
 use crate::qp::{JointLimits, QpInput, QpSettings, VelocityQp};
 use crate::trajectory::{
-    cut_frame, cut_interpolation, desired_frame, run_out, Curve, Interpolation,
+    cut_frame, cut_interpolation, passage_s, run_in, run_out, Curve, Interpolation,
 };
 
 /// Position error beyond which a stretch counts as unreachable (m).
@@ -178,15 +178,15 @@ fn passage_segments(
 ) -> Result<Vec<Segment>, FeasibilityError> {
     let h = plan.object.size.z;
     let above = h + plan.passages.approach_height_m;
-    let (x0, y0) = curve.point_at(0.0);
     let theta = plan.cutting_angle_rad;
     let run_out_m = run_out(depth_m, theta);
+    let (X_start, _) = cut_frame(curve, -run_in(depth_m, theta), h - depth_m, theta);
     let (X_end, _) = cut_frame(curve, curve.length() + run_out_m, h - depth_m, theta);
     let end_deep = X_end.translation.vector;
-    let start_top = Vector3::new(x0, y0, above);
-    let start_deep = Vector3::new(x0, y0, h - depth_m);
+    let start_deep = X_start.translation.vector;
+    let start_top = Vector3::new(start_deep.x, start_deep.y, above);
     let end_top = Vector3::new(end_deep.x, end_deep.y, above);
-    let R_start = desired_frame(curve, x0, h, theta).rotation;
+    let R_start = X_start.rotation;
     let R_end = X_end.rotation;
     Ok(vec![
         Segment::Travel {
@@ -247,9 +247,13 @@ fn segment_pose(plan: &Plan, curve: &Curve, seg: &Segment, t: f64) -> (Isometry3
             depth_m,
             interpolation,
         } => {
-            let s = interpolation.distance(t);
+            let s = passage_s(interpolation.distance(t), depth_m, theta);
             let (X, _) = cut_frame(curve, s, plan.object.size.z - depth_m, theta);
-            (X, s.min(curve.length()), t >= interpolation.duration())
+            (
+                X,
+                s.clamp(0.0, curve.length()),
+                t >= interpolation.duration(),
+            )
         }
     }
 }

@@ -387,25 +387,59 @@ pub fn run_out(depth: f64, theta: f64) -> f64 {
     depth.max(0.0) * lean + RUN_OUT_MARGIN_M
 }
 
-/// r(t) of a passage at `depth` (eq. 9): the plan's interpolation over the curve and the run-out
-/// past its end, D + [`run_out`], at the plan's feed.
+/// Run-in of a passage at `depth` below the top: how far before the curve's start, along the
+/// start tangent (extended), the passage begins, so that the whole tilted edge enters the block
+/// through the near face instead of being plunged into it.
+///
+/// With the top of the edge leading ([`cutting_tilt`], theta >= 0), an edge whose tip stands at
+/// the curve's start reaches `depth tan(theta)` ahead of it at the top: descending there would
+/// press that much of the edge straight down into the block (xi = 0). The passage therefore
+/// descends `depth tan(theta)` plus [`RUN_OUT_MARGIN_M`] before the start, and the feed carries the
+/// edge in. (On a curve that starts on the near face, b = 0, the descent is then outside the
+/// block.)
+pub fn run_in(depth: f64, theta: f64) -> f64 {
+    let lean = if theta.is_finite() && theta > 0.0 {
+        theta.tan()
+    } else {
+        0.0
+    };
+    depth.max(0.0) * lean + RUN_OUT_MARGIN_M
+}
+
+/// r(t) of a passage at `depth` (eq. 9): the plan's interpolation over the run-in, the curve and
+/// the run-out past its end, [`run_in`] + D + [`run_out`], at the plan's feed. Its distance u
+/// is the arc length s = u - [`run_in`] of [`cut_frame`] ([`passage_s`]).
 pub fn cut_interpolation(
     plan: &model::Plan,
     curve: &Curve,
     depth: f64,
 ) -> Result<Interpolation, TrajectoryError> {
+    let theta = plan.cutting_angle_rad;
     Interpolation::new(
         plan.passages.interpolation,
-        curve.length() + run_out(depth, plan.cutting_angle_rad),
+        run_in(depth, theta) + curve.length() + run_out(depth, theta),
         plan.passages.feed_m_s,
     )
 }
 
-/// X_OT^d at arc length `s` of a passage at height `p_z` (eq. 11): on the curve for s <= D, and
+/// The arc length s (negative on the run-in) reached at distance `u` of a passage's
+/// [`cut_interpolation`] at `depth`.
+pub fn passage_s(u: f64, depth: f64, theta: f64) -> f64 {
+    u - run_in(depth, theta)
+}
+
+/// X_OT^d at arc length `s` of a passage at height `p_z` (eq. 11): on the curve for 0 <= s <= D;
+/// before its start (the run-in, s < 0) the start frame translated along the start tangent by s;
 /// beyond its end (the run-out) the end frame translated along the end tangent by s - D.
 /// Returns the pose and the curve's x at the (clamped) point.
 pub fn cut_frame(curve: &Curve, s: f64, p_z: f64, theta: f64) -> (Isometry3<f64>, f64) {
     let D = curve.length();
+    if s < 0.0 {
+        let x = curve.x_start();
+        let mut X = desired_frame(curve, x, p_z, theta);
+        X.translation.vector += curve.tangent(x) * s;
+        return (X, x);
+    }
     if s <= D {
         let x = curve.x_at(s);
         return (desired_frame(curve, x, p_z, theta), x);

@@ -786,10 +786,11 @@ fn a_curve_short_of_the_faces_warns_that_the_block_cannot_separate() {
         (0, Some(0)),
         "{json:#}"
     );
-    // b = 10 mm: the tip descends 10 mm inside the near face, along the start tangent
-    // y'(0.01) = 0.29655 that is 10 mm sqrt(1 + y'^2) = 10.43 mm of wall at the bottom (the
-    // edge above trails the tip, towards the face). a = 190 mm: the run-out carries the whole
-    // edge 5 mm past a, the far face lies 10.43 mm past a: 5.43 mm of wall at the top.
+    // b = 10 mm: the near face lies 10 mm sqrt(1 + y'^2) = 10.43 mm before b along the start
+    // tangent (y'(0.01) = 0.29655); the run-in starts the tip depth tan(theta) + 5 mm before b
+    // and the top of the edge, leading, 5 mm before it: 5.43 mm of wall at the top.
+    // a = 190 mm: the run-out carries the tip, the edge's last point, 5 mm past a, the far face
+    // lies 10.43 mm past a: 5.43 mm of wall at the bottom.
     let short = text
         .replace("start: 0 ", "start: \"10 mm\" ")
         .replace("end: \"200 mm\"", "end: \"190 mm\"");
@@ -800,7 +801,7 @@ fn a_curve_short_of_the_faces_warns_that_the_block_cannot_separate() {
     assert_eq!(code, 0, "a warning, not an error: {json:#}");
     assert_eq!(json["warning_count"].as_u64(), Some(2), "{json:#}");
     let slope = 0.40077 - 2.0 * 5.49 * 0.01 + 3.0 * 18.3 * 0.0001;
-    let wall_near = 10.0 * (1.0f64 + slope * slope).sqrt();
+    let wall_near = 10.0 * (1.0f64 + slope * slope).sqrt() - 5.0;
     let slope_a = 0.40077 - 2.0 * 5.49 * 0.19 + 3.0 * 18.3 * 0.19 * 0.19;
     let wall_far = 10.0 * (1.0f64 + slope_a * slope_a).sqrt() - 5.0;
     let diags = json["diagnostics"].as_array().cloned().unwrap_or_default();

@@ -18,7 +18,8 @@ use serde::Serialize;
 
 use crate::plan::model::{PassageSpec, Plan};
 use crate::trajectory::{
-    cut_frame, cut_interpolation, desired_frame, Curve, Interpolation, TrajectoryError,
+    cut_frame, cut_interpolation, desired_frame, passage_s, run_in, Curve, Interpolation,
+    TrajectoryError,
 };
 
 /// Distance of the tool point from a travel target under which the target counts as reached (m).
@@ -280,8 +281,11 @@ impl PassageMachine {
         self.finish.as_ref()
     }
 
-    fn start_pose(&self, z: f64) -> Isometry3<f64> {
-        desired_frame(&self.curve, self.curve.x_start(), z, self.theta)
+    /// Where passage `k`'s cut begins, at height z: the start of its run-in
+    /// ([`crate::trajectory::run_in`]), before the curve's start.
+    fn start_pose(&self, z: f64, k: usize) -> Isometry3<f64> {
+        let s = -run_in(self.depth(k), self.theta);
+        cut_frame(&self.curve, s, z, self.theta).0
     }
 
     /// z of the current passage's cut.
@@ -291,7 +295,7 @@ impl PassageMachine {
 
     /// Begin with the approach from the current tool pose X_OT0.
     pub fn start(&mut self, t_s: f64, X_OT0: &Isometry3<f64>) -> Vec<Event> {
-        let target = self.start_pose(self.approach_z);
+        let target = self.start_pose(self.approach_z, self.passage);
         self.seg = Segment {
             from: X_OT0.translation.vector,
             to: target.translation.vector,
@@ -444,7 +448,7 @@ impl PassageMachine {
 
     fn begin_descend_because(&mut self, t_s: f64, why: &str, events: &mut Vec<Event>) {
         let depth = self.depth(self.passage);
-        let target = self.start_pose(self.cut_z(depth));
+        let target = self.start_pose(self.cut_z(depth), self.passage);
         let from = self.seg.pose(self.travel_speed);
         self.travel(&from, &target);
         self.go(
@@ -488,13 +492,13 @@ impl PassageMachine {
     }
 
     fn cut_pose(&self, depth: f64) -> (Isometry3<f64>, Vector6<f64>, f64) {
-        let s = self.interp.distance(self.cut_clock);
+        let s = passage_s(self.interp.distance(self.cut_clock), depth, self.theta);
         let (mut X, x) = cut_frame(&self.curve, s, self.cut_z(depth), self.theta);
         let z_T = X.rotation * Vector3::z();
         X.translation.vector += z_T * self.lift;
         let speed = self.interp.speed(self.cut_clock);
         let t = self.curve.tangent(x);
-        let w_z = if s < self.curve.length() {
+        let w_z = if (0.0..self.curve.length()).contains(&s) {
             let d1 = self.curve.slope(x);
             let n = (1.0 + d1 * d1).sqrt();
             speed * self.curve.second_derivative(x) / (n * n * n)
@@ -660,7 +664,7 @@ impl PassageMachine {
                         self.end(t_s, f, events);
                     } else {
                         let from = self.seg.pose(self.travel_speed);
-                        let to = self.start_pose(self.approach_z);
+                        let to = self.start_pose(self.approach_z, self.passage + 1);
                         self.travel(&from, &to);
                         self.passage += 1;
                         self.go(
@@ -864,7 +868,7 @@ mod tests {
         let top = plan.object.size.z + plan.passages.approach_height_m;
         let curve = Curve::new(&plan.curve).expect("curve");
         let mut m = PassageMachine::new(&plan, curve).expect("machine");
-        let X0 = m.start_pose(top);
+        let X0 = m.start_pose(top, 0);
         let mut events = m.start(0.0, &X0);
         let mut X = X0;
         let dt = 0.01;
@@ -1082,7 +1086,7 @@ mod tests {
         let plan = fixture::plan();
         let curve = Curve::new(&plan.curve).expect("curve");
         let mut m = PassageMachine::new(&plan, curve).expect("machine");
-        let X0 = m.start_pose(m.approach_z);
+        let X0 = m.start_pose(m.approach_z, 0);
         let mut events = m.start(0.0, &X0);
         let dt = 0.01;
         let mut X = X0;

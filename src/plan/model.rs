@@ -166,12 +166,15 @@ impl PassageSpec {
 
     /// An upper bound on the nominal time (s) of one passage at `depth_m` on a curve of arc
     /// length `curve_length_m` with cutting angle `theta`:
-    /// - the cut over the curve and its run-out (`trajectory::run_out`) at the feed, plus twice
+    /// - the cut over its run-in, the curve and its run-out (`trajectory::run_in`, `run_out`) at
+    ///   the feed, plus twice
     ///   the constant-feed ramp (a short curve's triangle profile takes at most that);
     /// - the descent and the retract (approach height + depth each) and the return (at most the
     ///   curve and its run-out), each a quintic move whose peak speed is the travel speed.
     pub fn passage_time_s(&self, curve_length_m: f64, theta: f64, depth_m: f64) -> f64 {
-        let cut_length = curve_length_m + crate::trajectory::run_out(depth_m, theta);
+        let cut_length = crate::trajectory::run_in(depth_m, theta)
+            + curve_length_m
+            + crate::trajectory::run_out(depth_m, theta);
         let ramp = match self.interpolation {
             Interpolation::ConstantFeed { ramp_s } => ramp_s,
             Interpolation::Quintic => 0.0,

@@ -381,10 +381,19 @@ pub(crate) fn workspace_holds_the_cut(
         .map(|(k, c)| k as f64 * c * a.powi(k as i32 - 1))
         .sum();
     let run_out = crate::trajectory::run_out(deepest_m, theta);
+    let run_in = crate::trajectory::run_in(deepest_m, theta);
     let n = (1.0 + slope * slope).sqrt();
+    let slope_b: f64 = c
+        .iter()
+        .enumerate()
+        .skip(1)
+        .map(|(k, c)| k as f64 * c * b.powi(k as i32 - 1))
+        .sum();
+    let n_b = (1.0 + slope_b * slope_b).sqrt();
     let end = Vector3::new(a, poly(c, a), height_m - deepest_m);
     let corners = [
-        Vector3::new(b, poly(c, b), height_m + approach_m),
+        Vector3::new(b, poly(c, b), height_m + approach_m)
+            - Vector3::new(1.0 / n_b, slope_b / n_b, 0.0) * run_in,
         end,
         end + Vector3::new(1.0 / n, slope / n, 0.0) * run_out,
     ];
@@ -392,7 +401,7 @@ pub(crate) fn workspace_holds_the_cut(
         .iter()
         .any(|p| (0..3).any(|i| !(p[i] >= wmin[i] && p[i] <= wmax[i])))
     {
-        s.error("limits.workspace", "the cut (from the approach height down to the deepest passage, and its run-out past the curve's end) leaves the workspace box", "widen the box or move the curve");
+        s.error("limits.workspace", "the cut (from the approach height above its run-in down to the deepest passage, and its run-out past the curve's end) leaves the workspace box", "widen the box or move the curve");
     }
 }
 

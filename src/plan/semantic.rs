@@ -728,7 +728,7 @@ fn passages_reach_the_faces(
     size: &Vector3<f64>,
     theta: f64,
 ) {
-    use crate::trajectory::{cut_frame, desired_frame, run_out, Curve};
+    use crate::trajectory::{cut_frame, run_in, run_out, Curve};
     let Ok(c) = Curve::new(curve) else {
         return;
     };
@@ -741,7 +741,7 @@ fn passages_reach_the_faces(
     let (b, a) = (c.x_start(), c.x_end());
     let ends = [
         (
-            desired_frame(&c, b, p_z, theta),
+            cut_frame(&c, -run_in(deepest, theta), p_z, theta).0,
             b,
             -1.0,
             "curve.start",
