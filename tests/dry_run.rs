@@ -349,17 +349,17 @@ fn the_report_draws_the_run() {
 
 #[test]
 fn an_operator_stop_ends_in_exit_3_with_a_readable_recording() {
-    let r = dry_run("stop", "tasks/foam-block.yaml", &["--fault", "stop@3s"]);
+    let r = dry_run("stop", "tasks/foam-block.yaml", &["--fault", "stop@3.4s"]);
     assert_eq!(r.code, 3, "{}", r.summary);
     let reason = r.summary["stop_reason"].as_str().unwrap_or("");
     assert!(reason.contains("operator"), "{reason}");
     let (topics, _) = read_mcap(&r.dir.join("run.mcap"));
     assert!(topics.contains_key("/control/terms"));
-    // At 3 s the blade is at the bottom of its first descent: it is lifted out (130 mm at up to
+    // At 3.4 s the blade is at the bottom of its first descent: it is lifted out (130 mm at up to
     // 50 mm/s, the arm's scaled joint speeds permitting) before the run ends.
     let t = f(&r.summary, "sim_time_s");
     assert!(
-        t > 3.0 + 0.13 / 0.05 && t < 3.0 + 2.0 * 0.13 / 0.05,
+        t > 3.4 + 0.13 / 0.05 && t < 3.4 + 2.0 * 0.13 / 0.05,
         "ended at {t} s"
     );
     assert_eq!(r.summary["end"], "withdrawn");

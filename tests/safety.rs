@@ -2,12 +2,13 @@
 //! the blade ended, and that summary.json and the recording say so.
 //!
 //! The paper's plan (seed 1) at these moments, after the tare above the curve start (0-0.7 s):
-//! 1.2 s the blade descends above the block; 2.2 s it descends through the material (z about
-//! 55 mm); 8.7 s it cuts along the curve at full depth; 16.7 s it returns to the curve's start
-//! above the block (14.8-19.0 s). The plan's own retracts start when the tip has risen above the
-//! top; for a retract in the material, the camera is lost from the start (`camera-dropout@0s`):
-//! vision is stale 0.2 s into the first cut (4.87 s) and the blade retracts from the bottom, at
-//! 5.7 s it is about 40 mm up, still in the block.
+//! 1.0 s the blade descends above the block (z about 115 mm); 2.2 s it descends through the
+//! material (z about 55 mm); 8.7 s it cuts along the curve at full depth (3.3-11.9 s); 12.9 s it
+//! returns to the curve's start above the block (12.5-14.2 s). The plan's own retracts start when
+//! the tip has risen to within 0.5 mm of the top; for a retract in the material, the camera is
+//! lost from the start (`camera-dropout@0s`): vision is stale 0.2 s into the first cut (3.5 s)
+//! and the blade retracts from the bottom at 50 mm/s; at 4.5 s it is about 50 mm up, still in
+//! the block.
 //! Only an emergency stop may leave the blade in the material; every other reaction lifts it out
 //! first.
 
@@ -23,11 +24,11 @@ const H: f64 = 0.1;
 const MAX_AGE: f64 = 0.005;
 const DT: f64 = 0.001;
 const MOMENTS: [(&str, f64); 5] = [
-    ("above", 1.2),
+    ("above", 1.0),
     ("descending", 2.2),
     ("mid-cut", 8.7),
-    ("retracting", 5.7),
-    ("returning", 16.7),
+    ("retracting", 4.5),
+    ("returning", 12.9),
 ];
 
 /// The blade is in the material at this moment.

@@ -114,7 +114,8 @@ fn verbose_and_its_old_spelling_print_readable_events() {
             .unwrap_or_else(|| panic!("{name}: {line:?} does not start with the time"));
         assert!((0.0..14.0).contains(&t), "{name}: {line}");
         assert!(
-            err.contains("passage 0: cut -> retract: tool point rose above the top"),
+            err.lines().any(|l| l.contains("passage 0: ")
+                && l.contains(" -> retract: tool point rose out of the material")),
             "{name}: {err}"
         );
         assert!(!err.contains("Phase {"), "{name}: {err}");

@@ -351,12 +351,12 @@ mod tests {
                 from: Phase::Slice,
                 to: Phase::Retract,
             },
-            reason: "tool point rose above the top".into(),
+            reason: "tool point rose out of the material".into(),
         }];
         r.update(&progress(1.0, 1, &ev, &log));
         let text = String::from_utf8(r.into_inner().unwrap()).unwrap();
         assert!(
-            text.contains("passage 1 ended: reached 81.0 of 180.0 mm, peak resistive force 6.27 N: tool point rose above the top"),
+            text.contains("passage 1 ended: reached 81.0 of 180.0 mm, peak resistive force 6.27 N: tool point rose out of the material"),
             "{text}"
         );
         // Not verbose: the transition itself is not printed.

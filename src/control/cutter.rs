@@ -10,7 +10,8 @@
 //!    the deviation is held when too few dots are seen, and integrated into the path offset;
 //! 4. passage machine: desired pose X_OT^d (eqs. 9-15, slicing lift along z_T) and V_ff;
 //! 5. Fig. 3's law: V* = V_ff + K dX(X_OT, X*), X* = vision offset applied to X_OT^d;
-//! 6. QP (`qp::VelocityQp`, hard joint bounds): qdot, q_cmd = q + qdot dt (FRI joint position
+//! 6. QP (`qp::VelocityQp`, hard joint bounds): qdot, q_cmd = q_ref + qdot dt from the servo's
+//!    set-point q_ref, the last command (`Supervisor::servo_base`) (FRI joint position
 //!    mode);
 //! 7. supervisor: every limit re-checked; the reaction (hold / retract / stop) replaces the
 //!    command when needed, and the replacement is checked again.
@@ -103,6 +104,9 @@ pub struct CutterController {
     history: std::collections::VecDeque<(f64, Joints)>,
     /// The previous command's velocity as it was before the current tick (runner re-check).
     qdot_before_tick: Joints,
+    /// The servo's set-point this tick's command steps from ([`Supervisor::servo_base`]):
+    /// q_cmd = base + qdot dt, so that an arm that lags its commands still moves at qdot.
+    base: Joints,
     last_cmd: Option<CutterCommand>,
     started: Option<f64>,
     holding: bool,
@@ -229,6 +233,7 @@ impl CutterController {
             qdot_prev: Joints::zeros(),
             history: std::collections::VecDeque::with_capacity(JOINT_HISTORY),
             qdot_before_tick: Joints::zeros(),
+            base: Joints::zeros(),
             last_cmd: None,
             started: None,
             holding: false,
@@ -327,6 +332,7 @@ impl CutterController {
             puller: &input.puller,
             command: &out.cutter,
             qdot_prev: &self.qdot_before_tick,
+            q_ref: Some(&self.base),
             wrench: input.wrench.as_ref(),
             vision_age_s: None,
         };
@@ -373,6 +379,12 @@ impl CutterController {
         if self.started.is_none() && finite_joints(&q) && t.is_finite() {
             events.extend(self.start(t, &q));
         }
+        // Commands step from the last command (what the servo follows), not from the measured
+        // joints that lag it: from the measured joints, an arm lagging by tau would realize only
+        // 1 - exp(-dt/tau) of each step (18 % at 5 ms and 1 ms).
+        self.base = self
+            .supervisor
+            .servo_base(&q, self.last_cmd.as_ref().map(|c| &c.q_cmd));
         let mut puller = self.puller(t);
         let mut terms = ControlTerms {
             t_s: t,
@@ -386,7 +398,7 @@ impl CutterController {
             .clone()
             .or_else(|| self.machine.finish().cloned())
         {
-            let cmd = self.rest_command(&q);
+            let cmd = self.rest_command(&self.base);
             terms.phase = Phase::Done.as_str().into();
             return TickOutput {
                 cutter: cmd,
@@ -516,7 +528,7 @@ impl CutterController {
             self.t_cut_start = Some(t);
         }
         if let Some(f) = self.machine.finish().cloned() {
-            let cmd = self.rest_command(&q);
+            let cmd = self.rest_command(&self.base);
             self.commit(cmd);
             terms.phase = phase.as_str().into();
             return TickOutput {
@@ -553,7 +565,8 @@ impl CutterController {
             J: J_O,
             V_star,
             weights: Vector6::repeat(1.0),
-            q,
+            // the joint bounds hold for the command, which steps from the servo's set-point
+            q: self.base,
             qdot_prev: self.qdot_prev,
             q_preferred: self.q_preferred,
             dt: self.dt,
@@ -570,7 +583,7 @@ impl CutterController {
                 };
                 (
                     CutterCommand {
-                        q_cmd: q + s.qdot * self.dt,
+                        q_cmd: self.base + s.qdot * self.dt,
                         qdot_cmd: s.qdot,
                     },
                     None,
@@ -579,7 +592,7 @@ impl CutterController {
             Err(e) => {
                 terms.qp.status = format!("error: {e}");
                 (
-                    self.supervisor.hold_command(&q, &self.qdot_prev),
+                    self.supervisor.hold_command(&self.base, &self.qdot_prev),
                     Some(Violation {
                         code: ViolationCode::QpFailure,
                         reaction: ViolationCode::QpFailure.reaction(),
@@ -611,6 +624,7 @@ impl CutterController {
                 puller: &input.puller,
                 command: &nominal,
                 qdot_prev: &self.qdot_prev,
+                q_ref: Some(&self.base),
                 wrench: input.wrench.as_ref(),
                 vision_age_s: vision_age,
             };
@@ -661,7 +675,7 @@ impl CutterController {
         if worst.reaction == Reaction::Stop {
             return self.stop_output(t, worst, puller, terms, events);
         }
-        let hold = self.supervisor.hold_command(&q, &self.qdot_prev);
+        let hold = self.supervisor.hold_command(&self.base, &self.qdot_prev);
         if worst.reaction == Reaction::Withdraw {
             self.begin_withdraw(t, &X_OT_planned, &worst, &mut events);
         }
@@ -740,6 +754,7 @@ impl CutterController {
                 puller: &input.puller,
                 command: &hold,
                 qdot_prev: &self.qdot_prev,
+                q_ref: Some(&self.base),
                 wrench: input.wrench.as_ref(),
                 vision_age_s: None,
             };
@@ -1217,8 +1232,75 @@ mod tests {
         assert!(
             events
                 .iter()
-                .any(|e| e.reason.contains("rose above the top")),
+                .any(|e| e.reason.contains("rose out of the material")),
             "{events:?}"
+        );
+    }
+
+    /// A servo that lags its commands (a first-order lag of 5 ms on the joint positions, as
+    /// `cell.joint_lag` says and `sim::arm` models) still moves at the commanded speed: each
+    /// command steps from the previous one. Stepping from the measured joints, such an arm
+    /// realizes 1 - exp(-1/5) = 18 % of each step and the tool lagged its set-point by
+    /// centimetres (the approach took 5 times its planned time). The command never leads the
+    /// measured joints by more than qd_max (MAX_FOLLOWING_S + dt).
+    #[test]
+    fn a_lagging_servo_moves_at_the_commanded_speed() {
+        let plan = short_plan();
+        let mut c = CutterController::new(&plan).expect("controller");
+        let h = plan.object.size.z;
+        // 80 mm beside the approach point: a travel at the plan's travel speed.
+        let mut X0 = desired_frame(
+            c.curve(),
+            plan.curve.x_start_m,
+            h + 0.03,
+            plan.cutting_angle_rad,
+        );
+        X0.translation.vector.y += 0.08;
+        let mut q = ik(&plan, &X0);
+        let q_p = fixture::puller_q(&plan);
+        let dt = plan.calibration.cell.control_period_s;
+        let tau = 0.005;
+        let a = 1.0 - (-dt / tau).exp();
+        let bias = plan.calibration.force_sensor.bias;
+        let vmax = *c.supervisor().qd_max();
+        let v = plan.passages.travel_speed_m_s;
+        let mut arrived = None;
+        for k in 0..4_000 {
+            let t = k as f64 * dt;
+            let out = c.tick(&TickInput {
+                t_s: t,
+                cutter: state(t, q),
+                puller: state(t, q_p),
+                puller_wrench: None,
+                wrench: Some(WrenchSample {
+                    t_s: t,
+                    wrench_S: bias,
+                }),
+                vision: None,
+            });
+            assert!(out.safety.is_none(), "t = {t}: {:?}", out.safety);
+            for j in 0..DOF {
+                let lead = (out.cutter.q_cmd[j] - q[j]).abs();
+                assert!(
+                    lead <= vmax[j]
+                        * (crate::control::supervisor::MAX_FOLLOWING_S + dt)
+                        * (1.0 + 1e-9),
+                    "joint {j} leads by {lead}"
+                );
+            }
+            if out.terms.phase != "approach" {
+                arrived = Some(t);
+                break;
+            }
+            // the servo: a first-order lag on the commanded positions
+            q += (out.cutter.q_cmd - q) * a;
+        }
+        let t = arrived.expect("the approach ends");
+        // 80 mm at the travel speed, plus the ramps and the arrival tolerance
+        let planned = 0.08 / v;
+        assert!(
+            t < planned + 0.6,
+            "approach took {t:.2} s, planned {planned:.2} s"
         );
     }
 
@@ -1502,6 +1584,7 @@ mod tests {
             let dt = plan.calibration.cell.control_period_s;
             let bias = plan.calibration.force_sensor.bias;
             let mut qdot_prev = Joints::zeros();
+            let mut q_cmd_prev: Option<Joints> = None;
             for (k, (dq, f, age, nan, no_wrench)) in seq.iter().enumerate() {
                 let t = k as f64 * dt;
                 let mut qm = q + Joints::from_iterator(dq.iter().copied()) * 0.1;
@@ -1525,6 +1608,8 @@ mod tests {
                     puller: &input.puller,
                     command: &out.cutter,
                     qdot_prev: &qdot_prev,
+                    // the servo's set-point, by the supervisor's own rule from the last command
+                    q_ref: Some(&c.supervisor().servo_base(&qm, q_cmd_prev.as_ref())),
                     wrench: input.wrench.as_ref(),
                     vision_age_s: None,
                 };
@@ -1533,6 +1618,7 @@ mod tests {
                 prop_assert_eq!(c.recheck(&input, &out), Ok(()));
                 if out.finished.is_some() { break; }
                 qdot_prev = out.cutter.qdot_cmd;
+                q_cmd_prev = Some(out.cutter.q_cmd);
                 q = out.cutter.q_cmd;
             }
         }

@@ -1,11 +1,11 @@
 //! Passages (paper Section V): approach above the curve start, descend to the passage depth, cut
-//! along the curve (slicing while the material resists), and when the tool point rises above the
-//! top of the object or the cut has run out past the curve's end, retract and return to the start
-//! for the next passage. The run-out ([`crate::trajectory::run_out`]) carries the tool point past
-//! the end along the end tangent until the whole tilted edge has left the cut surface. Done when a
-//! passage completes its run-out at the final depth with less than [`FINAL_DEPTH_TOL_M`] of lift
-//! (the edge then swept the whole cut surface in that one passage), or after the maximum number
-//! of passages. Every transition is an [`Event`] with a reason.
+//! along the curve (slicing while the material resists), and when the tool point rises to within
+//! [`SLICED_OUT_M`] of the top of the object or the cut has run out past the curve's end, retract
+//! and return to the start for the next passage. The run-out ([`crate::trajectory::run_out`])
+//! carries the tool point past the end along the end tangent until the whole tilted edge has left
+//! the cut surface. Done when a passage completes its run-out at the final depth with less than
+//! [`FINAL_DEPTH_TOL_M`] of lift (the edge then swept the whole cut surface in that one passage),
+//! or after the maximum number of passages. Every transition is an [`Event`] with a reason.
 //!
 //! The machine produces the desired tool pose X_OT* (before the vision correction) and its
 //! feed-forward twist V_ff in O. Slicing (eq. 16) is integrated into a lift along z_T of the tool:
@@ -25,6 +25,12 @@ use crate::trajectory::{
 pub const ARRIVE_TOL_M: f64 = 2e-3;
 /// Orientation error under which a travel target counts as reached (rad).
 pub const ARRIVE_TOL_RAD: f64 = 0.02;
+/// Depth of the tool point below the top under which the slice has carried the blade out of the
+/// material and the passage retracts (m). Eq. 16 lifts only on a resistance beyond the sensor's
+/// noise band, and the resistance falls with the engaged depth: a blade that tracks its set-point
+/// approaches the top without ever passing it (it skimmed the rest of the curve 0.1 mm deep on the
+/// paper's plan). Section V's "rises above the object" is this close to the top.
+pub const SLICED_OUT_M: f64 = 5e-4;
 /// Largest slicing lift at the end of the run-out for the passage to count as at the final depth (m).
 pub const FINAL_DEPTH_TOL_M: f64 = 2e-3;
 /// The phase shown as "slice" starts when the slicing speed of eq. 16 exceeds this (m/s) and ends
@@ -570,13 +576,14 @@ impl PassageMachine {
                     );
                 }
                 let (X_d, _, _) = self.cut_pose(depth);
-                if X_OT.translation.z > self.h {
+                if X_OT.translation.z > self.h - SLICED_OUT_M {
                     self.begin_retract(
                         t_s,
                         &X_d,
                         format!(
-                            "tool point rose above the top (z = {:.1} mm > h = {:.1} mm)",
+                            "tool point rose out of the material (z = {:.1} mm, within {:.1} mm of the top h = {:.1} mm)",
                             X_OT.translation.z * 1e3,
+                            SLICED_OUT_M * 1e3,
                             self.h * 1e3
                         ),
                         events,
@@ -965,7 +972,7 @@ mod tests {
         let rose = r
             .events
             .iter()
-            .filter(|e| e.reason.contains("rose above the top"))
+            .filter(|e| e.reason.contains("rose out of the material"))
             .count();
         assert_eq!(rose, 4);
         assert!(r.events.iter().any(|e| matches!(

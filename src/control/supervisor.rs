@@ -147,6 +147,11 @@ impl Violation {
     }
 }
 
+/// Longest time the arm may lag its commanded joint positions at the velocity limit (s): the
+/// command may lead the measured joints by at most `qd_max` times this (plus one period's step).
+/// A servo lag of `cell.joint_lag` (5 ms in the calibration) leads by `qdot` times the lag.
+pub const MAX_FOLLOWING_S: f64 = 0.02;
+
 /// Everything one check looks at.
 #[derive(Debug, Clone, Copy)]
 pub struct CheckInput<'a> {
@@ -158,6 +163,10 @@ pub struct CheckInput<'a> {
     pub command: &'a CutterCommand,
     /// The previous command's joint velocity (acceleration check).
     pub qdot_prev: &'a Joints,
+    /// The servo's set-point the command steps from: the previous commanded joint positions as
+    /// [`Supervisor::servo_base`] bounds them (the KRC interpolates from its last command, not
+    /// from where the arm lags behind it). `None`: the measured joints (before any command).
+    pub q_ref: Option<&'a Joints>,
     /// Latest raw sensor sample (bias not removed), `None` if none yet.
     pub wrench: Option<&'a WrenchSample>,
     /// Age of the vision correction (s) when vision is required now (cutting), else `None`.
@@ -454,8 +463,17 @@ impl Supervisor {
                 }
             }
             let vmax = self.qd_max[j];
-            let implied = (cmd.q_cmd[j] - q[j]) / self.dt;
-            for (what, v) in [("commanded", cmd.qdot_cmd[j]), ("step", implied)] {
+            let from = i.q_ref.map_or(q[j], |r| r[j]);
+            let implied = (cmd.q_cmd[j] - from) / self.dt;
+            // How far the command leads the measured joints, as the velocity that would cover
+            // it in the following window: a servo that lags by more than the window's travel at
+            // the velocity limit is not following.
+            let lead = (cmd.q_cmd[j] - q[j]) / (MAX_FOLLOWING_S + self.dt);
+            for (what, v) in [
+                ("commanded", cmd.qdot_cmd[j]),
+                ("step", implied),
+                ("following (command ahead of the measured joints)", lead),
+            ] {
                 if v.abs() > vmax + tol(vmax) {
                     out.push(Violation::new(
                         JointVelocity,
@@ -711,8 +729,24 @@ impl Supervisor {
         }
     }
 
+    /// The joint positions a command steps from: the previous command `q_cmd_prev` (the servo's
+    /// set-point, which a lagging arm follows), each joint kept within
+    /// `qd_max MAX_FOLLOWING_S` of the measured `q` (so that a stalled arm's command cannot run
+    /// away from it); `q` itself before the first command or when either is not finite.
+    pub fn servo_base(&self, q: &Joints, q_cmd_prev: Option<&Joints>) -> Joints {
+        let finite = |v: &Joints| v.iter().all(|x| x.is_finite());
+        let Some(r) = q_cmd_prev.filter(|r| finite(r) && finite(q)) else {
+            return *q;
+        };
+        Joints::from_fn(|j, _| {
+            let d = self.qd_max[j] * MAX_FOLLOWING_S;
+            r[j].clamp(q[j] - d, q[j] + d)
+        })
+    }
+
     /// A command that brings the cutter to rest at the acceleration limit from `qdot_prev`
-    /// (the `Hold` reaction): qdot moves toward 0 by at most qdd_max dt, q_cmd = q + qdot dt.
+    /// (the `Hold` reaction): qdot moves toward 0 by at most qdd_max dt, q_cmd = q + qdot dt, `q`
+    /// the servo's set-point ([`Supervisor::servo_base`]).
     pub fn hold_command(&self, q: &Joints, qdot_prev: &Joints) -> CutterCommand {
         let mut qdot = Joints::zeros();
         for j in 0..DOF {
@@ -808,6 +842,7 @@ mod tests {
             puller: &cut,
             command: &still,
             qdot_prev: &zero,
+            q_ref: None,
             wrench: Some(&w),
             vision_age_s: Some(0.1),
         };
@@ -1190,6 +1225,7 @@ mod tests {
                 puller: &cut,
                 command: &cmd,
                 qdot_prev: &zero,
+                q_ref: None,
                 wrench: Some(&w),
                 vision_age_s: None,
             })
@@ -1298,7 +1334,7 @@ mod tests {
             let cut = js(t - joint_age, q);
             let bias = plan.calibration.force_sensor.bias;
             let w = WrenchSample { t_s: t - wrench_age, wrench_S: bias + Vector6::new(f.x, f.y, f.z, 0.3, -0.2, 0.1) };
-            let i = CheckInput { t_s: t, cutter: &cut, puller: &cut, command: &cmd, qdot_prev: &qdot_prev, wrench: Some(&w), vision_age_s: Some(vision_age) };
+            let i = CheckInput { t_s: t, cutter: &cut, puller: &cut, command: &cmd, qdot_prev: &qdot_prev, q_ref: None, wrench: Some(&w), vision_age_s: Some(vision_age) };
             let p = fk_truth(&plan, &q_cmd);
             let within = (0..7).all(|j| {
                 let implied = (q_cmd[j] - q[j]) / dt;

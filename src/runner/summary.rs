@@ -31,7 +31,7 @@ pub struct PassageSummary {
     /// Arc length along the curve the blade reached in this passage.
     pub reached_s_m: f64,
     pub peak_force_n: f64,
-    /// How the passage ended (e.g. "rose above the top", "reached the end", "stopped").
+    /// How the passage ended (e.g. "rose out of the material", "reached the end", "stopped").
     pub end: String,
 }
 
