@@ -1251,7 +1251,7 @@ mod tests {
         assert!(
             events
                 .iter()
-                .any(|e| e.reason.contains("rose above the top")),
+                .any(|e| e.reason.contains("rose out of the material")),
             "{events:?}"
         );
     }

@@ -33,7 +33,7 @@ pub struct PassageSummary {
     /// on a real one.
     pub reached_s_m: f64,
     pub peak_force_n: f64,
-    /// How the passage ended (e.g. "rose above the top", "reached the end", "stopped").
+    /// How the passage ended (e.g. "rose out of the material", "reached the end", "stopped").
     pub end: String,
 }
 
