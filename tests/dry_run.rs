@@ -22,6 +22,12 @@ macro_rules! shared_run {
 
 shared_run!(paper, "paper", "tasks/foam-block.yaml", &["--seed", "1"]);
 shared_run!(
+    paper_ideal,
+    "paper-ideal",
+    "tasks/foam-block.yaml",
+    &["--seed", "1", "--no-mismatch"]
+);
+shared_run!(
     no_vision,
     "no-vision",
     "tasks/foam-block.yaml",
@@ -87,7 +93,7 @@ fn tare_of(r: &Run) -> (usize, [f64; 3]) {
 }
 
 /// What a cut with the calibrated 0.3 kg tool must show: separated by the controller's own end
-/// test despite the weight, and the tare at the calibrated bias.
+/// test despite the weight, and the tare at the real sensor's bias.
 fn check_weighing_tool(r: &Run, what: &str) {
     let s = &r.summary;
     assert_eq!(r.code, 0, "{what}: exit 0 (separated): {s}\n{}", r.stderr);
@@ -105,17 +111,28 @@ fn check_weighing_tool(r: &Run, what: &str) {
         end.contains("run-out past the curve end reached at the final depth"),
         "{what}: {end}"
     );
-    // The tare found the calibrated bias (the simulated sensor has it exactly): within 5
-    // standard errors of 500 samples of 0.05 N noise.
+    // The tare found the real sensor's bias: the calibrated one plus the offset the model
+    // mismatch drew (summary.json says which; its drift adds < 1e-4 N by the tare's end), within
+    // 5 standard errors of 500 samples of 0.05 N noise.
     let (n, b) = tare_of(r);
     assert_eq!(n, 500, "{what}: 0.5 s at 1 kHz");
+    let offset: Vec<f64> = s["model_mismatch"]
+        .as_array()
+        .and_then(|m| {
+            m.iter()
+                .find(|e| e["quantity"] == "force_sensor.bias_offset.force_S")
+        })
+        .and_then(|e| e["value"].as_array())
+        .map(|v| v.iter().filter_map(Value::as_f64).collect())
+        .unwrap_or_else(|| vec![0.0; 3]);
     let calibrated = [0.12, -0.08, 0.35];
+    let real: Vec<f64> = (0..3).map(|i| calibrated[i] + offset[i]).collect();
     let se = 0.05 / (n as f64).sqrt();
     for i in 0..3 {
         // (the event prints 3 decimals)
         assert!(
-            (b[i] - calibrated[i]).abs() < 5.0 * se + 5e-4,
-            "{what}: tare {b:?} vs {calibrated:?}"
+            (b[i] - real[i]).abs() < 5.0 * se + 5e-4 + 1e-4,
+            "{what}: tare {b:?} vs the real bias {real:?}"
         );
     }
 }
@@ -146,9 +163,16 @@ fn the_paper_plan_separates_the_block_passage_after_passage_without_defects() {
         (15..=40).contains(&passages),
         "about 20 passages: {passages}"
     );
+    // The cell is not its calibration (seed 1 draws a 1.6 mm hand-eye error, 0.3 deg of its
+    // rotation): vision cannot see its own camera's mounting, so the tool follows the seen line
+    // with that bias. Within 1 mm; the paper's 0.5 mm holds on the calibrated cell (below).
+    assert!(
+        !s["model_mismatch"].as_array().is_none_or(|m| m.is_empty()),
+        "{s}"
+    );
     let rms = f(s, "cut_deviation_rms_mm");
     assert!(
-        rms <= 0.5,
+        rms <= 1.0,
         "with vision the cut follows the material's line: {rms} mm RMS"
     );
     assert!(f(s, "cut_deviation_max_mm") >= rms);
@@ -207,6 +231,27 @@ fn the_paper_plan_separates_the_block_passage_after_passage_without_defects() {
 /// height, not as the controller's set-point: the front lags the set-point (by the rows the
 /// passage sliced out of, at least the process zone), and the block counts as cut through the
 /// whole curve only at the end.
+/// On the ideal cell (`--no-mismatch`: exactly its calibration files, as the paper's calibrated
+/// cell) the cut follows the material's line within Section V's 0.5 mm, and it separates the
+/// block without defects; the mismatched run above pays the calibration's errors on top.
+#[test]
+fn on_the_calibrated_cell_the_cut_deviates_less_than_half_a_millimetre() {
+    let r = paper_ideal();
+    let s = &r.summary;
+    assert_eq!(r.code, 0, "separated: exit 0: {s}");
+    assert_eq!(s["separated"], true);
+    assert_eq!(s["model_mismatch"], serde_json::json!([]), "{s}");
+    assert_eq!(s["global_deformation_events"], 0);
+    assert_eq!(s["limit_violations"], 0);
+    let ideal = f(s, "cut_deviation_rms_mm");
+    assert!(ideal <= 0.5, "{ideal} mm RMS");
+    let real = f(&paper().summary, "cut_deviation_rms_mm");
+    assert!(
+        real > ideal,
+        "the mismatch costs deviation: {real} vs {ideal}"
+    );
+}
+
 #[test]
 fn per_passage_progress_is_the_crack_front_in_the_material() {
     let r = paper();
@@ -304,7 +349,8 @@ fn the_second_example_plan_separates_too() {
     assert_eq!(r.summary["stop_reason"], Value::Null);
     assert_eq!(r.summary["limit_violations"], 0);
     assert_eq!(r.summary["global_deformation_events"], 0);
-    assert!(f(&r.summary, "cut_deviation_rms_mm") <= 0.5);
+    // with the model mismatch's hand-eye bias, as the paper's plan above
+    assert!(f(&r.summary, "cut_deviation_rms_mm") <= 1.0);
     check_weighing_tool(r, "wave-slab");
 }
 
@@ -394,18 +440,28 @@ fn the_report_draws_the_run() {
 
 #[test]
 fn an_operator_stop_ends_in_exit_3_with_a_readable_recording() {
-    let r = dry_run("stop", "tasks/foam-block.yaml", &["--fault", "stop@3.4s"]);
+    let r = dry_run("stop", "tasks/foam-block.yaml", &["--fault", "stop@6s"]);
     assert_eq!(r.code, 3, "{}", r.summary);
     let reason = r.summary["stop_reason"].as_str().unwrap_or("");
     assert!(reason.contains("operator"), "{reason}");
     let (topics, _) = read_mcap(&r.dir.join("run.mcap"));
     assert!(topics.contains_key("/control/terms"));
-    // At 3.4 s the blade is at the bottom of its first descent: it is lifted out (130 mm at up to
-    // 50 mm/s, the arm's scaled joint speeds permitting) before the run ends.
+    // At 6 s the blade is in the block, 2.4 s into the cut that began on the run-in outside the
+    // near face: it is lifted out, from where it was (the recorded tool point) to the approach
+    // height 130 mm at up to 50 mm/s (the arm's scaled joint speeds permitting), before the run
+    // ends.
+    let z_stop = topic_messages(&r.dir.join("run.mcap"), "/control/terms")
+        .into_iter()
+        .find(|(t, _)| *t >= 6.0)
+        .and_then(|(_, v)| v["p_OT"][2].as_f64())
+        .expect("the tool point at the stop");
+    assert!(z_stop < 0.1, "in the block at the stop: z = {z_stop} m");
+    // (to the 2 mm arrival tolerance)
+    let lift = 0.13 - z_stop - 0.002;
     let t = f(&r.summary, "sim_time_s");
     assert!(
-        t > 3.4 + 0.13 / 0.05 && t < 3.4 + 2.0 * 0.13 / 0.05,
-        "ended at {t} s"
+        t > 6.0 + lift / 0.05 && t < 6.0 + 2.0 * lift / 0.05 + 0.5,
+        "ended at {t} s, {lift} m to lift"
     );
     assert_eq!(r.summary["end"], "withdrawn");
     assert_eq!(r.summary["blade_in_material_at_end"], false);
@@ -521,6 +577,7 @@ fn ctrl_c_stops_the_run_and_leaves_a_finished_recording() {
 fn separated_exactly_when_no_area_is_left_uncut() {
     for (name, r) in [
         ("paper", paper()),
+        ("paper-ideal", paper_ideal()),
         ("no-vision", no_vision()),
         ("no-force", no_force()),
         ("no-pull", no_pull()),

@@ -1,14 +1,16 @@
 //! Every fault kind at several moments of a passage, through the real binary: the reaction, where
 //! the blade ended, and that summary.json and the recording say so.
 //!
-//! The paper's plan (seed 1) at these moments, after the tare above the curve start (0-0.7 s):
-//! 1.0 s the blade descends above the block (z about 115 mm); 2.2 s it descends through the
-//! material (z about 55 mm); 8.7 s it cuts along the curve at full depth (3.3-11.9 s); 12.9 s it
-//! returns to the curve's start above the block (12.5-14.2 s). The plan's own retracts start when
-//! the tip has risen to within 0.5 mm of the top; for a retract in the material, the camera is
-//! lost from the start (`camera-dropout@0s`): vision is stale 0.2 s into the first cut (3.5 s)
-//! and the blade retracts from the bottom at 50 mm/s; at 4.5 s it is about 50 mm up, still in
-//! the block.
+//! The paper's plan (seed 1) at these moments, after the tare above the start of the first
+//! passage's run-in (0.3-1.0 s): 1.0 s the blade descends above the block (z about 130 mm; it
+//! descends outside the block, 13.7 mm before the near face); 4.6 s the cut's run-in carries the
+//! edge into the block through the near face (its top leads, the tip about 6 mm before the face,
+//! in contact since 4.5 s); 8.7 s it cuts along the curve at full depth (3.6-12.6 s); 14.2 s it
+//! returns to the next run-in's start above the block (13.2-15.2 s). The plan's own retracts
+//! start when the tip has risen to within 0.5 mm of the top; for a retract in the material, the
+//! camera is lost at 5 s (`camera-dropout@5s`), when the edge has entered the block: vision is
+//! stale at 5.17 s and the blade retracts from the bottom at 50 mm/s; at 5.9 s it is about 30 mm
+//! up, still in the block.
 //! Only an emergency stop may leave the blade in the material; every other reaction lifts it out
 //! first.
 
@@ -25,18 +27,18 @@ const MAX_AGE: f64 = 0.005;
 const DT: f64 = 0.001;
 const MOMENTS: [(&str, f64); 5] = [
     ("above", 1.0),
-    ("descending", 2.2),
+    ("entering", 4.6),
     ("mid-cut", 8.7),
-    ("retracting", 4.5),
-    ("returning", 12.9),
+    ("retracting", 5.9),
+    ("returning", 14.2),
 ];
 
 /// The blade is in the material at this moment.
 fn in_material(moment: &str) -> bool {
-    matches!(moment, "descending" | "mid-cut" | "retracting")
+    matches!(moment, "entering" | "mid-cut" | "retracting")
 }
 
-/// `--fault KIND@TIME[:VALUE]` at `at` (after a camera dropout from 0 s for "retracting").
+/// `--fault KIND@TIME[:VALUE]` at `at` (after a camera dropout from 5 s for "retracting").
 fn run(kind: &str, moment: &str, at: f64) -> Run {
     let spec = match kind.split_once(':') {
         Some((k, v)) => format!("{k}@{at}s:{v}"),
@@ -44,7 +46,7 @@ fn run(kind: &str, moment: &str, at: f64) -> Run {
     };
     let mut args = vec!["--seed", "1", "--fault", &spec];
     if moment == "retracting" {
-        args.extend(["--fault", "camera-dropout@0s"]);
+        args.extend(["--fault", "camera-dropout@5s"]);
     }
     dry_run(
         &format!("safety-{}-{moment}", kind.replace(':', "")),

@@ -146,8 +146,10 @@ fn check_run(what: &str, s: &Value, code: Option<i32>, fault: Option<&str>) {
     assert_eq!(s["dropped_log_messages"], 0, "{what}: {s}");
     assert_eq!(s["blade_in_material_at_end"], false, "{what}: {s}");
     assert!(f(s, "peak_resistive_force_n") > 0.0, "{what}: it cut: {s}");
-    let reached = s["per_passage"][0]["reached_s_m"].as_f64().unwrap_or(0.0);
-    assert!(reached > 0.02, "{what}: the first passage got along: {s}");
+    // The first passage met the material (its full-height crack front may still be short: the
+    // slice lifts the blade out early).
+    let met = s["per_passage"][0]["peak_force_n"].as_f64().unwrap_or(0.0);
+    assert!(met > 0.1, "{what}: the first passage cut: {s}");
     match fault {
         Some(spec) => {
             let at: f64 = spec

@@ -59,14 +59,14 @@ fn piped_run_prints_a_line_per_passage_and_a_heartbeat() {
     assert!(
         lines.iter().any(|l| l.starts_with("still running... [")
             && l.contains(" s elapsed] passage 0: ")
-            && l.contains(" of 182 mm along the curve")),
+            && l.contains(" of 203 mm along the curve")),
         "{err}"
     );
     // The end-of-passage line says what summary.json says about that passage.
     let p0 = &summary["per_passage"][0];
     assert_eq!(p0["index"], 0);
     let want = format!(
-        "passage 0 ended: reached {:.1} of 181.6 mm, peak resistive force {:.2} N: {}",
+        "passage 0 ended: reached {:.1} of 202.7 mm, peak resistive force {:.2} N: {}",
         p0["reached_s_m"].as_f64().unwrap() * 1e3,
         p0["peak_force_n"].as_f64().unwrap(),
         p0["end"].as_str().unwrap()

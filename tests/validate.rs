@@ -532,11 +532,13 @@ fn loaded_plan_is_in_si_units() {
         + f(b);
     let length = simpson * h / 3.0;
     assert!((plan.curve.arc_length_m() - length).abs() < 1e-6);
-    // the run-out: 5 mm past the end (the top of the tilted edge leads the tip, which leaves last)
+    // the run-out: 5 mm past the end (the top of the tilted edge leads the tip, which leaves
+    // last); the run-in: depth tan(theta) + 5 mm before the start, so that the leading top of the
+    // edge enters through the near face
     let run_out = 0.005;
-    let passage = (length + run_out) / 0.010
-        + 2.0 * 0.5
-        + 1.875 * (2.0 * (0.030 + 0.100) + length + run_out) / 0.050;
+    let run_in = 0.100 * 5.0_f64.to_radians().tan() + 0.005;
+    let cut = run_in + length + run_out;
+    let passage = cut / 0.010 + 2.0 * 0.5 + 1.875 * (2.0 * (0.030 + 0.100) + cut) / 0.050;
     assert!(
         (plan.passage_time_s(0.1) - passage).abs() < 1e-3,
         "{passage}"

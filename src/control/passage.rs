@@ -18,8 +18,7 @@ use serde::Serialize;
 
 use crate::plan::model::{PassageSpec, Plan};
 use crate::trajectory::{
-    cut_frame, cut_interpolation, desired_frame, passage_s, run_in, Curve, Interpolation,
-    TrajectoryError,
+    cut_frame, cut_interpolation, passage_s, run_in, Curve, Interpolation, TrajectoryError,
 };
 
 /// Distance of the tool point from a travel target under which the target counts as reached (m).
@@ -828,12 +827,23 @@ mod tests {
             Vector3::new(x_end, curve.y(x_end), 0.0),
             curve.tangent(x_end),
         );
+        let x_start = plan.curve.x_start_m;
+        let (p_start, t_start) = (
+            Vector3::new(x_start, curve.y(x_start), 0.0),
+            curve.tangent(x_start),
+        );
         let mut beyond = 0;
+        let mut before = 0;
         for (_, ph, sp) in &r.setpoints {
             if ph.cutting() {
                 n_cut += 1;
                 let p = sp.X_OT.translation.vector;
-                if sp.s_m <= D {
+                if sp.s_m < 0.0 {
+                    // the run-in: on the start tangent, -s before the start
+                    before += 1;
+                    let d = Vector3::new(p.x, p.y, 0.0) - p_start;
+                    assert!((d - t_start * sp.s_m).norm() < 1e-12, "{d}");
+                } else if sp.s_m <= D {
                     // on C
                     assert!((p.y - curve.y(p.x)).abs() < 1e-12);
                     assert!((curve.arc_length(p.x) - sp.s_m).abs() < 1e-9);
@@ -852,13 +862,16 @@ mod tests {
                 );
             }
         }
-        assert!(beyond > 0);
-        // two passages, each over D + 5 mm at 10 mm/s plus the ramp, dt = 0.01 (the top of the
-        // tilted edge leads the tip: the tip is the last to leave the cut)
+        assert!(beyond > 0 && before > 0);
+        // two passages, each over the run-in (depth tan(theta) + 5 mm), D and the run-out (5 mm:
+        // the top of the tilted edge leads the tip, the last to leave the cut) at 10 mm/s plus
+        // the ramp, dt = 0.01
+        let theta = plan.cutting_angle_rad;
         let expect: f64 = [0.01, 0.02]
             .iter()
-            .map(|_| {
-                Interpolation::new(plan.passages.interpolation, D + 0.005, 0.01)
+            .map(|depth| {
+                let run_in = depth * theta.tan() + 0.005;
+                Interpolation::new(plan.passages.interpolation, run_in + D + 0.005, 0.01)
                     .expect("i")
                     .duration()
                     / 0.01
@@ -1053,7 +1066,9 @@ mod tests {
             if !ph0.cutting() {
                 last_xi = f64::NEG_INFINITY;
             }
+            // on the curve itself: not the run-in, not the run-out
             if !(ph0.cutting() && ph.cutting())
+                || prev.s_m < 0.0
                 || sp.s_m > r.m.curve().length()
                 || (v_T.x - v * theta.cos()).abs() > 1e-12
             {

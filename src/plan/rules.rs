@@ -786,6 +786,26 @@ pub fn parse_camera_source(
 ///
 /// `P` is the field's path: `source` in the camera calibration, `camera` in a cell-connection
 /// file (whose relative paths are then relative to that file).
+/// `path` with each `dir/..` pair removed, without touching the file system: the same file
+/// named the same way whichever plan's folder it was reached from (`tasks/../calibrations/x` is
+/// `calibrations/x`).
+fn lexically_normal(path: &std::path::Path) -> std::path::PathBuf {
+    use std::path::Component;
+    let mut out = std::path::PathBuf::new();
+    for c in path.components() {
+        match c {
+            Component::ParentDir
+                if matches!(out.components().next_back(), Some(Component::Normal(_))) =>
+            {
+                out.pop();
+            }
+            Component::CurDir => {}
+            other => out.push(other),
+        }
+    }
+    out
+}
+
 pub(crate) fn camera_source(s: &mut Sink, P: &str, raw: &CameraSourceFile) -> model::CameraSource {
     use model::CameraSource;
     let text = match raw {
@@ -839,7 +859,7 @@ pub(crate) fn camera_source(s: &mut Sink, P: &str, raw: &CameraSourceFile) -> mo
                 } else {
                     "video file"
                 },
-                probe.display()
+                lexically_normal(&probe).display()
             ),
             "paths are relative to the camera calibration file",
         );
@@ -852,6 +872,22 @@ mod tests {
     use super::*;
     use model::CameraSource;
     use std::path::{Path, PathBuf};
+
+    #[test]
+    fn paths_are_named_without_dir_dot_dot_pairs() {
+        for (raw, want) in [
+            ("/p/tasks/../calibrations/1 mm", "/p/calibrations/1 mm"),
+            ("/p/./a/b/../../c", "/p/c"),
+            ("../x", "../x"),
+            ("a/../../x", "../x"),
+        ] {
+            assert_eq!(
+                lexically_normal(Path::new(raw)),
+                PathBuf::from(want),
+                "{raw}"
+            );
+        }
+    }
 
     #[test]
     fn a_camera_source_text_names_one_source_or_says_what_is_wrong() {

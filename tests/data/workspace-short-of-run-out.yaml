@@ -45,7 +45,7 @@ passages:
   approach_height: "30 mm"
   travel_speed: "50 mm/s"
 
-cutting_angle: "5 deg"    # the edge trails the tip by depth x tan(theta): small on a curved cut
+cutting_angle: "5 deg"    # the edge leads the tip by depth x tan(theta): small on a curved cut
 
 force:
   k_z: "6 (mm/s)/N"     # eq. 16: zdot_T = min(0, k_z f_x)
@@ -79,7 +79,7 @@ limits:
   velocity_scale: 0.5
   workspace:
     min: ["-50 mm", "-50 mm", "-2 mm"]     # the support's slot: calibrations/cell.yaml
-    max: ["200 mm", "250 mm", "300 mm"]
+    max: ["193 mm", "250 mm", "300 mm"]    # the run-out ends 4.8 mm past a = 190 mm
   max_sensor_age: "5 ms"
 
 calibration:                    # relative to this file
