@@ -32,8 +32,8 @@ object:
 curve:
   order: ascending      # coefficients[k] multiplies x^k
   coefficients: [0.096523, 0.40077, -5.49, 18.3]
-  start: "10 mm"        # b
-  end: "190 mm"         # a
+  start: 0              # b, on the near face (the passages are not extended to the faces)
+  end: "200 mm"         # a, on the far face: the cut surface runs from face to face
 
 passages:
   feed: "10 mm/s"
@@ -43,7 +43,7 @@ passages:
   approach_height: "30 mm"
   travel_speed: "50 mm/s"
 
-cutting_angle: "5 deg"    # the edge trails the tip by depth x tan(theta): small on a curved cut
+cutting_angle: "5 deg"    # the edge leads the tip by depth x tan(theta): small on a curved cut
 
 force:
   k_z: "6 (mm/s)/N"     # eq. 16: zdot_T = min(0, k_z f_x)

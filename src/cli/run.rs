@@ -163,6 +163,7 @@ pub fn run(args: &RunArgs) -> u8 {
         force: !args.no_force,
         vision: !args.no_vision,
         pull: !args.no_pull,
+        mismatch: false,
         faults: Vec::new(),
         out_dir: out.clone(),
         command_line,

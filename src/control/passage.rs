@@ -18,7 +18,7 @@ use serde::Serialize;
 
 use crate::plan::model::{PassageSpec, Plan};
 use crate::trajectory::{
-    cut_frame, cut_interpolation, desired_frame, Curve, Interpolation, TrajectoryError,
+    cut_frame, cut_interpolation, passage_s, run_in, Curve, Interpolation, TrajectoryError,
 };
 
 /// Distance of the tool point from a travel target under which the target counts as reached (m).
@@ -130,6 +130,16 @@ pub struct Finish {
     pub reason: String,
 }
 
+/// Largest lag of the tool behind the cut's set-point, along the path, before the passage clock
+/// waits for it (m). The controller advances the clock at the QP's speed scale, so the set-point
+/// follows the achieved progress near singularities; this bound holds it when anything else (a
+/// joint bound of the QP, a slow arm) keeps the tool back: 0.5 s of the paper's 10 mm/s feed.
+/// It is a guard against a set-point running away, not a throttle: the tool's ordinary tracking
+/// error (about 1 mm along the path and 2 mm along z_T while the cut's feed and the slicing lift
+/// start, on the paper's plan) stays below it. At 1 mm the clock waited on most ticks of the
+/// paper's plan and its passages took 4 times as long.
+pub const MAX_LAG_M: f64 = 5e-3;
+
 /// A straight travel move at constant speed, orientation slerped with the same fraction.
 #[derive(Debug, Clone, Copy)]
 struct Segment {
@@ -200,6 +210,8 @@ pub struct PassageMachine {
     passage: usize,
     seg: Segment,
     cut_clock: f64,
+    /// The cut's clock waited this step: the tool lags the set-point by more than [`MAX_LAG_M`].
+    waiting: bool,
     lift: f64,
     s_m: f64,
     finish: Option<Finish>,
@@ -249,6 +261,7 @@ impl PassageMachine {
                 elapsed: 0.0,
             },
             cut_clock: 0.0,
+            waiting: false,
             lift: 0.0,
             s_m: 0.0,
             finish: None,
@@ -273,8 +286,11 @@ impl PassageMachine {
         self.finish.as_ref()
     }
 
-    fn start_pose(&self, z: f64) -> Isometry3<f64> {
-        desired_frame(&self.curve, self.curve.x_start(), z, self.theta)
+    /// Where passage `k`'s cut begins, at height z: the start of its run-in
+    /// ([`crate::trajectory::run_in`]), before the curve's start.
+    fn start_pose(&self, z: f64, k: usize) -> Isometry3<f64> {
+        let s = -run_in(self.depth(k), self.theta);
+        cut_frame(&self.curve, s, z, self.theta).0
     }
 
     /// z of the current passage's cut.
@@ -284,7 +300,7 @@ impl PassageMachine {
 
     /// Begin with the approach from the current tool pose X_OT0.
     pub fn start(&mut self, t_s: f64, X_OT0: &Isometry3<f64>) -> Vec<Event> {
-        let target = self.start_pose(self.approach_z);
+        let target = self.start_pose(self.approach_z, self.passage);
         self.seg = Segment {
             from: X_OT0.translation.vector,
             to: target.translation.vector,
@@ -338,6 +354,19 @@ impl PassageMachine {
         let dp = (X_OT.translation.vector - self.seg.to).norm();
         let dR = (self.seg.R_to * X_OT.rotation.inverse()).angle();
         self.seg.fraction(self.travel_speed) >= 1.0 && dp < ARRIVE_TOL_M && dR < ARRIVE_TOL_RAD
+    }
+
+    /// How far the tool `X_OT` lags the last set-point along the path: the distance from the
+    /// tool to the set-point along the horizontal part of x_T (the curve's tangent s, since
+    /// x_T = cos(theta) s + sin(theta) a); negative when the tool is ahead.
+    fn lag(&self, X_OT: &Isometry3<f64>) -> f64 {
+        let x_T = self.last.rotation * Vector3::x();
+        let s = Vector3::new(x_T.x, x_T.y, 0.0);
+        let n = s.norm();
+        if !n.is_finite() || n <= 1e-9 {
+            return 0.0;
+        }
+        (self.last.translation.vector - X_OT.translation.vector).dot(&s) / n
     }
 
     /// Abandon the passage now (the supervisor's Retract reaction): go straight up to the approach
@@ -424,7 +453,7 @@ impl PassageMachine {
 
     fn begin_descend_because(&mut self, t_s: f64, why: &str, events: &mut Vec<Event>) {
         let depth = self.depth(self.passage);
-        let target = self.start_pose(self.cut_z(depth));
+        let target = self.start_pose(self.cut_z(depth), self.passage);
         let from = self.seg.pose(self.travel_speed);
         self.travel(&from, &target);
         self.go(
@@ -468,13 +497,13 @@ impl PassageMachine {
     }
 
     fn cut_pose(&self, depth: f64) -> (Isometry3<f64>, Vector6<f64>, f64) {
-        let s = self.interp.distance(self.cut_clock);
+        let s = passage_s(self.interp.distance(self.cut_clock), depth, self.theta);
         let (mut X, x) = cut_frame(&self.curve, s, self.cut_z(depth), self.theta);
         let z_T = X.rotation * Vector3::z();
         X.translation.vector += z_T * self.lift;
         let speed = self.interp.speed(self.cut_clock);
         let t = self.curve.tangent(x);
-        let w_z = if s < self.curve.length() {
+        let w_z = if (0.0..self.curve.length()).contains(&s) {
             let d1 = self.curve.slope(x);
             let n = (1.0 + d1 * d1).sqrt();
             speed * self.curve.second_derivative(x) / (n * n * n)
@@ -485,8 +514,11 @@ impl PassageMachine {
         (X, Vector6::new(v.x, v.y, v.z, 0.0, 0.0, w_z), s)
     }
 
-    /// Advance by `dt` (0 while the supervisor holds) with the measured tool pose `X_OT`, the
-    /// slicing velocity `zdot_T` of eq. 16 and the depth schedule of `plan`.
+    /// Advance the clocks by `dt` (0 while the supervisor holds; the controller passes the
+    /// period times the QP's speed scale, so that the set-point follows the achieved progress)
+    /// with the measured tool pose `X_OT`, the slicing velocity `zdot_T` of eq. 16 and the depth
+    /// schedule of `plan`. In the cut the clock also waits while the tool lags the set-point by
+    /// more than [`MAX_LAG_M`] along the path.
     pub fn step(
         &mut self,
         t_s: f64,
@@ -556,7 +588,8 @@ impl PassageMachine {
                 } else {
                     0.0
                 };
-                if dt > 0.0 {
+                self.waiting = dt > 0.0 && self.lag(X_OT) > MAX_LAG_M;
+                if dt > 0.0 && !self.waiting {
                     self.cut_clock += dt;
                     self.lift += zdot * dt;
                 }
@@ -637,7 +670,7 @@ impl PassageMachine {
                         self.end(t_s, f, events);
                     } else {
                         let from = self.seg.pose(self.travel_speed);
-                        let to = self.start_pose(self.approach_z);
+                        let to = self.start_pose(self.approach_z, self.passage + 1);
                         self.travel(&from, &to);
                         self.passage += 1;
                         self.go(
@@ -661,7 +694,8 @@ impl PassageMachine {
                     0.0
                 };
                 V.fixed_rows_mut::<3>(0).add_assign(&(z_T * zdot));
-                if dt <= 0.0 {
+                // a set-point that waits does not move: no feed-forward
+                if dt <= 0.0 || self.waiting {
                     V = Vector6::zeros();
                 }
                 self.s_m = s;
@@ -793,12 +827,23 @@ mod tests {
             Vector3::new(x_end, curve.y(x_end), 0.0),
             curve.tangent(x_end),
         );
+        let x_start = plan.curve.x_start_m;
+        let (p_start, t_start) = (
+            Vector3::new(x_start, curve.y(x_start), 0.0),
+            curve.tangent(x_start),
+        );
         let mut beyond = 0;
+        let mut before = 0;
         for (_, ph, sp) in &r.setpoints {
             if ph.cutting() {
                 n_cut += 1;
                 let p = sp.X_OT.translation.vector;
-                if sp.s_m <= D {
+                if sp.s_m < 0.0 {
+                    // the run-in: on the start tangent, -s before the start
+                    before += 1;
+                    let d = Vector3::new(p.x, p.y, 0.0) - p_start;
+                    assert!((d - t_start * sp.s_m).norm() < 1e-12, "{d}");
+                } else if sp.s_m <= D {
                     // on C
                     assert!((p.y - curve.y(p.x)).abs() < 1e-12);
                     assert!((curve.arc_length(p.x) - sp.s_m).abs() < 1e-9);
@@ -817,19 +862,18 @@ mod tests {
                 );
             }
         }
-        assert!(beyond > 0);
-        // two passages, each over D + depth tan(theta) + 5 mm at 10 mm/s plus the ramp, dt = 0.01
+        assert!(beyond > 0 && before > 0);
+        // two passages, each over the run-in (depth tan(theta) + 5 mm), D and the run-out (5 mm:
+        // the top of the tilted edge leads the tip, the last to leave the cut) at 10 mm/s plus
+        // the ramp, dt = 0.01
         let theta = plan.cutting_angle_rad;
         let expect: f64 = [0.01, 0.02]
             .iter()
-            .map(|d: &f64| {
-                Interpolation::new(
-                    plan.passages.interpolation,
-                    D + d * theta.tan() + 0.005,
-                    0.01,
-                )
-                .expect("i")
-                .duration()
+            .map(|depth| {
+                let run_in = depth * theta.tan() + 0.005;
+                Interpolation::new(plan.passages.interpolation, run_in + D + 0.005, 0.01)
+                    .expect("i")
+                    .duration()
                     / 0.01
             })
             .sum();
@@ -844,7 +888,7 @@ mod tests {
         let top = plan.object.size.z + plan.passages.approach_height_m;
         let curve = Curve::new(&plan.curve).expect("curve");
         let mut m = PassageMachine::new(&plan, curve).expect("machine");
-        let X0 = m.start_pose(top);
+        let X0 = m.start_pose(top, 0);
         let mut events = m.start(0.0, &X0);
         let mut X = X0;
         let dt = 0.01;
@@ -989,5 +1033,124 @@ mod tests {
                 assert!(d.x.abs() < 1e-12 && d.y.abs() < 1e-12 && d.z >= 0.0);
             }
         }
+    }
+
+    /// Eq. 5 on the set-point the controller follows: in the cut, the machine's feed-forward
+    /// twist expressed in the set-point's own T has xi = |v_z| / v_x = tan(theta) + |zdot_T| /
+    /// (v cos(theta)) (the fixture's theta = 0.2, feed v = 10 mm/s, zdot_T of eq. 16 growing with
+    /// the resistive force from 0 at the curve start). xi grows with the force law from the first
+    /// tick of resistance: with the former RotY(+theta) the feed's v sin(theta) along +z_T made
+    /// it fall first, to 0 at |zdot_T| = v sin(theta) = 2 mm/s.
+    #[test]
+    fn the_force_law_raises_xi_from_the_start_of_the_cut() {
+        let plan = fixture::plan();
+        let theta = plan.cutting_angle_rad;
+        let v = plan.passages.feed_m_s;
+        // zdot_T = k_z f_x with f_x growing linearly with s over the first 40 mm, then constant
+        let zdot = |ph: Phase, s: f64| {
+            if ph.cutting() {
+                -0.004 * (s / 0.04).min(1.0)
+            } else {
+                0.0
+            }
+        };
+        let r = run(&plan, &zdot, 20.0);
+        let mut last_xi = f64::NEG_INFINITY;
+        let mut max_xi = 0.0f64;
+        let mut checked = 0;
+        for w in r.setpoints.windows(2) {
+            let ((_, ph0, prev), (_, ph, sp)) = (&w[0], &w[1]);
+            // the feed at its constant speed, on the curve itself (not the run-out)
+            let v_O = Vector3::new(sp.V_ff[0], sp.V_ff[1], sp.V_ff[2]);
+            let v_T = sp.X_OT.rotation.inverse() * v_O;
+            if !ph0.cutting() {
+                last_xi = f64::NEG_INFINITY;
+            }
+            // on the curve itself: not the run-in, not the run-out
+            if !(ph0.cutting() && ph.cutting())
+                || prev.s_m < 0.0
+                || sp.s_m > r.m.curve().length()
+                || (v_T.x - v * theta.cos()).abs() > 1e-12
+            {
+                continue;
+            }
+            // the slicing speed this step was given (run() evaluates it before the step)
+            let z = zdot(*ph0, prev.s_m);
+            let xi = v_T.z.abs() / v_T.x;
+            let want = theta.tan() + z.abs() / (v * theta.cos());
+            assert!(
+                v_T.z < 0.0,
+                "the feed and the slice both move the edge along -z_T"
+            );
+            assert!((xi - want).abs() < 1e-9, "s {} xi {xi} want {want}", sp.s_m);
+            assert!(
+                xi >= theta.tan() - 1e-12 && xi >= last_xi - 1e-12,
+                "xi fell at s {}",
+                sp.s_m
+            );
+            last_xi = xi;
+            max_xi = max_xi.max(xi);
+            checked += 1;
+        }
+        assert!(checked > 100, "{checked}");
+        // and it rose by the force law's share: at |zdot_T| = 4 mm/s, tan(0.2) + 0.4 / cos(0.2)
+        let top = theta.tan() + 0.004 / (v * theta.cos());
+        assert!((max_xi - top).abs() < 1e-9, "{max_xi} vs {top}");
+    }
+
+    /// A tool that stops in the middle of the cut (a QP bound, a stalled arm: anything but the
+    /// speed scale the controller already passes in): the passage clock runs on only until the
+    /// set-point leads the tool by MAX_LAG_M along the path, then waits; the set-point's
+    /// feed-forward is zero while it waits, and the cut resumes when the tool catches up. The
+    /// former clock ran 300 x 0.01 s x 10 mm/s = 30 mm ahead, off the curve's end.
+    #[test]
+    fn the_cut_set_point_waits_for_a_tool_that_lags() {
+        let plan = fixture::plan();
+        let curve = Curve::new(&plan.curve).expect("curve");
+        let mut m = PassageMachine::new(&plan, curve).expect("machine");
+        let X0 = m.start_pose(m.approach_z, 0);
+        let mut events = m.start(0.0, &X0);
+        let dt = 0.01;
+        let mut X = X0;
+        let mut t = 0.0;
+        // perfect tracking until 20 mm into the first cut
+        while !(m.phase().cutting() && m.s_m > 0.02) {
+            t += dt;
+            if m.phase() == Phase::Tare {
+                m.end_tare(t, "tared", &mut events);
+            }
+            X = m.step(t, dt, &X, 0.0, &mut events).X_OT;
+            assert!(t < 60.0, "{events:?}");
+        }
+        let stuck = X;
+        let s0 = m.s_m;
+        let mut waited = 0;
+        for _ in 0..300 {
+            t += dt;
+            let sp = m.step(t, dt, &stuck, 0.0, &mut events);
+            assert!(m.phase().cutting());
+            assert!(m.lag(&stuck) <= MAX_LAG_M + 0.01 * dt + 1e-6);
+            if m.waiting {
+                assert_eq!(sp.V_ff, Vector6::zeros());
+                waited += 1;
+            }
+        }
+        // 5 mm at 10 mm/s: the clock runs for 50 ticks of 10 ms, then waits
+        assert!(waited > 200, "{waited}");
+        assert!(
+            m.s_m - s0 < MAX_LAG_M + 0.01 * dt + 1e-6,
+            "{} m",
+            m.s_m - s0
+        );
+        // the tool catches up: the cut goes on to its end and the run completes
+        X = m.last;
+        while m.finish().is_none() && t < 200.0 {
+            t += dt;
+            if m.phase() == Phase::Tare {
+                m.end_tare(t, "tared", &mut events);
+            }
+            X = m.step(t, dt, &X, 0.0, &mut events).X_OT;
+        }
+        assert!(m.finish().is_some_and(|f| f.separated), "{events:?}");
     }
 }

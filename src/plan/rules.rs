@@ -381,10 +381,19 @@ pub(crate) fn workspace_holds_the_cut(
         .map(|(k, c)| k as f64 * c * a.powi(k as i32 - 1))
         .sum();
     let run_out = crate::trajectory::run_out(deepest_m, theta);
+    let run_in = crate::trajectory::run_in(deepest_m, theta);
     let n = (1.0 + slope * slope).sqrt();
+    let slope_b: f64 = c
+        .iter()
+        .enumerate()
+        .skip(1)
+        .map(|(k, c)| k as f64 * c * b.powi(k as i32 - 1))
+        .sum();
+    let n_b = (1.0 + slope_b * slope_b).sqrt();
     let end = Vector3::new(a, poly(c, a), height_m - deepest_m);
     let corners = [
-        Vector3::new(b, poly(c, b), height_m + approach_m),
+        Vector3::new(b, poly(c, b), height_m + approach_m)
+            - Vector3::new(1.0 / n_b, slope_b / n_b, 0.0) * run_in,
         end,
         end + Vector3::new(1.0 / n, slope / n, 0.0) * run_out,
     ];
@@ -392,7 +401,7 @@ pub(crate) fn workspace_holds_the_cut(
         .iter()
         .any(|p| (0..3).any(|i| !(p[i] >= wmin[i] && p[i] <= wmax[i])))
     {
-        s.error("limits.workspace", "the cut (from the approach height down to the deepest passage, and its run-out past the curve's end) leaves the workspace box", "widen the box or move the curve");
+        s.error("limits.workspace", "the cut (from the approach height above its run-in down to the deepest passage, and its run-out past the curve's end) leaves the workspace box", "widen the box or move the curve");
     }
 }
 
@@ -777,6 +786,26 @@ pub fn parse_camera_source(
 ///
 /// `P` is the field's path: `source` in the camera calibration, `camera` in a cell-connection
 /// file (whose relative paths are then relative to that file).
+/// `path` with each `dir/..` pair removed, without touching the file system: the same file
+/// named the same way whichever plan's folder it was reached from (`tasks/../calibrations/x` is
+/// `calibrations/x`).
+fn lexically_normal(path: &std::path::Path) -> std::path::PathBuf {
+    use std::path::Component;
+    let mut out = std::path::PathBuf::new();
+    for c in path.components() {
+        match c {
+            Component::ParentDir
+                if matches!(out.components().next_back(), Some(Component::Normal(_))) =>
+            {
+                out.pop();
+            }
+            Component::CurDir => {}
+            other => out.push(other),
+        }
+    }
+    out
+}
+
 pub(crate) fn camera_source(s: &mut Sink, P: &str, raw: &CameraSourceFile) -> model::CameraSource {
     use model::CameraSource;
     let text = match raw {
@@ -830,7 +859,7 @@ pub(crate) fn camera_source(s: &mut Sink, P: &str, raw: &CameraSourceFile) -> mo
                 } else {
                     "video file"
                 },
-                probe.display()
+                lexically_normal(&probe).display()
             ),
             "paths are relative to the camera calibration file",
         );
@@ -843,6 +872,22 @@ mod tests {
     use super::*;
     use model::CameraSource;
     use std::path::{Path, PathBuf};
+
+    #[test]
+    fn paths_are_named_without_dir_dot_dot_pairs() {
+        for (raw, want) in [
+            ("/p/tasks/../calibrations/1 mm", "/p/calibrations/1 mm"),
+            ("/p/./a/b/../../c", "/p/c"),
+            ("../x", "../x"),
+            ("a/../../x", "../x"),
+        ] {
+            assert_eq!(
+                lexically_normal(Path::new(raw)),
+                PathBuf::from(want),
+                "{raw}"
+            );
+        }
+    }
 
     #[test]
     fn a_camera_source_text_names_one_source_or_says_what_is_wrong() {

@@ -31,8 +31,7 @@ use crate::kinematics::Chain;
 use crate::plan::model::{Plan, DOF};
 use crate::qp::{JointLimits, QpSettings, VelocityQp};
 use crate::record::{fox, Attachment, RecordMeta, Recorder};
-use crate::sim::camera::{Renderer, TopSurface};
-use crate::sim::{SimCell, SimOptions};
+use crate::sim::{SimCell, SimOptions, World};
 use crate::trajectory::{desired_frame, Curve};
 use crate::vision;
 use recording::RunRecorder;
@@ -47,6 +46,9 @@ pub struct RunOptions {
     pub force: bool,
     pub vision: bool,
     pub pull: bool,
+    /// Whether the simulated cell differs from its calibrations (`sim::mismatch`, drawn from
+    /// the seed); `false` is the ideal cell (`--no-mismatch`). Only the dry run reads it.
+    pub mismatch: bool,
     pub faults: Vec<FaultSpec>,
     pub out_dir: PathBuf,
     pub command_line: Vec<String>,
@@ -293,7 +295,9 @@ impl PassageLog {
 
 /// Run the whole cut on the simulated cell: the loop of [`drive`] with a [`SimCell`], its images
 /// rendered on the camera thread and detected by the OpenCV pipeline; the material's truth fills
-/// the summary.
+/// the summary. The cell and the renderer are built from the world `sim::mismatch` draws from the
+/// seed (or the ideal one with `mismatch` off); the controller, the detector and everything the
+/// loop computes keep the plan's calibrations. summary.json's `model_mismatch` says what was drawn.
 pub fn dry_run(
     plan: &Plan,
     plan_path: &Path,
@@ -302,39 +306,30 @@ pub fn dry_run(
     progress: &mut dyn FnMut(&Progress),
 ) -> Result<Summary, RunError> {
     let wall0 = Instant::now();
-    let cal = &plan.calibration;
     let (q0_c, q0_p) = start_configurations(plan)?;
+    let world =
+        World::of_run(plan, opts.mismatch, opts.seed).map_err(|e| RunError::Sim(e.to_string()))?;
     let sim_opts = SimOptions {
         seed: opts.seed,
         pull: opts.pull,
         camera: opts.vision,
         ..SimOptions::default()
     };
-    let mut sim =
-        SimCell::new(plan, sim_opts, q0_c, q0_p).map_err(|e| RunError::Sim(e.to_string()))?;
-    let renderer =
-        Renderer::new(&cal.camera, opts.seed).map_err(|e| RunError::Sim(e.to_string()))?;
-    let top = TopSurface {
-        X_WO: plan.object.X_WO,
-        size: plan.object.size,
-    };
-    let dot_d = plan.object.markers.diameter_m;
-    // Images are rendered on the camera thread and delivered one camera period after capture.
-    let thread = camera::CameraThread::spawn(
-        renderer,
-        top,
-        dot_d,
-        (cal.camera.width, cal.camera.height),
-        1.0 / plan.vision.camera_rate_hz,
-    );
-    sim.set_camera(thread.producer());
+    let mut sim = SimCell::in_world(plan, &world, sim_opts, q0_c, q0_p)
+        .map_err(|e| RunError::Sim(e.to_string()))?;
+    // The real camera renders; the detector knows only the calibrated one.
+    let thread = camera::CameraThread::attach(&mut sim, &world, plan, opts.seed)
+        .map_err(|e| RunError::Sim(e.to_string()))?;
     let detector =
         crate::hw::camera::plan_detector(plan).map_err(|e| RunError::Sim(e.to_string()))?;
     let mut eyes = camera::RenderedVision::new(thread, detector);
     let run = drive(
         &mut sim, &mut eyes, plan, plan_path, opts, q0_c, stop, progress,
     )?;
-    Ok(run.summary(opts, wall0.elapsed().as_secs_f64()))
+    let mut summary = run.summary(opts, wall0.elapsed().as_secs_f64());
+    summary.model_mismatch = world.drawn;
+    summary.uncut_area_mm2 = Some(sim.uncut_area_mm2());
+    Ok(summary)
 }
 
 /// Where a run's loop ended and what it saw, for the summary.
@@ -394,6 +389,8 @@ impl LoopEnd {
             recording_error: self.recording_error.clone(),
             final_tool_z_m: self.blade.z_m,
             blade_in_material_at_end: self.blade.in_material,
+            model_mismatch: Vec::new(),
+            uncut_area_mm2: None,
             end: finish_kind.map(|k| match k {
                 FinishKind::Completed => "completed",
                 FinishKind::Withdrawn => "withdrawn",
@@ -640,7 +637,13 @@ impl<'a> Drive<'a> {
             }
             if let Some(p) = log.entry(plan, out.terms.passage) {
                 if out.terms.phase == "cut" || out.terms.phase == "slice" {
-                    p.reached_s_m = p.reached_s_m.max(out.terms.s_m.min(curve_length));
+                    // Figs. 5 and 7: how far the crack runs through the whole height, measured
+                    // in the material where the cell knows it (the simulator), else the set-point.
+                    let reached = match cell.material_truth() {
+                        Some(truth) => truth.reached_s_m,
+                        None => out.terms.s_m.min(curve_length),
+                    };
+                    p.reached_s_m = p.reached_s_m.max(reached);
                     p.peak_force_n = p.peak_force_n.max(-out.terms.resistive_force_n);
                     peak_measured = peak_measured.max(-out.terms.resistive_force_n);
                 }
