@@ -374,28 +374,23 @@ pub(crate) fn workspace_holds_the_cut(
     let deepest_m = passages.depths_m.iter().copied().fold(0.0, f64::max);
     let c = &curve.coefficients;
     let (b, a) = (curve.x_start_m, curve.x_end_m);
-    let slope: f64 = c
-        .iter()
-        .enumerate()
-        .skip(1)
-        .map(|(k, c)| k as f64 * c * a.powi(k as i32 - 1))
-        .sum();
+    // The unit tangent of the curve at x (dy/dx from the coefficients).
+    let tangent = |x: f64| {
+        let slope: f64 = c
+            .iter()
+            .enumerate()
+            .skip(1)
+            .map(|(k, c)| k as f64 * c * x.powi(k as i32 - 1))
+            .sum();
+        Vector3::new(1.0, slope, 0.0) / (1.0 + slope * slope).sqrt()
+    };
     let run_out = crate::trajectory::run_out(deepest_m, theta);
     let run_in = crate::trajectory::run_in(deepest_m, theta);
-    let n = (1.0 + slope * slope).sqrt();
-    let slope_b: f64 = c
-        .iter()
-        .enumerate()
-        .skip(1)
-        .map(|(k, c)| k as f64 * c * b.powi(k as i32 - 1))
-        .sum();
-    let n_b = (1.0 + slope_b * slope_b).sqrt();
     let end = Vector3::new(a, poly(c, a), height_m - deepest_m);
     let corners = [
-        Vector3::new(b, poly(c, b), height_m + approach_m)
-            - Vector3::new(1.0 / n_b, slope_b / n_b, 0.0) * run_in,
+        Vector3::new(b, poly(c, b), height_m + approach_m) - tangent(b) * run_in,
         end,
-        end + Vector3::new(1.0 / n, slope / n, 0.0) * run_out,
+        end + tangent(a) * run_out,
     ];
     if corners
         .iter()
