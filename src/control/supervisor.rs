@@ -819,6 +819,74 @@ mod tests {
         }
     }
 
+    /// Commands step from the servo's set-point: a step of at most vmax dt from the previous
+    /// command passes even when the arm lags it, a command that leads the measured joints by
+    /// more than vmax (MAX_FOLLOWING_S + dt) holds, and `servo_base` never builds on a set-point
+    /// further ahead than vmax MAX_FOLLOWING_S.
+    #[test]
+    fn commands_step_from_the_servos_set_point_and_may_not_run_away_from_the_arm() {
+        let plan = plan_with_box();
+        let s = Supervisor::new(&plan).expect("supervisor");
+        let q = q_pref(&plan);
+        let dt = plan.calibration.cell.control_period_s;
+        let cut = js(1.0, q);
+        let w = WrenchSample {
+            t_s: 1.0,
+            wrench_S: plan.calibration.force_sensor.bias,
+        };
+        let vmax = s.qd_max()[2];
+        let v = 0.9 * vmax;
+        // the arm lags its set-point by v x 10 ms: the set-point, then one step at v
+        let mut set_point = q;
+        set_point[2] += v * 0.010;
+        let mut cmd = CutterCommand {
+            q_cmd: set_point,
+            qdot_cmd: Joints::zeros(),
+        };
+        cmd.qdot_cmd[2] = v;
+        cmd.q_cmd[2] += v * dt;
+        let prev = cmd.qdot_cmd;
+        let check = |c: &CutterCommand, q_ref: Option<&Joints>| {
+            s.check(&CheckInput {
+                t_s: 1.0,
+                cutter: &cut,
+                puller: &cut,
+                command: c,
+                qdot_prev: &prev,
+                q_ref,
+                wrench: Some(&w),
+                vision_age_s: None,
+            })
+            .err()
+            .map(|v| (v.code, v.reaction))
+        };
+        assert_eq!(check(&cmd, Some(&set_point)), None);
+        // judged from the measured joints, the same command's step is 11 periods of travel
+        assert_eq!(
+            check(&cmd, None),
+            Some((ViolationCode::JointVelocity, Reaction::Hold))
+        );
+        // a set-point run away from the arm: the lead itself is refused
+        let mut far = q;
+        far[2] += 1.01 * vmax * (MAX_FOLLOWING_S + dt);
+        let mut run_away = cmd;
+        run_away.q_cmd = far;
+        let mut far_ref = far;
+        far_ref[2] -= v * dt;
+        assert_eq!(
+            check(&run_away, Some(&far_ref)),
+            Some((ViolationCode::JointVelocity, Reaction::Hold))
+        );
+        // and the base the controller steps from is kept within vmax MAX_FOLLOWING_S of the arm
+        let base = s.servo_base(&q, Some(&far));
+        assert!((base[2] - (q[2] + vmax * MAX_FOLLOWING_S)).abs() < 1e-12);
+        assert_eq!(s.servo_base(&q, Some(&set_point)), set_point);
+        assert_eq!(s.servo_base(&q, None), q);
+        let mut nan = set_point;
+        nan[0] = f64::NAN;
+        assert_eq!(s.servo_base(&q, Some(&nan)), q);
+    }
+
     #[test]
     fn each_limit_has_its_code_and_reaction() {
         let plan = plan_with_box();
