@@ -624,7 +624,10 @@ impl CutterController {
         // 7. supervisor
         // Vision is required while dots can lie ahead on the curve: within the last lookahead
         // distance of the end there are none, and the last correction is held without a fault.
-        let dots_ahead = sp.s_m + self.vision.lookahead_max() < self.machine.curve().length();
+        // "Ahead" is measured from the tool point, as the vision controller measures it: a slice
+        // along the tilted z_T carries the tip ahead of the passage's arc length by lift sin(theta).
+        let s_tool = self.machine.curve().arc_length(X_OT.translation.x);
+        let dots_ahead = s_tool + self.vision.lookahead_max() < self.machine.curve().length();
         let vision_age = if phase.cutting() && dots_ahead && self.options.vision {
             let since = match (self.vision_state.t_valid, self.t_cut_start) {
                 (Some(a), Some(b)) => a.max(b),
@@ -1254,6 +1257,89 @@ mod tests {
                 .any(|e| e.reason.contains("rose out of the material")),
             "{events:?}"
         );
+    }
+
+    /// Near the end of the curve, fewer dots than `min_points` lie within the lookahead of the
+    /// tool point and the controller holds its last correction without a fault. "Ahead" is
+    /// measured from the tool point, as the vision controller measures it: a blade that sliced
+    /// up along its tilted z_T has its tip lift sin(theta) ahead of the passage's arc length
+    /// (5 mm here). Measured from the passage's arc length instead, the requirement outlived
+    /// the dots by 0.25 s and a stale-vision fault retracted the passage (seed 0 of the paper's
+    /// plan stopped in its first two passages).
+    #[test]
+    fn vision_is_required_while_dots_lie_ahead_of_the_lifted_tool_point() {
+        let mut plan = short_plan();
+        plan.passages.depths_m = vec![0.03];
+        plan.vision.max_age_s = 0.1;
+        let mut c = CutterController::new(&plan).expect("controller");
+        let h = plan.object.size.z;
+        let X0 = desired_frame(
+            c.curve(),
+            plan.curve.x_start_m,
+            h + 0.03,
+            plan.cutting_angle_rad,
+        );
+        let mut q = ik(&plan, &X0);
+        let q_p = fixture::puller_q(&plan);
+        let dt = plan.calibration.cell.control_period_s;
+        let bias = plan.calibration.force_sensor.bias;
+        let X_ST = (plan.calibration.cell.X_FT_cutter.inverse()
+            * plan.calibration.force_sensor.X_FS)
+            .inverse();
+        let length = c.curve().length();
+        let look_max = c.vision.lookahead_max();
+        let mut lead_at_end_of_vision = None;
+        let mut finished = None;
+        for k in 0..30_000 {
+            let t = k as f64 * dt;
+            let X_OT = c.tool_in_object(&q);
+            // the material resists (-15 N along x_T) below 25 mm of lift: the blade slices up
+            // to 5 mm under the top and cuts on there
+            let deep = X_OT.translation.z < h - 0.005;
+            let f_x = if deep && c.machine.phase().cutting() {
+                -15.0
+            } else {
+                0.0
+            };
+            let w_T = Vector6::new(f_x, 0.0, 0.0, 0.0, 0.0, 0.0);
+            let w_S = super::super::force::wrench_in_frame(&X_ST, &w_T) + bias;
+            // images until the tool point is within the lookahead of the curve's end
+            let s_tip = c.curve().arc_length(X_OT.translation.x);
+            let in_view = s_tip + look_max < length;
+            let out = c.tick(&TickInput {
+                t_s: t,
+                cutter: state(t, q),
+                puller: state(t, q_p),
+                puller_wrench: None,
+                wrench: Some(WrenchSample {
+                    t_s: t,
+                    wrench_S: w_S,
+                }),
+                vision: (in_view && k % 33 == 0).then(|| VisionObservation {
+                    t_s: t,
+                    points_px: dots(&c, &plan, &q, 0.0),
+                }),
+            });
+            assert!(
+                out.safety.is_none(),
+                "t = {t}: s = {}, tool point at s = {s_tip}: {:?}",
+                out.terms.s_m,
+                out.safety
+            );
+            if !in_view && lead_at_end_of_vision.is_none() && out.terms.phase == "cut" {
+                lead_at_end_of_vision = Some(s_tip - out.terms.s_m);
+            }
+            q = out.cutter.q_cmd;
+            if out.finished.is_some() {
+                finished = out.finished;
+                break;
+            }
+        }
+        let lead = lead_at_end_of_vision.expect("the lifted blade cut to the end of the dots");
+        // the tip leads by the lift along the tilted z_T: 25 mm sin(0.2) = 5.0 mm
+        let want = 0.025 * plan.cutting_angle_rad.sin();
+        assert!((lead - want).abs() < 1e-3, "lead {lead} m, want {want} m");
+        assert!(finished.is_some(), "the run finished");
     }
 
     /// A servo that lags its commands (a first-order lag of 5 ms on the joint positions, as
