@@ -1667,6 +1667,93 @@ mod tests {
         assert!(lift.is_none(), "the blade never entered: {events:?}");
     }
 
+    /// The sensor's bias moves between passages (a drift of 0.005 N/min over a run of minutes,
+    /// here a step of 0.15 N against the feed once the first passage retracts). Each passage is
+    /// tared above the curve start, so the final-depth passage sees no force through nothing and
+    /// completes. Tared only before the first passage, eq. 16 turned the step into a slice of
+    /// k_z 0.15 N = 0.9 mm/s, 12 mm over the 14 s passage: no passage ever reached the final
+    /// depth (seed 3 of the paper's plan left its block uncut so, 40 passages stuck 3-4 mm up).
+    #[test]
+    fn every_passage_is_tared_so_a_bias_that_moved_does_not_lift_the_blade() {
+        use rand::SeedableRng;
+        let mut plan = short_plan();
+        plan.passages.feed_m_s = 0.005;
+        plan.passages.depths_m = vec![0.005, 0.01];
+        plan.force.k_z = 0.006;
+        // the tool that `weighing_sensor` weighs
+        plan.calibration.force_sensor.tool_mass_kg = 0.3;
+        plan.calibration.force_sensor.tool_com_S = Vector3::new(0.0, 0.0, 0.08);
+        let mut c = CutterController::new(&plan).expect("controller");
+        let h = plan.object.size.z;
+        let X0 = desired_frame(
+            c.curve(),
+            plan.curve.x_start_m,
+            h + 0.03,
+            plan.cutting_angle_rad,
+        );
+        let mut q = ik(&plan, &X0);
+        let q_p = fixture::puller_q(&plan);
+        let dt = plan.calibration.cell.control_period_s;
+        let R_TS = (plan.calibration.cell.X_FT_cutter.inverse()
+            * plan.calibration.force_sensor.X_FS)
+            .rotation;
+        let step_S = R_TS.inverse() * Vector3::new(-0.15, 0.0, 0.0);
+        let mut bias_true = plan.calibration.force_sensor.bias;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut stepped = false;
+        let mut tares = Vec::new();
+        let mut lifts = Vec::new();
+        let mut finished = None;
+        for k in 0..60_000 {
+            let t = k as f64 * dt;
+            let out = c.tick(&TickInput {
+                t_s: t,
+                cutter: state(t, q),
+                puller: state(t, q_p),
+                puller_wrench: None,
+                wrench: Some(weighing_sensor(&c, &q, t, &bias_true, 0.0, &mut rng)),
+                vision: (k % 33 == 0).then(|| VisionObservation {
+                    t_s: t,
+                    points_px: dots(&c, &plan, &q, 0.0),
+                }),
+            });
+            assert!(out.safety.is_none(), "t = {t}: {:?}", out.safety);
+            if out.terms.phase == "retract" {
+                if lifts.len() == tares.len().saturating_sub(1) {
+                    lifts.push(c.machine.lift());
+                }
+                if !stepped {
+                    stepped = true;
+                    let mut force = bias_true.fixed_rows_mut::<3>(0);
+                    force += step_S;
+                }
+            }
+            for e in &out.events {
+                if e.reason.contains("tared over") {
+                    tares.push(c.force.bias_S().clone_owned());
+                }
+            }
+            q = out.cutter.q_cmd;
+            if out.finished.is_some() {
+                finished = out.finished;
+                break;
+            }
+        }
+        let f = finished.expect("finished within 60 s");
+        assert!(f.separated, "{f:?}");
+        assert_eq!(f.kind, FinishKind::Completed);
+        assert_eq!(tares.len(), 2, "one tare per passage: {tares:?}");
+        // the second tare found the bias where it had moved to
+        let moved = tares[1] - tares[0];
+        assert!(
+            (moved.fixed_rows::<3>(0) - step_S).norm() < 1e-9,
+            "the tares moved by {moved}, the bias by {step_S}"
+        );
+        // and the final-depth passage ran out at its depth
+        assert_eq!(lifts.len(), 2, "{lifts:?}");
+        assert!(lifts[1].abs() < 1e-3, "lifted {} m", lifts[1]);
+    }
+
     /// Near a singularity the QP scales V* to 0 (`speed_scale`); here it is forced to 0 for
     /// 500 ticks (0.5 s) in the middle of the cut, by a QP whose slow-down begins at condition
     /// number 1. The passage clock follows the achieved progress: the set-point stays where it

@@ -45,8 +45,8 @@ pub const SLICE_LEAVE_M_S: f64 = 5e-5;
 #[serde(rename_all = "snake_case")]
 pub enum Phase {
     Approach,
-    /// At rest above the curve start before the first descent, while the controller tares the
-    /// force sensor (`control::force`): the blade touches nothing.
+    /// At rest above the curve start before each passage's descent, while the controller tares
+    /// the force sensor (`control::force`): the blade touches nothing.
     Tare,
     Descend,
     Cut,
@@ -218,7 +218,7 @@ pub struct PassageMachine {
     /// The finish to declare when the retract under way reaches the approach height: the run
     /// ends with the blade out of the material.
     pending: Option<Finish>,
-    /// The first arrival above the curve start waits in [`Phase::Tare`] for
+    /// Each passage's arrival above the curve start waits in [`Phase::Tare`] for
     /// [`PassageMachine::end_tare`].
     tare_pending: bool,
 }
@@ -673,6 +673,10 @@ impl PassageMachine {
                         let to = self.start_pose(self.approach_z, self.passage + 1);
                         self.travel(&from, &to);
                         self.passage += 1;
+                        // Every passage is tared above the curve start: over a run of minutes
+                        // the sensor's bias drifts (0.005 N/min gives 0.08 N in the paper's
+                        // plan), and eq. 16 turns such a bias into a lift of k_z f_x.
+                        self.tare_pending = true;
                         self.go(
                             t_s,
                             Phase::Return,
@@ -801,7 +805,7 @@ mod tests {
         use Phase::*;
         assert_eq!(
             phases(&r.events),
-            vec![Approach, Tare, Descend, Cut, Retract, Return, Descend, Cut, Retract, Done]
+            vec![Approach, Tare, Descend, Cut, Retract, Return, Tare, Descend, Cut, Retract, Done]
         );
         let f = r.m.finish().expect("finished");
         assert!(f.separated, "{f:?}");
