@@ -252,6 +252,72 @@ fn on_the_calibrated_cell_the_cut_deviates_less_than_half_a_millimetre() {
     );
 }
 
+/// Every claim over a spread of cells: the paper's plan on five seeds of model mismatch (seed 1
+/// is the run above). Each separates the block face to face, without defects or limit
+/// violations, and ends with the blade out of the material. The deviation is the mismatch's: the
+/// ideal cell of seed 3 deviates 0.29 mm where its mismatched cell deviates 1.4 mm, as the vision
+/// controller sees the dots through the calibrated hand-eye and intrinsics, not the true ones
+/// (the hand-eye alone is 1-2 mm and 0.5 deg off, 2.6 mm at the dots' 300 mm). So the worst case
+/// is bounded by that tolerance, not by Section V's 0.5 mm (which the ideal cell keeps, above).
+#[test]
+fn over_five_seeds_of_model_mismatch_the_paper_plan_separates_without_defects() {
+    let others: Vec<(u64, Run)> = std::thread::scope(|scope| {
+        let handles: Vec<_> = [0u64, 2, 3, 4]
+            .into_iter()
+            .map(|seed| {
+                scope.spawn(move || {
+                    let arg = seed.to_string();
+                    let name = format!("seed-{seed}");
+                    (
+                        seed,
+                        dry_run(&name, "tasks/foam-block.yaml", &["--seed", arg.as_str()]),
+                    )
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("a seed's run"))
+            .collect()
+    });
+    let mut runs: Vec<(u64, &Run)> = vec![(1, paper())];
+    runs.extend(others.iter().map(|(seed, r)| (*seed, r)));
+    let mut table = String::from("seed  passages  deviation RMS  max\n");
+    let mut rms = Vec::new();
+    for (seed, r) in &runs {
+        let s = &r.summary;
+        let d = format!("seed {seed}: exit {}: {s}", r.code);
+        assert_eq!(r.code, 0, "{d}");
+        assert_eq!(s["separated"], true, "{d}");
+        assert_eq!(s["end"], "completed", "{d}");
+        assert_eq!(f(s, "uncut_area_mm2"), 0.0, "{d}");
+        assert_eq!(s["global_deformation_events"], 0, "{d}");
+        assert_eq!(s["limit_violations"], 0, "{d}");
+        assert_eq!(s["blade_in_material_at_end"], false, "{d}");
+        assert_eq!(f(s, "seed"), *seed as f64, "{d}");
+        assert!(
+            !s["model_mismatch"].as_array().is_none_or(|m| m.is_empty()),
+            "{d}"
+        );
+        let dev = f(s, "cut_deviation_rms_mm");
+        table.push_str(&format!(
+            "{seed:>4}  {:>8}  {dev:>10.2} mm  {:.2} mm\n",
+            s["passages"],
+            f(s, "cut_deviation_max_mm")
+        ));
+        rms.push(dev);
+    }
+    rms.sort_by(f64::total_cmp);
+    let (median, worst) = (rms[rms.len() / 2], rms[rms.len() - 1]);
+    eprintln!("{table}median {median:.2} mm RMS, worst {worst:.2} mm RMS");
+    assert!(
+        worst <= 2.0,
+        "within the hand-eye's tolerance: worst {worst} mm RMS\n{table}"
+    );
+    // the seeds draw different cells: the spread is the mismatch's, not noise
+    assert!(worst - rms[0] > 0.2, "{table}");
+}
+
 #[test]
 fn per_passage_progress_is_the_crack_front_in_the_material() {
     let r = paper();
