@@ -1066,6 +1066,18 @@ mod tests {
         q
     }
 
+    /// The cutter's joints with the tool `above` metres over the curve start, oriented as the
+    /// desired frame (where the closed-loop tests begin), and the puller's at its grasp.
+    fn above_the_start(c: &CutterController, plan: &Plan, above: f64) -> (Joints, Joints) {
+        let X0 = desired_frame(
+            c.curve(),
+            plan.curve.x_start_m,
+            plan.object.size.z + above,
+            plan.cutting_angle_rad,
+        );
+        (ik(plan, &X0), fixture::puller_q(plan))
+    }
+
     fn state(t: f64, q: Joints) -> JointState {
         JointState {
             t_s: t,
@@ -1101,14 +1113,7 @@ mod tests {
         let mut c = CutterController::new(&plan).expect("controller");
         let h = plan.object.size.z;
         // start 3 cm above the approach point, oriented as the desired frame
-        let X0 = desired_frame(
-            c.curve(),
-            plan.curve.x_start_m,
-            h + 0.05,
-            plan.cutting_angle_rad,
-        );
-        let mut q = ik(&plan, &X0);
-        let q_p = fixture::puller_q(&plan);
+        let (mut q, q_p) = above_the_start(&c, &plan, 0.05);
         let dt = plan.calibration.cell.control_period_s;
         let bias = plan.calibration.force_sensor.bias;
         let d = 0.003;
@@ -1196,14 +1201,7 @@ mod tests {
         let plan = short_plan();
         let mut c = CutterController::new(&plan).expect("controller");
         let h = plan.object.size.z;
-        let X0 = desired_frame(
-            c.curve(),
-            plan.curve.x_start_m,
-            h + 0.03,
-            plan.cutting_angle_rad,
-        );
-        let mut q = ik(&plan, &X0);
-        let q_p = fixture::puller_q(&plan);
+        let (mut q, q_p) = above_the_start(&c, &plan, 0.03);
         let dt = plan.calibration.cell.control_period_s;
         let bias = plan.calibration.force_sensor.bias;
         let X_ST = (plan.calibration.cell.X_FT_cutter.inverse()
@@ -1273,14 +1271,7 @@ mod tests {
         plan.vision.max_age_s = 0.1;
         let mut c = CutterController::new(&plan).expect("controller");
         let h = plan.object.size.z;
-        let X0 = desired_frame(
-            c.curve(),
-            plan.curve.x_start_m,
-            h + 0.03,
-            plan.cutting_angle_rad,
-        );
-        let mut q = ik(&plan, &X0);
-        let q_p = fixture::puller_q(&plan);
+        let (mut q, q_p) = above_the_start(&c, &plan, 0.03);
         let dt = plan.calibration.cell.control_period_s;
         let bias = plan.calibration.force_sensor.bias;
         let X_ST = (plan.calibration.cell.X_FT_cutter.inverse()
@@ -1416,14 +1407,7 @@ mod tests {
         let plan = short_plan();
         let mut c = CutterController::new(&plan).expect("controller");
         let h = plan.object.size.z;
-        let X0 = desired_frame(
-            c.curve(),
-            plan.curve.x_start_m,
-            h + 0.03,
-            plan.cutting_angle_rad,
-        );
-        let mut q = ik(&plan, &X0);
-        let q_p = fixture::puller_q(&plan);
+        let (mut q, q_p) = above_the_start(&c, &plan, 0.03);
         let dt = plan.calibration.cell.control_period_s;
         let bias = plan.calibration.force_sensor.bias;
         let d = 0.003;
@@ -1486,14 +1470,7 @@ mod tests {
         let plan = short_plan();
         let mut c = CutterController::new(&plan).expect("controller");
         let h = plan.object.size.z;
-        let X0 = desired_frame(
-            c.curve(),
-            plan.curve.x_start_m,
-            h + 0.03,
-            plan.cutting_angle_rad,
-        );
-        let mut q = ik(&plan, &X0);
-        let q_p = fixture::puller_q(&plan);
+        let (mut q, q_p) = above_the_start(&c, &plan, 0.03);
         let dt = plan.calibration.cell.control_period_s;
         let bias = plan.calibration.force_sensor.bias;
         let mut stale = Vec::new();
@@ -1598,15 +1575,7 @@ mod tests {
         let bias_true = fs.bias + Vector6::new(-0.3, -0.4, 0.35, 0.01, -0.005, 0.0);
         let run = |plan: &Plan| {
             let mut c = CutterController::new(plan).expect("controller");
-            let h = plan.object.size.z;
-            let X0 = desired_frame(
-                c.curve(),
-                plan.curve.x_start_m,
-                h + 0.03,
-                plan.cutting_angle_rad,
-            );
-            let mut q = ik(plan, &X0);
-            let q_p = fixture::puller_q(plan);
+            let (mut q, q_p) = above_the_start(&c, plan, 0.03);
             let dt = plan.calibration.cell.control_period_s;
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
             let mut events = Vec::new();
@@ -1684,15 +1653,7 @@ mod tests {
         plan.calibration.force_sensor.tool_mass_kg = 0.3;
         plan.calibration.force_sensor.tool_com_S = Vector3::new(0.0, 0.0, 0.08);
         let mut c = CutterController::new(&plan).expect("controller");
-        let h = plan.object.size.z;
-        let X0 = desired_frame(
-            c.curve(),
-            plan.curve.x_start_m,
-            h + 0.03,
-            plan.cutting_angle_rad,
-        );
-        let mut q = ik(&plan, &X0);
-        let q_p = fixture::puller_q(&plan);
+        let (mut q, q_p) = above_the_start(&c, &plan, 0.03);
         let dt = plan.calibration.cell.control_period_s;
         let R_TS = (plan.calibration.cell.X_FT_cutter.inverse()
             * plan.calibration.force_sensor.X_FS)
@@ -1771,15 +1732,7 @@ mod tests {
             cond_stop: 1.001,
             ..QpSettings::default()
         };
-        let h = plan.object.size.z;
-        let X0 = desired_frame(
-            c.curve(),
-            plan.curve.x_start_m,
-            h + 0.03,
-            plan.cutting_angle_rad,
-        );
-        let mut q = ik(&plan, &X0);
-        let q_p = fixture::puller_q(&plan);
+        let (mut q, q_p) = above_the_start(&c, &plan, 0.03);
         let dt = plan.calibration.cell.control_period_s;
         let v = plan.passages.feed_m_s;
         let bias = plan.calibration.force_sensor.bias;
@@ -1857,9 +1810,7 @@ mod tests {
         ) {
             let plan = short_plan();
             let mut c = CutterController::new(&plan).expect("controller");
-            let X0 = desired_frame(c.curve(), plan.curve.x_start_m, plan.object.size.z + 0.03, plan.cutting_angle_rad);
-            let mut q = ik(&plan, &X0);
-            let q_p = fixture::puller_q(&plan);
+            let (mut q, q_p) = above_the_start(&c, &plan, 0.03);
             let dt = plan.calibration.cell.control_period_s;
             let bias = plan.calibration.force_sensor.bias;
             let mut qdot_prev = Joints::zeros();
