@@ -134,4 +134,9 @@ pub trait Cell {
     fn material_truth(&self) -> Option<MaterialTruth> {
         None
     }
+    /// Where the blade really is, X_MT in the real block's frame M, for a simulated cell (the
+    /// same channel of truth); a real cell knows only its calibrated estimate.
+    fn tool_truth(&self) -> Option<Isometry3<f64>> {
+        None
+    }
 }

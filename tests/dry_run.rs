@@ -516,8 +516,9 @@ fn an_operator_stop_ends_in_exit_3_with_a_readable_recording() {
     // near face: it is lifted out, from where it was (the recorded tool point) to the approach
     // height 130 mm at up to 50 mm/s (the arm's scaled joint speeds permitting), before the run
     // ends.
-    let z_stop = topic_messages(&r.dir.join("run.mcap"), "/control/terms")
-        .into_iter()
+    let terms = topic_messages(&r.dir.join("run.mcap"), "/control/terms");
+    let z_stop = terms
+        .iter()
         .find(|(t, _)| *t >= 6.0)
         .and_then(|(_, v)| v["p_OT"][2].as_f64())
         .expect("the tool point at the stop");
@@ -531,7 +532,20 @@ fn an_operator_stop_ends_in_exit_3_with_a_readable_recording() {
     );
     assert_eq!(r.summary["end"], "withdrawn");
     assert_eq!(r.summary["blade_in_material_at_end"], false);
-    assert!(f(&r.summary, "final_tool_z_m") > 0.1);
+    // Where the blade ended is measured on the simulated arm in the real block, like the rest of
+    // the summary's truth: not the controller's estimate (its last recorded tool point), from
+    // which it differs by the drawn joint zeros (0.05 deg) and blade mounting (0.3 mm).
+    let z_end = f(&r.summary, "final_tool_z_m");
+    assert!(z_end > 0.1);
+    let z_estimated = terms
+        .last()
+        .and_then(|(_, v)| v["p_OT"][2].as_f64())
+        .expect("the last tool point");
+    let d = (z_end - z_estimated).abs();
+    assert!(
+        d > 1e-6 && d < 2e-3,
+        "truth z = {z_end} m, the controller's estimate {z_estimated} m"
+    );
 }
 
 #[test]

@@ -703,8 +703,13 @@ impl<'a> Drive<'a> {
             }
         }
         let _ = cell.stop();
-        // Where the blade ended, from the last measured joints (what any cell can know).
-        let blade = BladeAtEnd::new(plan, &controller.tool_in_object(&last_q));
+        // Where the blade ended: on a simulated cell measured on its arm in the real block (the
+        // truth, like the rest of the summary); on a real cell from the last measured joints
+        // (what it can know).
+        let X_OT_end = cell
+            .tool_truth()
+            .unwrap_or_else(|| controller.tool_in_object(&last_q));
+        let blade = BladeAtEnd::new(plan, &X_OT_end);
         rec.log(
             last_t,
             if blade.in_material {

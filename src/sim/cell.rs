@@ -362,6 +362,10 @@ impl Cell for SimCell {
     fn material_truth(&self) -> Option<MaterialTruth> {
         Some(self.truth().material)
     }
+
+    fn tool_truth(&self) -> Option<Isometry3<f64>> {
+        Some(self.X_MT())
+    }
 }
 
 #[cfg(test)]
