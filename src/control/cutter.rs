@@ -1078,6 +1078,25 @@ mod tests {
         (ik(plan, &X0), fixture::puller_q(plan))
     }
 
+    /// One tick's input: both arms measured at rest at q and q_p, no puller wrench, the cutter's
+    /// wrench sample and maybe an image.
+    fn at_rest(
+        t: f64,
+        q: Joints,
+        q_p: Joints,
+        wrench: Option<WrenchSample>,
+        vision: Option<VisionObservation>,
+    ) -> TickInput {
+        TickInput {
+            t_s: t,
+            cutter: state(t, q),
+            puller: state(t, q_p),
+            puller_wrench: None,
+            wrench,
+            vision,
+        }
+    }
+
     fn state(t: f64, q: Joints) -> JointState {
         JointState {
             t_s: t,
@@ -1220,20 +1239,19 @@ mod tests {
             };
             let w_T = Vector6::new(f_x, 0.0, 0.0, 0.0, 0.0, 0.0);
             let w_S = super::super::force::wrench_in_frame(&X_ST, &w_T) + bias;
-            let out = c.tick(&TickInput {
-                t_s: t,
-                cutter: state(t, q),
-                puller: state(t, q_p),
-                puller_wrench: None,
-                wrench: Some(WrenchSample {
+            let out = c.tick(&at_rest(
+                t,
+                q,
+                q_p,
+                Some(WrenchSample {
                     t_s: t,
                     wrench_S: w_S,
                 }),
-                vision: (k % 33 == 0).then(|| VisionObservation {
+                (k % 33 == 0).then(|| VisionObservation {
                     t_s: t,
                     points_px: dots(&c, &plan, &q, 0.0),
                 }),
-            });
+            ));
             if out.terms.phase == "slice" {
                 sliced = true;
                 // eq. 16 on the filtered force
@@ -1297,20 +1315,19 @@ mod tests {
             // images until the tool point is within the lookahead of the curve's end
             let s_tip = c.curve().arc_length(X_OT.translation.x);
             let in_view = s_tip + look_max < length;
-            let out = c.tick(&TickInput {
-                t_s: t,
-                cutter: state(t, q),
-                puller: state(t, q_p),
-                puller_wrench: None,
-                wrench: Some(WrenchSample {
+            let out = c.tick(&at_rest(
+                t,
+                q,
+                q_p,
+                Some(WrenchSample {
                     t_s: t,
                     wrench_S: w_S,
                 }),
-                vision: (in_view && k % 33 == 0).then(|| VisionObservation {
+                (in_view && k % 33 == 0).then(|| VisionObservation {
                     t_s: t,
                     points_px: dots(&c, &plan, &q, 0.0),
                 }),
-            });
+            ));
             assert!(
                 out.safety.is_none(),
                 "t = {t}: s = {}, tool point at s = {s_tip}: {:?}",
@@ -1363,17 +1380,16 @@ mod tests {
         let mut arrived = None;
         for k in 0..4_000 {
             let t = k as f64 * dt;
-            let out = c.tick(&TickInput {
-                t_s: t,
-                cutter: state(t, q),
-                puller: state(t, q_p),
-                puller_wrench: None,
-                wrench: Some(WrenchSample {
+            let out = c.tick(&at_rest(
+                t,
+                q,
+                q_p,
+                Some(WrenchSample {
                     t_s: t,
                     wrench_S: bias,
                 }),
-                vision: None,
-            });
+                None,
+            ));
             assert!(out.safety.is_none(), "t = {t}: {:?}", out.safety);
             for j in 0..DOF {
                 let lead = (out.cutter.q_cmd[j] - q[j]).abs();
@@ -1477,17 +1493,16 @@ mod tests {
         let mut finish = None;
         for k in 0..30_000 {
             let t = k as f64 * dt;
-            let out = c.tick(&TickInput {
-                t_s: t,
-                cutter: state(t, q),
-                puller: state(t, q_p),
-                puller_wrench: None,
-                wrench: Some(WrenchSample {
+            let out = c.tick(&at_rest(
+                t,
+                q,
+                q_p,
+                Some(WrenchSample {
                     t_s: t,
                     wrench_S: bias,
                 }),
-                vision: None,
-            });
+                None,
+            ));
             if let Some(s) = &out.safety {
                 assert_eq!(s.code, ViolationCode::StaleVision);
                 stale.push((
@@ -1582,17 +1597,16 @@ mod tests {
             let mut lift_at_end = None;
             for k in 0..40_000 {
                 let t = k as f64 * dt;
-                let out = c.tick(&TickInput {
-                    t_s: t,
-                    cutter: state(t, q),
-                    puller: state(t, q_p),
-                    puller_wrench: None,
-                    wrench: Some(weighing_sensor(&c, &q, t, &bias_true, 0.05, &mut rng)),
-                    vision: (k % 33 == 0).then(|| VisionObservation {
+                let out = c.tick(&at_rest(
+                    t,
+                    q,
+                    q_p,
+                    Some(weighing_sensor(&c, &q, t, &bias_true, 0.05, &mut rng)),
+                    (k % 33 == 0).then(|| VisionObservation {
                         t_s: t,
                         points_px: dots(&c, plan, &q, 0.0),
                     }),
-                });
+                ));
                 if out.terms.phase == "retract" && lift_at_end.is_none() {
                     lift_at_end = Some(c.machine.lift());
                 }
@@ -1667,17 +1681,16 @@ mod tests {
         let mut finished = None;
         for k in 0..60_000 {
             let t = k as f64 * dt;
-            let out = c.tick(&TickInput {
-                t_s: t,
-                cutter: state(t, q),
-                puller: state(t, q_p),
-                puller_wrench: None,
-                wrench: Some(weighing_sensor(&c, &q, t, &bias_true, 0.0, &mut rng)),
-                vision: (k % 33 == 0).then(|| VisionObservation {
+            let out = c.tick(&at_rest(
+                t,
+                q,
+                q_p,
+                Some(weighing_sensor(&c, &q, t, &bias_true, 0.0, &mut rng)),
+                (k % 33 == 0).then(|| VisionObservation {
                     t_s: t,
                     points_px: dots(&c, &plan, &q, 0.0),
                 }),
-            });
+            ));
             assert!(out.safety.is_none(), "t = {t}: {:?}", out.safety);
             if out.terms.phase == "retract" {
                 if lifts.len() == tares.len().saturating_sub(1) {
@@ -1744,20 +1757,19 @@ mod tests {
         let mut finished = None;
         for k in 0..20_000 {
             let t = k as f64 * dt;
-            let out = c.tick(&TickInput {
-                t_s: t,
-                cutter: state(t, q),
-                puller: state(t, q_p),
-                puller_wrench: None,
-                wrench: Some(WrenchSample {
+            let out = c.tick(&at_rest(
+                t,
+                q,
+                q_p,
+                Some(WrenchSample {
                     t_s: t,
                     wrench_S: bias,
                 }),
-                vision: (k % 33 == 0).then(|| VisionObservation {
+                (k % 33 == 0).then(|| VisionObservation {
                     t_s: t,
                     points_px: dots(&c, &plan, &q, 0.0),
                 }),
-            });
+            ));
             assert!(out.safety.is_none(), "safety at t = {t}: {:?}", out.safety);
             match stall {
                 None if out.terms.phase == "cut" && out.terms.s_m > 0.02 => {
