@@ -42,6 +42,7 @@ fn bench_dry_run(c: &mut Criterion) {
         out_dir: dir.path().to_path_buf(),
         command_line: vec!["bench".into()],
         sources: Vec::new(),
+        lock: None,
     };
     let stop = AtomicBool::new(false);
     let mut group = c.benchmark_group("dry_run");

@@ -7,7 +7,7 @@
 #![allow(non_snake_case)]
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3, Vector6};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::cell::Joints;
 use crate::ik;
@@ -46,7 +46,7 @@ fn rows(X: &Isometry3<f64>) -> Matrix4Rows {
 }
 
 /// What one stretch of the cut cannot do.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Problem {
     pub passage: usize,
     pub s_m: f64,
@@ -54,7 +54,7 @@ pub struct Problem {
 }
 
 /// One passage of the schedule.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct PassagePlan {
     pub index: usize,
     pub depth_m: f64,

@@ -11,6 +11,7 @@ pub mod feasibility;
 pub mod hw;
 pub mod ik;
 pub mod kinematics;
+pub mod lock;
 pub mod plan;
 pub mod qp;
 pub mod record;

@@ -309,6 +309,7 @@ fn in_process_dry_runs_alone() {
             out_dir: dir.path().to_path_buf(),
             command_line: vec!["soak".into()],
             sources: Vec::new(),
+            lock: None,
         };
         let summary = runner::dry_run(&plan, Path::new(&plan_path), &opts, &stop, &mut |_| {})
             .expect("dry run");

@@ -10,7 +10,8 @@ use crate::runner::{self, RunOptions};
 #[derive(Debug, clap::Args)]
 #[command(after_help = super::help::after_help(super::help::DRY_RUN_EXAMPLES))]
 pub struct DryRunArgs {
-    /// Cut-plan file.
+    /// Cut-plan file, or a plan lock written by `softcut plan PLAN --out LOCK` (refused, exit 1,
+    /// if the plan or a calibration file changed since).
     pub plan: PathBuf,
     /// Output directory for run.mcap and summary.json [default: <project>/runs/<plan
     /// name>-<timestamp>, with -2, -3 ... when taken; the project is the nearest directory
@@ -50,10 +51,14 @@ pub struct DryRunArgs {
 }
 
 pub fn run(args: &DryRunArgs) -> u8 {
-    let (plan, sources) = match super::load_plan_sources(&args.plan) {
-        Ok(l) => (l.plan, l.files),
+    let input = match super::load_plan_or_lock(&args.plan) {
+        Ok(i) => i,
         Err(code) => return code,
     };
+    let plan = input.loaded.plan;
+    let plan_path = input.plan_path;
+    let mut sources = input.loaded.files;
+    sources.extend(input.lock_file);
     let faults = match args
         .faults
         .iter()
@@ -78,7 +83,7 @@ pub fn run(args: &DryRunArgs) -> u8 {
     // Held until this function returns: the lock goes only after summary.json is written.
     let dir = match super::open_run_dir(
         args.out.as_deref(),
-        &args.plan,
+        &plan_path,
         &plan.name,
         args.force,
         &command_line,
@@ -97,9 +102,10 @@ pub fn run(args: &DryRunArgs) -> u8 {
         out_dir: out.clone(),
         command_line,
         sources,
+        lock: input.lock,
     };
     let mut progress = super::progress::Reporter::stderr();
-    let result = runner::dry_run(&plan, &args.plan, &opts, &stop, &mut |p| progress.update(p));
+    let result = runner::dry_run(&plan, &plan_path, &opts, &stop, &mut |p| progress.update(p));
     progress.finish();
     super::finish_run(result, &dir, &out, args.format)
 }

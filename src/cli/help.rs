@@ -63,14 +63,17 @@ pub const SCHEMA_EXAMPLES: &str = "\
 
 pub const PLAN_EXAMPLES: &str = "\
   softcut plan tasks/foam-block.yaml
-  softcut plan tasks/foam-block.yaml --format json | jq .min_joint_margin_rad";
+  softcut plan tasks/foam-block.yaml --format json | jq .min_joint_margin_rad
+  softcut plan tasks/foam-block.yaml --out cut.lock     lock what was reviewed (commit it)
+  softcut plan cut.lock                                 is the lock still what is on disk?";
 
 pub const DRY_RUN_EXAMPLES: &str = "\
   softcut dry-run tasks/foam-block.yaml                 into <project>/runs/foam-block-<UTC time>/
   softcut dry-run tasks/foam-block.yaml --out runs/demo --seed 1 --force
   softcut dry-run tasks/foam-block.yaml --no-force      see what the force controller buys
   softcut dry-run tasks/foam-block.yaml --fault force-spike@8s:40N --fault stop@20s
-  softcut -q dry-run tasks/foam-block.yaml --format json | jq .separated";
+  softcut -q dry-run tasks/foam-block.yaml --format json | jq .separated
+  softcut dry-run cut.lock --seed 3                     rehearse exactly the locked plan";
 
 pub const REPORT_EXAMPLES: &str = "\
   softcut report runs/demo/run.mcap                     figures into runs/demo/report/

@@ -194,6 +194,112 @@ pub(crate) fn load_plan_sources(path: &Path) -> Result<crate::plan::Loaded, u8> 
     }
 }
 
+/// What a run command was given: a plan file, or a plan lock (`softcut plan PLAN --out LOCK`)
+/// whose plan and calibrations were verified against it.
+pub(crate) struct PlanInput {
+    pub loaded: crate::plan::Loaded,
+    /// The plan file (for a lock: the locked plan, resolved from the lock's directory).
+    pub plan_path: std::path::PathBuf,
+    /// The lock file and its hash, when a lock was given.
+    pub lock: Option<crate::runner::summary::PlanRef>,
+    /// The lock's bytes, to attach to the recording.
+    pub lock_file: Option<crate::plan::SourceFile>,
+}
+
+/// Whether `path` names a plan lock rather than a plan: a `.lock` file, or a file whose first
+/// bytes are a lock's JSON ([`crate::lock::looks_like_lock`]).
+fn is_lock_path(path: &Path) -> bool {
+    use std::io::Read;
+    if path == Path::new("-") || path == Path::new(crate::plan::STDIN_NAME) {
+        return false;
+    }
+    if path.extension().is_some_and(|e| e == "lock") {
+        return true;
+    }
+    let mut head = Vec::new();
+    match std::fs::File::open(path) {
+        Ok(f) if f.metadata().is_ok_and(|m| m.is_file()) => {
+            let _ = f.take(4096).read_to_end(&mut head);
+            crate::lock::looks_like_lock(&head)
+        }
+        _ => false,
+    }
+}
+
+/// Loads the plan a run command was given. A plan lock is read, its binary checked against this
+/// one, its plan loaded from the recorded path and every file the load read compared with the
+/// lock: any difference refuses the run (exit 1, each changed file named, nothing moved). A lock
+/// that cannot be read exits 2, a malformed one 1.
+pub(crate) fn load_plan_or_lock(path: &Path) -> Result<PlanInput, u8> {
+    if !is_lock_path(path) {
+        let loaded = load_plan_sources(path)?;
+        return Ok(PlanInput {
+            loaded,
+            plan_path: path.to_path_buf(),
+            lock: None,
+            lock_file: None,
+        });
+    }
+    use crate::lock::{self, LockError};
+    let refuse = |e: LockError| {
+        eprintln!("error: {e}: nothing moved");
+        match e {
+            LockError::Unreadable { .. } | LockError::TooLarge { .. } => exit::USAGE,
+            _ => exit::INVALID,
+        }
+    };
+    let (locked, bytes) = lock::read(path).map_err(refuse)?;
+    locked
+        .check_build(path, &lock::BuildRef::current())
+        .map_err(refuse)?;
+    let plan_path = locked.plan_path(path);
+    let loaded = match crate::plan::load_with_sources(&plan_path) {
+        Ok(l) => l,
+        Err(failure) => {
+            let report = crate::plan::ValidationReport {
+                diagnostics: failure.diagnostics,
+                unreadable: Vec::new(),
+            };
+            eprint!("{}", report.render_text());
+            eprintln!(
+                "error: {}: the locked plan {} cannot be loaded: nothing moved",
+                path.display(),
+                locked.plan.file
+            );
+            // A locked file that is gone or unreadable is a changed file: refused as invalid.
+            return Err(exit::INVALID);
+        }
+    };
+    let changes = locked.changes(path, &loaded).map_err(refuse)?;
+    if !changes.is_empty() {
+        for c in &changes {
+            eprintln!("error: {}: {c}", path.display());
+        }
+        eprintln!(
+            "error: {}: {} file(s) differ from what was locked: nothing moved. Review the change, then lock it again with `softcut plan {} --out {}`",
+            path.display(),
+            changes.len(),
+            plan_path.display(),
+            path.display()
+        );
+        return Err(exit::INVALID);
+    }
+    let sha256 = crate::plan::sha256_hex(&bytes);
+    Ok(PlanInput {
+        loaded,
+        plan_path,
+        lock: Some(crate::runner::summary::PlanRef {
+            file: path.display().to_string(),
+            sha256: sha256.clone(),
+        }),
+        lock_file: Some(crate::plan::SourceFile {
+            path: path.to_path_buf(),
+            bytes,
+            sha256,
+        }),
+    })
+}
+
 /// Opens the output directory of a run (`softcut dry-run`, and `softcut run` alike): `--out DIR`,
 /// or a fresh `<project>/runs/<plan name>-<UTC timestamp>` (`-2`, `-3` ... when that name is
 /// taken; the project of `plan`'s directory, see [`paths::runs_dir`]), locked

@@ -12,12 +12,18 @@ use crate::runner::summary::PlanRef;
 #[derive(Debug, clap::Args)]
 #[command(after_help = super::help::after_help(super::help::PLAN_EXAMPLES))]
 pub struct PlanArgs {
-    /// Cut-plan file.
+    /// Cut-plan file, or a plan lock: checked again after its files were verified against it.
     pub plan: PathBuf,
     /// `text`: a table on stdout; `json`: one JSON document on stdout (the contract's fields
     /// and the sampled joint configurations). Diagnostics go to stderr either way.
     #[arg(long, value_enum, default_value_t = Format::Text)]
     pub format: Format,
+    /// Write a plan lock to this file when the plan is feasible: the SHA-256 of the plan and of
+    /// every calibration file it reads, this binary's version and commit, and the check's
+    /// results. `softcut dry-run LOCK` and `softcut run LOCK --cell CELL` then run exactly that,
+    /// or refuse (exit 1) naming each file that changed. Not written for an infeasible plan.
+    #[arg(long, value_name = "LOCK")]
+    pub out: Option<PathBuf>,
 }
 
 #[derive(Serialize)]
@@ -28,18 +34,19 @@ struct PlanOutput<'a> {
 }
 
 pub fn run(args: &PlanArgs) -> u8 {
-    let loaded = match super::load_plan_sources(&args.plan) {
-        Ok(l) => l,
+    let input = match super::load_plan_or_lock(&args.plan) {
+        Ok(i) => i,
         Err(code) => return code,
     };
+    let (loaded, plan_path) = (input.loaded, input.plan_path);
     let check = match feasibility::check(&loaded.plan) {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("error: {}: {e}", args.plan.display());
+            eprintln!("error: {}: {e}", plan_path.display());
             return exit::INVALID;
         }
     };
-    let plan_ref = super::plan_ref_of(&args.plan, &loaded);
+    let plan_ref = super::plan_ref_of(&plan_path, &loaded);
     match args.format {
         Format::Json => {
             let out = PlanOutput {
@@ -54,13 +61,69 @@ pub fn run(args: &PlanArgs) -> u8 {
                 }
             }
         }
-        Format::Text => print!("{}", render_text(&args.plan, &check)),
+        Format::Text => print!("{}", render_text(&plan_path, &check)),
+    }
+    if let Some(lock_path) = &args.out {
+        return write_lock(lock_path, &plan_path, &loaded, &check);
     }
     if check.feasible {
         exit::OK
     } else {
         exit::INVALID
     }
+}
+
+/// Writes the plan lock (atomically: a temporary file in the same directory, then renamed), or
+/// says why not: 1 for an infeasible plan or one read from stdin, 2 for a file that cannot be
+/// written.
+fn write_lock(
+    lock_path: &std::path::Path,
+    plan_path: &std::path::Path,
+    loaded: &crate::plan::Loaded,
+    check: &Feasibility,
+) -> u8 {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let created = crate::record::run_dir::utc_rfc3339(secs);
+    let lock = match crate::lock::lock_of(loaded, check, lock_path, created) {
+        Ok(l) => l,
+        Err(e) => {
+            let code = match e {
+                crate::lock::LockError::Infeasible { .. } | crate::lock::LockError::FromStdin => {
+                    exit::INVALID
+                }
+                _ => exit::USAGE,
+            };
+            eprintln!("error: {}: not written: {e}", lock_path.display());
+            return code;
+        }
+    };
+    let tmp = lock_path.with_file_name(format!(
+        ".{}.tmp-{}",
+        lock_path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "softcut.lock".into()),
+        std::process::id()
+    ));
+    let written =
+        std::fs::write(&tmp, lock.to_json()).and_then(|()| std::fs::rename(&tmp, lock_path));
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        eprintln!("error: cannot write `{}`: {e}", lock_path.display());
+        return exit::USAGE;
+    }
+    super::progress::note(format!(
+        "wrote {}: {} and {} calibration file(s) locked; rehearse it with `softcut dry-run {}`, cut it with `softcut run {} --cell CELL`",
+        lock_path.display(),
+        plan_path.display(),
+        lock.calibrations.len(),
+        lock_path.display(),
+        lock_path.display()
+    ));
+    exit::OK
 }
 
 fn render_text(path: &std::path::Path, c: &Feasibility) -> String {

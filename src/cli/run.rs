@@ -30,7 +30,8 @@ infeasible (nothing moved), 2 usage / unreadable file / cell unreachable (nothin
 const RUN_EXAMPLES: &str = "\
   softcut sim-cell calibrations/sim-cell.yaml --pacing lock-step &
   softcut run tasks/foam-block.yaml --cell calibrations/sim-cell.yaml --confirm
-  softcut run tasks/foam-block.yaml --cell calibrations/lab.yaml --no-vision --no-pull";
+  softcut run tasks/foam-block.yaml --cell calibrations/lab.yaml --no-vision --no-pull
+  softcut run cut.lock --cell calibrations/lab.yaml     exactly what `softcut plan --out cut.lock` locked";
 
 #[derive(Debug, clap::Args)]
 #[command(
@@ -38,7 +39,8 @@ const RUN_EXAMPLES: &str = "\
     after_help = super::help::after_help(RUN_EXAMPLES)
 )]
 pub struct RunArgs {
-    /// Cut-plan file.
+    /// Cut-plan file, or a plan lock written by `softcut plan PLAN --out LOCK`: exactly the
+    /// reviewed plan and calibrations run, or nothing moves (exit 1 naming each changed file).
     pub plan: PathBuf,
     /// Cell-connection file: where the KRCs, the Net F/T and the camera are reached
     /// (e.g. calibrations/lab.yaml, calibrations/sim-cell.yaml).
@@ -83,25 +85,27 @@ fn ask(question: &str) -> bool {
 }
 
 pub fn run(args: &RunArgs) -> u8 {
-    let loaded = match super::load_plan_sources(&args.plan) {
-        Ok(l) => l,
+    let input = match super::load_plan_or_lock(&args.plan) {
+        Ok(i) => i,
         Err(code) => return code,
     };
-    let plan = loaded.plan;
-    let mut sources = loaded.files;
+    let plan = input.loaded.plan;
+    let plan_path = input.plan_path;
+    let mut sources = input.loaded.files;
+    sources.extend(input.lock_file);
     match crate::feasibility::check(&plan) {
         Ok(c) if c.feasible => {}
         Ok(c) => {
             eprintln!(
                 "error: {}: the plan is infeasible ({} problem(s); `softcut plan {}` lists them): nothing moved",
-                args.plan.display(),
+                plan_path.display(),
                 c.problems.len(),
-                args.plan.display()
+                plan_path.display()
             );
             return exit::INVALID;
         }
         Err(e) => {
-            eprintln!("error: {}: {e}", args.plan.display());
+            eprintln!("error: {}: {e}", plan_path.display());
             return exit::INVALID;
         }
     }
@@ -149,7 +153,7 @@ pub fn run(args: &RunArgs) -> u8 {
     let command_line: Vec<String> = std::env::args().collect();
     let dir = match super::open_run_dir(
         args.out.as_deref(),
-        &args.plan,
+        &plan_path,
         &plan.name,
         args.force,
         &command_line,
@@ -168,6 +172,7 @@ pub fn run(args: &RunArgs) -> u8 {
         out_dir: out.clone(),
         command_line,
         sources,
+        lock: input.lock,
     };
     let grasp = Arc::new(AtomicBool::new(args.confirm));
     let reader_started = AtomicBool::new(false);
@@ -189,7 +194,7 @@ pub fn run(args: &RunArgs) -> u8 {
     let mut progress = |p: &crate::runner::Progress| reporter.update(p);
     let result = run_on_cell(
         &plan,
-        &args.plan,
+        &plan_path,
         CellRun {
             opts: &opts,
             connection: &conn,

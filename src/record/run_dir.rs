@@ -134,6 +134,18 @@ fn proc_start_ticks(pid: &str) -> Option<u64> {
 
 /// `YYYYMMDDTHHMMSSZ` from seconds since the epoch (civil-from-days, proleptic Gregorian).
 pub fn utc_stamp(secs: u64) -> String {
+    let (y, m, d, hh, mm, ss) = civil(secs);
+    format!("{y:04}{m:02}{d:02}T{hh:02}{mm:02}{ss:02}Z")
+}
+
+/// `YYYY-MM-DDTHH:MM:SSZ` (RFC 3339, UTC) from seconds since the epoch.
+pub fn utc_rfc3339(secs: u64) -> String {
+    let (y, m, d, hh, mm, ss) = civil(secs);
+    format!("{y:04}-{m:02}-{d:02}T{hh:02}:{mm:02}:{ss:02}Z")
+}
+
+/// Year, month, day, hour, minute, second (UTC) of seconds since the epoch.
+fn civil(secs: u64) -> (i64, i64, i64, u64, u64, u64) {
     let days = (secs / 86_400) as i64;
     let rem = secs % 86_400;
     let z = days + 719_468;
@@ -145,12 +157,7 @@ pub fn utc_stamp(secs: u64) -> String {
     let d = doy - (153 * mp + 2) / 5 + 1;
     let m = if mp < 10 { mp + 3 } else { mp - 9 };
     let y = yoe + era * 400 + i64::from(m <= 2);
-    format!(
-        "{y:04}{m:02}{d:02}T{:02}{:02}{:02}Z",
-        rem / 3600,
-        (rem / 60) % 60,
-        rem % 60
-    )
+    (y, m, d, rem / 3600, (rem / 60) % 60, rem % 60)
 }
 
 /// Where a run is to record.
@@ -567,6 +574,7 @@ mod tests {
         assert_eq!(utc_stamp(1_797_255_338), "20261214T133538Z");
         // 2000-02-29 23:59:59 UTC (leap day)
         assert_eq!(utc_stamp(951_868_799), "20000229T235959Z");
+        assert_eq!(utc_rfc3339(951_868_799), "2000-02-29T23:59:59Z");
     }
 
     fn cmd(s: &str) -> Vec<String> {

@@ -56,6 +56,9 @@ pub struct RunOptions {
     /// first): hashed and attached to the recording without reading them again. Empty: the plan
     /// file is hashed from disk and nothing is attached.
     pub sources: Vec<crate::plan::SourceFile>,
+    /// The plan lock the run was given (`softcut dry-run cut.lock`), verified: summary.json's
+    /// `lock`. Its bytes are among `sources`.
+    pub lock: Option<PlanRef>,
 }
 
 /// Progress of a run, for the command line (which alone decides what to print): handed to the
@@ -359,6 +362,7 @@ impl LoopEnd {
         let t_s = self.t_s;
         Summary {
             plan: self.plan.clone(),
+            lock: opts.lock.clone(),
             separated: match t {
                 Some(t) => t.separated,
                 None => self.finish.as_ref().is_some_and(|f| f.separated),
@@ -470,7 +474,12 @@ impl<'a> Drive<'a> {
             .iter()
             .map(|f| Attachment {
                 name: f.path.display().to_string(),
-                media_type: "application/yaml".into(),
+                media_type: if crate::lock::looks_like_lock(&f.bytes) {
+                    "application/json"
+                } else {
+                    "application/yaml"
+                }
+                .into(),
                 data: f.bytes.clone(),
             })
             .collect();

@@ -41,6 +41,9 @@ pub struct PassageSummary {
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct Summary {
     pub plan: PlanRef,
+    /// The plan lock the run was given and verified (`softcut dry-run cut.lock`, `softcut run
+    /// cut.lock`); null for a run given the plan itself (extension).
+    pub lock: Option<PlanRef>,
     pub separated: bool,
     pub passages: usize,
     pub stop_reason: Option<String>,
