@@ -7,6 +7,7 @@ pub mod build_info;
 pub mod cell;
 pub mod cli;
 pub mod control;
+pub mod diff;
 pub mod feasibility;
 pub mod hw;
 pub mod ik;

@@ -6,39 +6,9 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
-use common::{read_mcap, root, softcut};
+use common::{checkout, copy_dir, in_dir, read_mcap};
 use serde_json::Value;
 use sha2::{Digest, Sha256};
-
-/// A checkout of the project's plans and calibrations in a fresh directory.
-fn checkout() -> tempfile::TempDir {
-    let dir = tempfile::tempdir().expect("tempdir");
-    for sub in ["tasks", "calibrations"] {
-        copy_dir(&root().join(sub), &dir.path().join(sub));
-    }
-    dir
-}
-
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).expect("mkdir");
-    for e in std::fs::read_dir(from).expect("read_dir") {
-        let e = e.expect("entry");
-        let target = to.join(e.file_name());
-        if e.file_type().expect("type").is_dir() {
-            copy_dir(&e.path(), &target);
-        } else {
-            std::fs::copy(e.path(), &target).expect("copy");
-        }
-    }
-}
-
-fn in_dir(cwd: &Path, args: &[&str]) -> Output {
-    softcut()
-        .current_dir(cwd)
-        .args(args)
-        .output()
-        .expect("run softcut")
-}
 
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()

@@ -7,6 +7,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand, ValueEnum};
 
 pub mod bench;
+pub mod diff;
 pub mod dry_run;
 pub mod help;
 pub mod paths;
@@ -96,6 +97,8 @@ pub enum Command {
     DryRun(dry_run::DryRunArgs),
     /// Draw the paper's figures (Figs. 5-7) of a recorded run.
     Report(report::ReportArgs),
+    /// What a plan change does: the fields changed (with units) and the consequences.
+    Diff(diff::DiffArgs),
     /// Measure this machine against the control cycle.
     Bench(bench::BenchArgs),
     /// Cut on a cell over the real protocols (KUKA FRI, ATI Net F/T, a camera).
@@ -150,6 +153,7 @@ pub fn main() -> ExitCode {
         Command::Plan(args) => plan::run(args),
         Command::DryRun(args) => dry_run::run(args),
         Command::Report(args) => report::run(args),
+        Command::Diff(args) => diff::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Run(args) => run::run(args),
         Command::SimCell(args) => sim_cell::run(args),

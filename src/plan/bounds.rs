@@ -51,7 +51,8 @@ impl Bound {
     pub fn show_si(&self, v: f64) -> String {
         self.show(v / self.factor())
     }
-    fn show(&self, v: f64) -> String {
+    /// `v` in this row's unit: `12 N`.
+    pub fn show(&self, v: f64) -> String {
         if self.unit.is_empty() {
             num(v)
         } else {
@@ -1054,12 +1055,9 @@ fn value_si(node: &Node, dim: Option<Dimension>) -> Option<f64> {
     }
 }
 
-/// Check every bounded value of a file of `kind` (located in the sink's tree): one error per
-/// value outside its row, naming the bound, what is allowed and why.
-pub(crate) fn check(s: &mut Sink, kind: SchemaKind) {
-    let Some(tree) = s.tree else {
-        return;
-    };
+/// The bounded values of a tree of a file of `kind`: each concrete path once, with its row (a
+/// row about one element, `q_max[1]`, overrides the `[]` row) and its node.
+fn chosen(tree: &Node, kind: SchemaKind) -> Vec<(String, &'static Bound, &Node)> {
     let mut chosen: Vec<(String, &Bound, &Node)> = Vec::new();
     // Where each path is in `chosen` (a file may have many values: no scan per value).
     let mut index: std::collections::HashMap<String, usize> = std::collections::HashMap::new();
@@ -1075,6 +1073,25 @@ pub(crate) fn check(s: &mut Sink, kind: SchemaKind) {
             }
         }
     }
+    chosen
+}
+
+/// Every bounded quantity of a file of `kind` that reads as a number: its concrete path
+/// (`pull.force[1]`), SI value and row (unit, dimension). `softcut diff` compares files by these.
+pub fn quantities(tree: &Node, kind: SchemaKind) -> Vec<(String, f64, &'static Bound)> {
+    chosen(tree, kind)
+        .into_iter()
+        .filter_map(|(p, b, node)| value_si(node, b.dim).map(|v| (p, v, b)))
+        .collect()
+}
+
+/// Check every bounded value of a file of `kind` (located in the sink's tree): one error per
+/// value outside its row, naming the bound, what is allowed and why.
+pub(crate) fn check(s: &mut Sink, kind: SchemaKind) {
+    let Some(tree) = s.tree else {
+        return;
+    };
+    let chosen = chosen(tree, kind);
     for (p, b, node) in chosen {
         let Some(v) = value_si(node, b.dim) else {
             continue;

@@ -651,7 +651,16 @@ pub fn load(path: &Path) -> Result<Plan, Vec<Diagnostic>> {
 
 /// [`load`], with the files as read (each once) and whether a failure is an unreadable plan.
 pub fn load_with_sources(path: &Path) -> Result<Loaded, LoadFailure> {
-    let o = semantic::load_plan(path);
+    loaded_of(semantic::load_plan(path))
+}
+
+/// [`load_with_sources`] with the plan's calibration references resolved from `base` rather
+/// than from the plan's own directory (`softcut diff` of a plan copied out of its repository).
+pub fn load_with_sources_from(path: &Path, base: &Path) -> Result<Loaded, LoadFailure> {
+    loaded_of(semantic::load_plan_from(path, base))
+}
+
+fn loaded_of(o: semantic::Outcome) -> Result<Loaded, LoadFailure> {
     match o.plan {
         Some(plan) => Ok(Loaded {
             plan,

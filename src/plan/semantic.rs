@@ -110,7 +110,7 @@ fn validate_path_unlimited(path: &Path) -> Outcome {
         Err(e) => return Outcome::failed(vec![unreadable(path, e)], true, Vec::new()),
     };
     match kind {
-        SchemaKind::Plan => load_plan_with(path, reader),
+        SchemaKind::Plan => load_plan_with(path, None, reader),
         SchemaKind::Robot => validate_cal(path, &mut reader, check_robot),
         SchemaKind::Cell => validate_cal(path, &mut reader, check_cell),
         SchemaKind::Camera => validate_cal(path, &mut reader, check_camera),
@@ -120,10 +120,16 @@ fn validate_path_unlimited(path: &Path) -> Outcome {
 }
 
 pub(crate) fn load_plan(path: &Path) -> Outcome {
-    limited(load_plan_with(path, Reader::default()))
+    limited(load_plan_with(path, None, Reader::default()))
 }
 
-fn load_plan_with(path: &Path, mut reader: Reader) -> Outcome {
+/// [`load_plan`] with the plan's calibration references resolved from `base` instead of the
+/// plan's directory (a plan copied out of its repository, e.g. by `git difftool`).
+pub(crate) fn load_plan_from(path: &Path, base: &Path) -> Outcome {
+    limited(load_plan_with(path, Some(base), Reader::default()))
+}
+
+fn load_plan_with(path: &Path, base_override: Option<&Path>, mut reader: Reader) -> Outcome {
     let bytes = match reader.read(path) {
         Ok(b) => b.to_vec(),
         Err(e) => return Outcome::failed(vec![unreadable(path, e)], true, reader.files),
@@ -142,7 +148,10 @@ fn load_plan_with(path: &Path, mut reader: Reader) -> Outcome {
         .file_stem()
         .map(|n| n.to_string_lossy().to_string())
         .unwrap_or_else(|| "plan".into());
-    let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
+    let base = match base_override {
+        Some(b) => b.to_path_buf(),
+        None => path.parent().map(Path::to_path_buf).unwrap_or_default(),
+    };
     let plan = check_plan(&mut s, &file, name, &base, &[], &mut reader);
     let has_errors = s.has_errors();
     Outcome {

@@ -16,6 +16,47 @@ pub fn softcut() -> Command {
     Command::new(env!("CARGO_BIN_EXE_softcut"))
 }
 
+/// A copy of the project's tasks/ and calibrations/ (the files users keep in version control) in
+/// a fresh directory.
+pub fn checkout() -> tempfile::TempDir {
+    let dir = tempfile::tempdir().expect("tempdir");
+    for sub in ["tasks", "calibrations"] {
+        copy_dir(&root().join(sub), &dir.path().join(sub));
+    }
+    dir
+}
+
+/// Copies a directory tree.
+pub fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).expect("mkdir");
+    for e in std::fs::read_dir(from).expect("read_dir") {
+        let e = e.expect("entry");
+        let target = to.join(e.file_name());
+        if e.file_type().expect("type").is_dir() {
+            copy_dir(&e.path(), &target);
+        } else {
+            std::fs::copy(e.path(), &target).expect("copy");
+        }
+    }
+}
+
+/// Replaces `from` by `to` in a file, which must hold `from`.
+pub fn edit(path: &Path, from: &str, to: &str) {
+    let text = std::fs::read_to_string(path).expect("read");
+    let changed = text.replace(from, to);
+    assert_ne!(changed, text, "{} holds {from}", path.display());
+    std::fs::write(path, changed).expect("write");
+}
+
+/// `softcut ARGS` run in `cwd`.
+pub fn in_dir(cwd: &Path, args: &[&str]) -> std::process::Output {
+    softcut()
+        .current_dir(cwd)
+        .args(args)
+        .output()
+        .expect("run softcut")
+}
+
 /// One finished `softcut dry-run`.
 pub struct Run {
     pub code: i32,

@@ -1,0 +1,356 @@
+//! `softcut diff OLD NEW`: what a plan change does, physically.
+//!
+//! Files are compared by meaning, not by text: every bounded quantity (the rows of
+//! `plan::bounds`, with their units) is compared in SI, so `"200 mm"` -> `"0.2 m"` is no change and
+//! `"8 N"` -> `"12 N"` is shown in newtons with its relative change; every other leaf (a curve
+//! coefficient, a file reference, a flag) is compared as the JSON value YAML gives it. The plan
+//! files are paired, and their calibration files by kind (in the order the loads read them). The
+//! consequences are the two kinematic checks (`feasibility::check`) side by side. Pure: the
+//! loads, the checks and any dry runs are the caller's.
+
+use std::collections::BTreeMap;
+
+use serde::Serialize;
+
+use crate::feasibility::Feasibility;
+use crate::plan::bounds;
+use crate::plan::check::to_json;
+use crate::plan::yaml::{self, Node, Value};
+use crate::plan::{kind_of_bytes, Loaded, SchemaKind, SourceFile};
+
+/// One field that differs.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FieldChange {
+    /// Field path as validate's diagnostics name it (`pull.force[1]`).
+    pub path: String,
+    /// The value as shown (in the field's unit for a quantity); null where the field is absent.
+    pub old: Option<String>,
+    pub new: Option<String>,
+    /// The unit `old` and `new` are shown in (quantities only).
+    pub unit: Option<String>,
+    /// SI values (quantities only).
+    pub old_si: Option<f64>,
+    pub new_si: Option<f64>,
+    /// Line of the field in the new file (the old one's where it was removed).
+    pub line: usize,
+}
+
+impl FieldChange {
+    /// `(new - old) / |old|` of a quantity, when both exist and old is not 0.
+    pub fn relative(&self) -> Option<f64> {
+        match (self.old_si, self.new_si) {
+            (Some(o), Some(n)) if o != 0.0 => Some((n - o) / o.abs()),
+            _ => None,
+        }
+    }
+}
+
+/// One pair of files (the plans, or two calibration files of one kind).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FileDiff {
+    /// `plan`, `robot`, `cell`, `camera`, `force-sensor`.
+    pub kind: String,
+    /// Null when the new plan reads a file of a kind the old one did not (or the reverse).
+    pub old_file: Option<String>,
+    pub new_file: Option<String>,
+    pub old_sha256: Option<String>,
+    pub new_sha256: Option<String>,
+    /// Whether the bytes differ.
+    pub changed: bool,
+    /// The fields that differ in meaning (empty for a change of comments or layout only).
+    pub fields: Vec<FieldChange>,
+}
+
+/// What `softcut plan` says of one side.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Consequences {
+    pub feasible: bool,
+    pub problems: usize,
+    pub curve_length_m: f64,
+    /// Passages in the schedule.
+    pub passages: usize,
+    /// Sum of the scheduled passages' durations (s).
+    pub scheduled_time_s: f64,
+    pub min_joint_margin_rad: f64,
+    pub max_joint_speed_ratio: f64,
+    pub min_manipulability: f64,
+}
+
+impl Consequences {
+    pub fn of(c: &Feasibility) -> Consequences {
+        Consequences {
+            feasible: c.feasible,
+            problems: c.problems.len(),
+            curve_length_m: c.curve_length_m,
+            passages: c.passages.len(),
+            scheduled_time_s: c.passages.iter().map(|p| p.duration_s).sum(),
+            min_joint_margin_rad: c.min_joint_margin_rad,
+            max_joint_speed_ratio: c.max_joint_speed_ratio,
+            min_manipulability: c.min_manipulability,
+        }
+    }
+}
+
+/// The whole comparison.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PlanDiff {
+    pub files: Vec<FileDiff>,
+    /// The kinematic checks of both plans (null when two calibration files were compared).
+    pub old: Option<Consequences>,
+    pub new: Option<Consequences>,
+}
+
+impl PlanDiff {
+    /// Number of fields that differ over all files.
+    pub fn field_count(&self) -> usize {
+        self.files.iter().map(|f| f.fields.len()).sum()
+    }
+}
+
+/// Compares two loaded, checked plans.
+pub fn diff(
+    old: &Loaded,
+    old_check: &Feasibility,
+    new: &Loaded,
+    new_check: &Feasibility,
+) -> PlanDiff {
+    PlanDiff {
+        files: pair_files(&old.files, &new.files)
+            .into_iter()
+            .map(|(kind, o, n)| file_diff(kind, o, n))
+            .collect(),
+        old: Some(Consequences::of(old_check)),
+        new: Some(Consequences::of(new_check)),
+    }
+}
+
+/// Compares two calibration files of one kind (validated by the caller).
+pub fn diff_files(kind: SchemaKind, old: &SourceFile, new: &SourceFile) -> PlanDiff {
+    PlanDiff {
+        files: vec![file_diff(kind, Some(old), Some(new))],
+        old: None,
+        new: None,
+    }
+}
+
+/// The plans first, then the calibration files paired by kind in reading order; a file with no
+/// partner is paired with None.
+fn pair_files<'a>(
+    old: &'a [SourceFile],
+    new: &'a [SourceFile],
+) -> Vec<(SchemaKind, Option<&'a SourceFile>, Option<&'a SourceFile>)> {
+    let kind_of = |i: usize, f: &SourceFile| {
+        if i == 0 {
+            SchemaKind::Plan
+        } else {
+            kind_of_bytes(&f.bytes)
+        }
+    };
+    let mut out = Vec::new();
+    let mut taken = vec![false; new.len()];
+    for (i, o) in old.iter().enumerate() {
+        let k = kind_of(i, o);
+        let partner = new
+            .iter()
+            .enumerate()
+            .find(|(j, n)| !taken[*j] && kind_of(*j, n) == k && (i == 0) == (*j == 0));
+        match partner {
+            Some((j, n)) => {
+                taken[j] = true;
+                out.push((k, Some(o), Some(n)));
+            }
+            None => out.push((k, Some(o), None)),
+        }
+    }
+    for (j, n) in new.iter().enumerate() {
+        if !taken[j] {
+            out.push((kind_of(j, n), None, Some(n)));
+        }
+    }
+    out
+}
+
+fn file_diff(kind: SchemaKind, old: Option<&SourceFile>, new: Option<&SourceFile>) -> FileDiff {
+    let tree = |f: Option<&SourceFile>| f.and_then(|f| yaml::parse(&f.bytes).ok());
+    let (ot, nt) = (tree(old), tree(new));
+    let changed = old.map(|f| &f.sha256) != new.map(|f| &f.sha256);
+    let fields = if changed {
+        field_changes(kind, ot.as_ref(), nt.as_ref())
+    } else {
+        Vec::new()
+    };
+    FileDiff {
+        kind: kind.name().to_string(),
+        old_file: old.map(|f| f.path.display().to_string()),
+        new_file: new.map(|f| f.path.display().to_string()),
+        old_sha256: old.map(|f| f.sha256.clone()),
+        new_sha256: new.map(|f| f.sha256.clone()),
+        changed,
+        fields,
+    }
+}
+
+/// What one side holds at a path: a quantity (SI, with its row) or any other leaf.
+enum Leaf<'b> {
+    Quantity(f64, &'b bounds::Bound, usize),
+    Other(serde_json::Value, usize),
+}
+
+fn leaves(kind: SchemaKind, tree: Option<&Node>) -> BTreeMap<String, Leaf<'static>> {
+    let mut out = BTreeMap::new();
+    let Some(tree) = tree else {
+        return out;
+    };
+    let mut lines = BTreeMap::new();
+    flatten(tree, String::new(), &mut |p, n| {
+        lines.insert(p.clone(), n.line);
+        out.insert(p, Leaf::Other(to_json(n), n.line));
+    });
+    for (p, v, b) in bounds::quantities(tree, kind) {
+        let line = lines.get(&p).copied().unwrap_or(0);
+        out.insert(p, Leaf::Quantity(v, b, line));
+    }
+    out
+}
+
+/// Every leaf of a tree (scalars, and empty sequences or maps) with its path.
+fn flatten(n: &Node, path: String, f: &mut impl FnMut(String, &Node)) {
+    match &n.value {
+        Value::Map(entries) if !entries.is_empty() => {
+            for (k, v) in entries {
+                let p = if path.is_empty() {
+                    k.name.clone()
+                } else {
+                    format!("{path}.{}", k.name)
+                };
+                flatten(v, p, f);
+            }
+        }
+        Value::Seq(items) if !items.is_empty() => {
+            for (i, v) in items.iter().enumerate() {
+                flatten(v, format!("{path}[{i}]"), f);
+            }
+        }
+        _ => f(path, n),
+    }
+}
+
+/// Relative tolerance under which two SI values are the same quantity written differently.
+const SAME_SI_REL: f64 = 1e-12;
+
+fn field_changes(kind: SchemaKind, old: Option<&Node>, new: Option<&Node>) -> Vec<FieldChange> {
+    let (o, n) = (leaves(kind, old), leaves(kind, new));
+    let mut paths: Vec<&String> = o.keys().chain(n.keys()).collect();
+    paths.sort_unstable();
+    paths.dedup();
+    let mut out = Vec::new();
+    for p in paths {
+        let (a, b) = (o.get(p), n.get(p));
+        let change = match (a, b) {
+            (Some(Leaf::Quantity(x, rx, _)), Some(Leaf::Quantity(y, ry, line))) => {
+                let tol = SAME_SI_REL * x.abs().max(y.abs());
+                if (x - y).abs() <= tol {
+                    continue;
+                }
+                FieldChange {
+                    path: p.clone(),
+                    old: Some(rx.show_si(*x)),
+                    new: Some(ry.show_si(*y)),
+                    unit: Some(ry.unit.to_string()).filter(|u| !u.is_empty()),
+                    old_si: Some(*x),
+                    new_si: Some(*y),
+                    line: *line,
+                }
+            }
+            (Some(Leaf::Other(x, _)), Some(Leaf::Other(y, line))) => {
+                if x == y {
+                    continue;
+                }
+                FieldChange {
+                    path: p.clone(),
+                    old: Some(show_json(x)),
+                    new: Some(show_json(y)),
+                    unit: None,
+                    old_si: None,
+                    new_si: None,
+                    line: *line,
+                }
+            }
+            (a, b) => {
+                let show = |l: Option<&Leaf>| match l {
+                    Some(Leaf::Quantity(v, r, _)) => Some(r.show_si(*v)),
+                    Some(Leaf::Other(v, _)) => Some(show_json(v)),
+                    None => None,
+                };
+                let si = |l: Option<&Leaf>| match l {
+                    Some(Leaf::Quantity(v, _, _)) => Some(*v),
+                    _ => None,
+                };
+                let line = |l: Option<&Leaf>| match l {
+                    Some(Leaf::Quantity(_, _, line)) | Some(Leaf::Other(_, line)) => *line,
+                    None => 0,
+                };
+                let unit = match (a, b) {
+                    (_, Some(Leaf::Quantity(_, r, _))) | (Some(Leaf::Quantity(_, r, _)), _) => {
+                        Some(r.unit.to_string()).filter(|u| !u.is_empty())
+                    }
+                    _ => None,
+                };
+                FieldChange {
+                    path: p.clone(),
+                    old: show(a),
+                    new: show(b),
+                    unit,
+                    old_si: si(a),
+                    new_si: si(b),
+                    line: if b.is_some() { line(b) } else { line(a) },
+                }
+            }
+        };
+        out.push(change);
+    }
+    out
+}
+
+fn show_json(v: &serde_json::Value) -> String {
+    match v {
+        serde_json::Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tree(text: &str) -> Node {
+        yaml::parse(text.as_bytes()).expect("yaml")
+    }
+
+    #[test]
+    fn quantities_compare_in_si_and_other_leaves_as_values() {
+        let old = tree(
+            "pull:\n  force: [0, \"8 N\", 0]\nobject:\n  size: [\"200 mm\", \"120 mm\", \"100 mm\"]\ncurve:\n  coefficients: [0.1, 0.2]\n",
+        );
+        let new = tree(
+            "pull:\n  force: [0, \"12 N\", 0]\nobject:\n  size: [\"0.2 m\", \"120 mm\", \"100 mm\"]\ncurve:\n  coefficients: [0.1, 0.25]\n  order: descending\n",
+        );
+        let c = field_changes(SchemaKind::Plan, Some(&old), Some(&new));
+        let paths: Vec<&str> = c.iter().map(|f| f.path.as_str()).collect();
+        // 200 mm and 0.2 m are the same length: no change.
+        assert_eq!(
+            paths,
+            ["curve.coefficients[1]", "curve.order", "pull.force[1]"],
+            "{c:#?}"
+        );
+        let force = &c[2];
+        assert_eq!((force.old_si, force.new_si), (Some(8.0), Some(12.0)));
+        assert_eq!(force.unit.as_deref(), Some("N"));
+        assert_eq!(force.relative(), Some(0.5));
+        assert_eq!(force.line, 2);
+        assert_eq!(c[1].old, None);
+        assert_eq!(c[1].new.as_deref(), Some("descending"));
+        assert_eq!(c[0].old.as_deref(), Some("0.2"));
+        assert_eq!(c[0].new.as_deref(), Some("0.25"));
+    }
+}

@@ -1,0 +1,257 @@
+//! `softcut diff OLD NEW` through the binary: changed fields compared in SI with their units,
+//! the consequences from `softcut plan`, git difftool's temporary copies, and --dry-run.
+
+mod common;
+
+use std::process::{Command, Output};
+
+use common::{checkout, edit, in_dir};
+use serde_json::Value;
+
+fn json_of(o: &Output) -> Value {
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    serde_json::from_slice(&o.stdout).expect("one JSON document on stdout")
+}
+
+fn paths_of(file: &Value) -> Vec<String> {
+    file["fields"]
+        .as_array()
+        .expect("fields")
+        .iter()
+        .map(|f| f["path"].as_str().expect("path").to_string())
+        .collect()
+}
+
+#[test]
+fn a_plan_change_shows_its_fields_in_si_and_what_it_does_to_the_cut() {
+    let dir = checkout();
+    let d = dir.path();
+    let new = d.join("tasks/new.yaml");
+    std::fs::copy(d.join("tasks/foam-block.yaml"), &new).expect("copy");
+    edit(&new, "force: [0, \"8 N\", 0]", "force: [0, \"12 N\", 0]");
+    edit(&new, "feed: \"10 mm/s\"", "feed: \"0.0125 m/s\"");
+    // The same length in other units, and a comment: no change in meaning.
+    edit(&new, "size: [\"200 mm\"", "size: [\"0.2 m\"");
+    edit(&new, "# eq. 16:", "# the force law, eq. 16:");
+    let o = in_dir(
+        d,
+        &[
+            "diff",
+            "tasks/foam-block.yaml",
+            "tasks/new.yaml",
+            "--format",
+            "json",
+        ],
+    );
+    let v = json_of(&o);
+    let plan = &v["files"][0];
+    assert_eq!(plan["kind"], "plan");
+    assert_eq!(plan["changed"], true);
+    assert_eq!(paths_of(plan), ["passages.feed", "pull.force[1]"], "{plan}");
+    let feed = &plan["fields"][0];
+    assert_eq!(feed["old"], "10 mm/s");
+    assert_eq!(feed["new"], "12.5 mm/s");
+    assert_eq!(feed["unit"], "mm/s");
+    assert!((feed["old_si"].as_f64().expect("si") - 0.010).abs() < 1e-15);
+    assert!((feed["new_si"].as_f64().expect("si") - 0.0125).abs() < 1e-15);
+    let force = &plan["fields"][1];
+    assert_eq!(
+        (force["old_si"].as_f64(), force["new_si"].as_f64()),
+        (Some(8.0), Some(12.0))
+    );
+    // The line is where the field is in the new file.
+    let line = force["line"].as_u64().expect("line") as usize;
+    let text = std::fs::read_to_string(&new).expect("read");
+    assert!(
+        text.lines()
+            .nth(line - 1)
+            .expect("line")
+            .contains("\"12 N\""),
+        "line {line}"
+    );
+    // The calibration files are the same bytes: listed, unchanged.
+    for f in v["files"].as_array().expect("files").iter().skip(1) {
+        assert_eq!(f["changed"], false, "{f}");
+        assert_eq!(f["old_sha256"], f["new_sha256"]);
+    }
+    // The consequences are each side's `softcut plan`: a faster feed shortens the passage.
+    for (side, file) in [("old", "tasks/foam-block.yaml"), ("new", "tasks/new.yaml")] {
+        let p = json_of(&in_dir(d, &["plan", file, "--format", "json"]));
+        let c = &v[side];
+        let time: f64 = p["passages"]
+            .as_array()
+            .expect("passages")
+            .iter()
+            .map(|x| x["duration_s"].as_f64().expect("duration"))
+            .sum();
+        assert!(
+            (c["scheduled_time_s"].as_f64().expect("time") - time).abs() < 1e-9,
+            "{side}"
+        );
+        assert_eq!(c["curve_length_m"], p["curve_length_m"], "{side}");
+        assert_eq!(
+            c["min_joint_margin_rad"], p["min_joint_margin_rad"],
+            "{side}"
+        );
+        assert_eq!(c["feasible"], true);
+    }
+    let (t_old, t_new) = (
+        v["old"]["scheduled_time_s"].as_f64().expect("time"),
+        v["new"]["scheduled_time_s"].as_f64().expect("time"),
+    );
+    assert!(
+        t_new < 0.9 * t_old,
+        "{t_old} s -> {t_new} s at 1.25x the feed"
+    );
+    assert!(v["dry_run"].is_null());
+    // Text: the field, both values in its unit and the relative change.
+    let o = in_dir(d, &["diff", "tasks/foam-block.yaml", "tasks/new.yaml"]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        text.contains("pull.force[1]  8 N -> 12 N  (+50.0 %)"),
+        "{text}"
+    );
+    assert!(text.contains("2 field(s) changed"), "{text}");
+}
+
+#[test]
+fn git_difftool_compares_a_plan_and_a_calibration_from_their_temporary_copies() {
+    if Command::new("git").arg("--version").output().is_err() {
+        eprintln!("git is not installed: skipped");
+        return;
+    }
+    let dir = checkout();
+    let d = dir.path();
+    let git = |args: &[&str]| {
+        let o = Command::new("git")
+            .current_dir(d)
+            .args(["-c", "user.name=t", "-c", "user.email=t@example.com"])
+            .args(args)
+            .output()
+            .expect("git");
+        assert!(
+            o.status.success(),
+            "git {args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        o
+    };
+    git(&["init", "-q"]);
+    git(&["add", "."]);
+    git(&["commit", "-q", "-m", "plans"]);
+    edit(
+        &d.join("tasks/foam-block.yaml"),
+        "force: [0, \"8 N\", 0]",
+        "force: [0, \"12 N\", 0]",
+    );
+    edit(
+        &d.join("calibrations/camera.yaml"),
+        "latency: \"30 ms\"",
+        "latency: \"40 ms\"",
+    );
+    let tool = format!("{} diff", env!("CARGO_BIN_EXE_softcut"));
+    let o = git(&["difftool", "-y", "-x", &tool, "HEAD"]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    // The plan's old side is a copy in a temporary directory: its calibrations resolve from the
+    // new side's directory, and the note says so.
+    assert!(out.contains("pull.force[1]  8 N -> 12 N"), "{out}");
+    assert!(out.contains("latency  30 ms -> 40 ms"), "{out}");
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("calibration files were resolved from"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+#[test]
+fn both_plans_are_rehearsed_side_by_side_with_the_same_seed() {
+    let dir = checkout();
+    let d = dir.path();
+    let new = d.join("tasks/new.yaml");
+    std::fs::copy(d.join("tasks/foam-block.yaml"), &new).expect("copy");
+    edit(&new, "force: [0, \"8 N\", 0]", "force: [0, \"12 N\", 0]");
+    let o = in_dir(
+        d,
+        &[
+            "diff",
+            "tasks/foam-block.yaml",
+            "tasks/new.yaml",
+            "--dry-run",
+            "--seed",
+            "4",
+            "--fault",
+            "stop@2s",
+            "--out",
+            "runs/cmp",
+            "--format",
+            "json",
+        ],
+    );
+    let v = json_of(&o);
+    for side in ["old", "new"] {
+        let s = &v["dry_run"][side];
+        assert_eq!(s["seed"], 4, "{side}");
+        assert_eq!(s["end"], "withdrawn", "{side}");
+        assert_eq!(s["blade_in_material_at_end"], false, "{side}");
+        let on_disk: Value = serde_json::from_str(
+            &std::fs::read_to_string(d.join("runs/cmp").join(side).join("summary.json"))
+                .expect("summary.json"),
+        )
+        .expect("JSON");
+        assert_eq!(&on_disk, s, "{side}");
+        assert!(d.join("runs/cmp").join(side).join("run.mcap").is_file());
+    }
+    assert_eq!(
+        v["dry_run"]["old"]["plan"]["sha256"],
+        v["old_file"]["sha256"]
+    );
+    assert_eq!(
+        v["dry_run"]["new"]["plan"]["sha256"],
+        v["new_file"]["sha256"]
+    );
+    // The same seed: the same simulated cell on both sides.
+    assert_eq!(
+        v["dry_run"]["old"]["model_mismatch"],
+        v["dry_run"]["new"]["model_mismatch"]
+    );
+}
+
+#[test]
+fn files_of_two_kinds_an_invalid_plan_and_a_missing_file_are_refused() {
+    let dir = checkout();
+    let d = dir.path();
+    let o = in_dir(
+        d,
+        &["diff", "tasks/foam-block.yaml", "calibrations/camera.yaml"],
+    );
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("two files of one kind"));
+    let bad = d.join("tasks/bad.yaml");
+    std::fs::copy(d.join("tasks/foam-block.yaml"), &bad).expect("copy");
+    edit(&bad, "feed: \"10 mm/s\"", "feed: \"-10 mm/s\"");
+    let o = in_dir(d, &["diff", "tasks/foam-block.yaml", "tasks/bad.yaml"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("bad.yaml:"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(o.stdout.is_empty());
+    let o = in_dir(d, &["diff", "tasks/foam-block.yaml", "tasks/missing.yaml"]);
+    assert_eq!(o.status.code(), Some(2));
+    let o = in_dir(
+        d,
+        &[
+            "diff",
+            "calibrations/camera.yaml",
+            "calibrations/camera.yaml",
+            "--dry-run",
+        ],
+    );
+    assert_eq!(o.status.code(), Some(2));
+}
