@@ -59,6 +59,10 @@ pub struct PassagePlan {
     pub index: usize,
     pub depth_m: f64,
     pub duration_s: f64,
+    /// How far the tilted straight edge strays from the curve when its tip follows it
+    /// (`trajectory::edge_lead_deviation`, extension): the deviation the geometry alone predicts.
+    #[serde(default)]
+    pub predicted_deviation_m: f64,
 }
 
 /// One sample of an arm along the plan.
@@ -410,6 +414,12 @@ pub fn check(plan: &Plan) -> Result<Feasibility, FeasibilityError> {
             index: k,
             depth_m: depth,
             duration_s: t_total - t_start,
+            predicted_deviation_m: crate::trajectory::edge_lead_deviation(
+                &curve,
+                depth,
+                plan.cutting_angle_rad,
+            )
+            .0,
         });
     }
 

@@ -444,6 +444,7 @@ mod tests {
                     index: 0,
                     depth_m: 0.05,
                     duration_s: 30.0,
+                    predicted_deviation_m: 1e-4,
                 }],
                 min_joint_margin_rad: 0.3,
                 max_joint_speed_ratio: 0.2,

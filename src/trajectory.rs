@@ -406,6 +406,34 @@ pub fn run_in(depth: f64, theta: f64) -> f64 {
     depth.max(0.0) * lean + RUN_OUT_MARGIN_M
 }
 
+/// Samples of the curve over which [`edge_lead_deviation`] takes its largest curvature.
+const EDGE_LEAD_SAMPLES: usize = 1000;
+
+/// How far the straight, tilted edge of a passage at `depth` strays from the curve when its tip
+/// follows it (issue 12's geometry the plan can predict). With the cutting angle theta the edge's
+/// point at the top surface lies `L = depth tan|theta|` from the tip along the tip's tangent; a
+/// tangent of length L leaves a curve of curvature `k = |y''| / (1 + y'^2)^(3/2)` by `k L^2 / 2`
+/// (to second order in L). Returns the largest of that over the curve, and the x where it is.
+/// A straight curve, or theta = 0, gives 0: the edge lies on the cut line.
+pub fn edge_lead_deviation(curve: &Curve, depth: f64, theta: f64) -> (f64, f64) {
+    let lead = depth.max(0.0) * theta.abs().tan();
+    let (a, b) = (curve.x_start(), curve.x_end());
+    let mut best = (0.0, a);
+    if !(lead.is_finite() && a.is_finite() && b.is_finite()) {
+        return best;
+    }
+    for i in 0..=EDGE_LEAD_SAMPLES {
+        let x = a + (b - a) * i as f64 / EDGE_LEAD_SAMPLES as f64;
+        let slope = curve.slope(x);
+        let k = curve.second_derivative(x).abs() / (1.0 + slope * slope).powf(1.5);
+        let d = 0.5 * k * lead * lead;
+        if d.is_finite() && d > best.0 {
+            best = (d, x);
+        }
+    }
+    best
+}
+
 /// r(t) of a passage at `depth` (eq. 9): the plan's interpolation over the run-in, the curve and
 /// the run-out past its end, [`run_in`] + D + [`run_out`], at the plan's feed. Its distance u
 /// is the arc length s = u - [`run_in`] of [`cut_frame`] ([`passage_s`]).
@@ -608,6 +636,40 @@ impl Interpolation {
 
 #[cfg(test)]
 mod tests {
+
+    /// y = 0.1 + 2 x^2: curvature 4 1/m at the vertex x = 0, less everywhere else. The top of an
+    /// edge tilted 10 deg at 100 mm depth is L = 0.1 tan(10 deg) along the vertex's tangent
+    /// (y = 0.1), where the parabola has risen 2 L^2 = k L^2 / 2: exactly the prediction. The
+    /// edge of the real tool, placed with `cut_frame` and followed to the top, agrees.
+    #[test]
+    fn the_tilted_edge_strays_from_a_curve_by_its_curvature_times_half_the_lead_squared() {
+        let spec = CurveSpec {
+            coefficients: vec![0.1, 0.0, 2.0],
+            x_start_m: 0.0,
+            x_end_m: 0.2,
+        };
+        let curve = Curve::new(&spec).expect("curve");
+        let (depth, theta) = (0.1, 10f64.to_radians());
+        let lead = depth * theta.tan();
+        let (d, x) = edge_lead_deviation(&curve, depth, theta);
+        assert_eq!(x, 0.0);
+        assert!((d - 2.0 * lead * lead).abs() < 1e-15, "{d}");
+        let (X, _) = cut_frame(&curve, 0.0, 0.1 - depth, theta);
+        let top = X.translation.vector - X.rotation * Vector3::z() * (depth / theta.cos());
+        assert!((top.z - 0.1).abs() < 1e-12 && (top.x - lead).abs() < 1e-12);
+        // The parabola above the edge's top: the exact gap, to second order the prediction.
+        let gap = curve.y(top.x) - top.y;
+        assert!((gap - d).abs() < 1e-12, "gap {gap} vs {d}");
+        // A straight curve, or an upright edge, keeps the edge on the line.
+        let line = Curve::new(&CurveSpec {
+            coefficients: vec![0.1, 0.3],
+            x_start_m: 0.0,
+            x_end_m: 0.2,
+        })
+        .expect("line");
+        assert_eq!(edge_lead_deviation(&line, depth, theta).0, 0.0);
+        assert_eq!(edge_lead_deviation(&curve, depth, 0.0).0, 0.0);
+    }
 
     #[test]
     fn run_out_clears_the_tilted_edge_and_continues_along_the_end_tangent() {

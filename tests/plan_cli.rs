@@ -389,3 +389,75 @@ fn the_planning_budget_is_derived_from_the_plan() {
     assert_eq!(b.steps, (total / dt).ceil() as u64);
     assert_eq!(b.sample_every_s, 0.1);
 }
+
+/// The paper's plan on the parabola y = 0.1 + 2 x^2 (curvature 4 1/m at its vertex x = 0) with
+/// the edge tilted 10 deg: the top of the edge at the 100 mm depth is L = 0.1 tan(10 deg) along
+/// the tangent ahead of the tip, off the parabola by k L^2 / 2 = 2 L^2 = 0.62 mm (closed form).
+/// `plan` reports it per passage; `validate` warns, as it is above 0.5 mm. The committed paper's
+/// plan (5 deg) is predicted 0.34 mm off and gets no warning.
+#[test]
+fn plan_predicts_the_tilted_edges_deviation_and_validate_warns_above_half_a_millimetre() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let text = std::fs::read_to_string(root().join("tasks/foam-block.yaml")).expect("plan");
+    let bent = text
+        .replace(
+            "coefficients: [0.096523, 0.40077, -5.49, 18.3]",
+            "coefficients: [0.1, 0, 2]",
+        )
+        .replace("cutting_angle: \"5 deg\"", "cutting_angle: \"10 deg\"")
+        .replace(
+            "../calibrations/",
+            &format!("{}/calibrations/", root().display()),
+        );
+    assert_eq!(bent.matches("0.1, 0, 2").count(), 1);
+    assert!(bent.contains("\"10 deg\""));
+    let p = dir.path().join("bent.yaml");
+    std::fs::write(&p, bent).expect("write");
+    let (code, v) = run_json(&p);
+    assert_eq!(code, 0, "{}", v["problems"]);
+    let lead = 0.1 * 10f64.to_radians().tan();
+    let passages = v["passages"].as_array().expect("passages");
+    assert!(!passages.is_empty());
+    for q in passages {
+        let d = q["predicted_deviation_m"].as_f64().expect("predicted");
+        assert!((d - 2.0 * lead * lead).abs() < 1e-12, "{q}");
+    }
+    let out = softcut()
+        .args(["validate", "--format", "json"])
+        .arg(&p)
+        .output()
+        .expect("validate");
+    let report: Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "a warning does not fail: {report}"
+    );
+    let warning = report["diagnostics"]
+        .as_array()
+        .expect("diagnostics")
+        .iter()
+        .find(|d| d["path"] == "cutting_angle")
+        .unwrap_or_else(|| panic!("no cutting_angle warning: {report}"));
+    assert_eq!(warning["severity"], "warning");
+    assert!(
+        warning["message"]
+            .as_str()
+            .expect("message")
+            .contains("0.62 mm off the curve"),
+        "{warning}"
+    );
+    // The committed plan: 0.34 mm predicted, no warning.
+    let (_, paper) = run_json(&root().join("tasks/foam-block.yaml"));
+    let d = paper["passages"][0]["predicted_deviation_m"]
+        .as_f64()
+        .expect("predicted");
+    assert!(d > 0.2e-3 && d < 0.5e-3, "{d}");
+    let out = softcut()
+        .args(["validate", "--format", "json", "tasks/foam-block.yaml"])
+        .current_dir(root())
+        .output()
+        .expect("validate");
+    let report: Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    assert_eq!(report["warning_count"], 0, "{report}");
+}

@@ -144,10 +144,11 @@ fn render_text(path: &std::path::Path, c: &Feasibility) -> String {
     for p in &c.passages {
         let _ = writeln!(
             s,
-            "    passage {:>2}          depth {:>5.1} mm, {:>5.1} s",
+            "    passage {:>2}          depth {:>5.1} mm, {:>5.1} s, edge off the curve {:.2} mm (predicted)",
             p.index,
             p.depth_m * 1e3,
-            p.duration_s
+            p.duration_s,
+            p.predicted_deviation_m * 1e3
         );
     }
     let _ = writeln!(

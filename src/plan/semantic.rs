@@ -323,6 +323,7 @@ fn check_plan(
     }
     if curve_ok && ok(&["object", "curve", "passages", "cutting_angle"]) {
         passages_reach_the_faces(s, &curve, &passages, &size, theta);
+        edge_stays_near_the_curve(s, &curve, &passages, theta);
     }
 
     // ---- calibrations
@@ -723,6 +724,42 @@ pub(crate) fn load_connection(
 
 /// Thickest wall (m) left between the blade and a face that still counts as none (rounding).
 pub(crate) const FACE_WALL_TOLERANCE_M: f64 = 1e-4;
+
+/// Deviation from the curve the tilted straight edge may be predicted to have before validate
+/// warns (m): the paper's accuracy (Section V, 0.5 mm RMS), which the geometry alone should not
+/// use up.
+pub(crate) const PREDICTED_DEVIATION_WARN_M: f64 = 0.5e-3;
+
+/// Warns when the deepest passage's straight edge, tilted by the cutting angle, is predicted to
+/// stray from the curve by more than [`PREDICTED_DEVIATION_WARN_M`] while its tip follows it
+/// (`trajectory::edge_lead_deviation`: curvature times half the square of depth tan(theta)).
+fn edge_stays_near_the_curve(s: &mut Sink, curve: &CurveSpec, passages: &PassageSpec, theta: f64) {
+    use crate::trajectory::{edge_lead_deviation, Curve};
+    let Ok(c) = Curve::new(curve) else {
+        return;
+    };
+    let deepest = passages.depths_m.iter().copied().fold(0.0, f64::max);
+    let (d, x) = edge_lead_deviation(&c, deepest, theta);
+    if d > PREDICTED_DEVIATION_WARN_M {
+        s.warning(
+            "cutting_angle",
+            format!(
+                "the straight edge, tilted {:.1} deg, reaches {:.1} mm along the tangent ahead of \
+                 its tip at the deepest passage's {:.0} mm: where the curve bends most (x = {:.1} \
+                 mm) the cut surface is predicted {:.2} mm off the curve, more than {:.1} mm",
+                theta.to_degrees(),
+                deepest * theta.abs().tan() * 1e3,
+                deepest * 1e3,
+                x * 1e3,
+                d * 1e3,
+                PREDICTED_DEVIATION_WARN_M * 1e3
+            ),
+            "a smaller cutting angle, a flatter curve or shallower passages keep the edge on the \
+             curve (`softcut plan` shows each passage's predicted deviation)"
+                .to_string(),
+        );
+    }
+}
 
 /// The material runs from face to face, and the passages start at the curve's start b and run
 /// out past its end a along the end tangent (`trajectory::run_out`); they are not extended to the
