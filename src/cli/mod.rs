@@ -210,24 +210,27 @@ pub(crate) struct PlanInput {
     pub lock_file: Option<crate::plan::SourceFile>,
 }
 
-/// Whether `path` names a plan lock rather than a plan: a `.lock` file, or a file whose first
-/// bytes are a lock's JSON ([`crate::lock::looks_like_lock`]).
+/// Whether `path` names a plan lock rather than a plan: a regular file whose first bytes are a
+/// lock's JSON ([`crate::lock::looks_like_lock`]), or a `.lock` file holding JSON (a broken lock,
+/// reported as one). Anything else, a YAML plan named `*.lock` or a path that is not a regular
+/// file (a FIFO is never opened here), is left to the plan loader and its diagnostics.
 fn is_lock_path(path: &Path) -> bool {
     use std::io::Read;
     if path == Path::new("-") || path == Path::new(crate::plan::STDIN_NAME) {
         return false;
     }
-    if path.extension().is_some_and(|e| e == "lock") {
-        return true;
+    if !std::fs::metadata(path).is_ok_and(|m| m.is_file()) {
+        return false;
     }
     let mut head = Vec::new();
     match std::fs::File::open(path) {
-        Ok(f) if f.metadata().is_ok_and(|m| m.is_file()) => {
+        Ok(f) => {
             let _ = f.take(4096).read_to_end(&mut head);
-            crate::lock::looks_like_lock(&head)
         }
-        _ => false,
+        Err(_) => return false,
     }
+    let json = String::from_utf8_lossy(&head).trim_start().starts_with('{');
+    crate::lock::looks_like_lock(&head) || (json && path.extension().is_some_and(|e| e == "lock"))
 }
 
 /// Loads the plan a run command was given. A plan lock is read, its binary checked against this
