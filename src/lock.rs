@@ -48,8 +48,8 @@ pub struct BuildRef {
     pub version: String,
     /// 40 hex digits, or `unknown` for a build without git.
     pub commit: String,
-    /// `true`, `false` or `unknown`.
-    pub dirty: String,
+    /// Whether the binary's inputs differed from the commit; null when unknown (no git).
+    pub dirty: Option<bool>,
     pub profile: String,
 }
 
@@ -60,7 +60,11 @@ impl BuildRef {
         BuildRef {
             version: b::VERSION.into(),
             commit: b::GIT_COMMIT.into(),
-            dirty: b::GIT_DIRTY.into(),
+            dirty: match b::GIT_DIRTY {
+                "true" => Some(true),
+                "false" => Some(false),
+                _ => None,
+            },
             profile: b::PROFILE.into(),
         }
     }
@@ -90,20 +94,20 @@ pub struct LockedCheck {
 /// Why a lock cannot be written or used.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum LockError {
-    #[error("cannot read `{path}`: {reason}")]
+    #[error("cannot read {path}: {reason}")]
     Unreadable { path: String, reason: String },
-    #[error("`{path}` is {size} bytes, more than a lock's {MAX_LOCK_BYTES}")]
+    #[error("{path} is {size} bytes, more than a lock's {MAX_LOCK_BYTES}")]
     TooLarge { path: String, size: u64 },
-    #[error("`{path}`:{line}:{column}: not a plan lock: {reason}")]
+    #[error("{path}:{line}:{column}: not a plan lock: {reason}")]
     Malformed {
         path: String,
         line: usize,
         column: usize,
         reason: String,
     },
-    #[error("`{path}`: lock format {found} is not supported (this softcut reads format {LOCK_FORMAT}); write the lock again with `softcut plan PLAN --out {path}`")]
+    #[error("{path}: lock format {found} is not supported (this softcut reads format {LOCK_FORMAT}); write the lock again with `softcut plan PLAN --out {path}`")]
     Format { path: String, found: u32 },
-    #[error("`{path}` was written by softcut {locked}; this is softcut {current}: the plan was checked by another controller. Check it again with this binary (`softcut plan {plan} --out {path}`)")]
+    #[error("{path} was written by softcut {locked}; this is softcut {current}: the plan was checked by another controller. Check it again with this binary (`softcut plan {plan} --out {path}`)")]
     OtherBuild {
         path: String,
         plan: String,
@@ -112,8 +116,16 @@ pub enum LockError {
     },
     #[error("a plan read from standard input cannot be locked: lock the plan's file")]
     FromStdin,
-    #[error("`{path}`: {reason}")]
+    #[error("{path}: {reason}")]
     Path { path: String, reason: String },
+    #[error("{path}: the lock's check results differ from this plan's check ({field}: {locked} locked, {now} now): the lock was edited, or the check changed. Check the plan again (`softcut plan {plan} --out {path}`)")]
+    CheckDiffers {
+        path: String,
+        plan: String,
+        field: String,
+        locked: String,
+        now: String,
+    },
     #[error("the plan is infeasible ({problems} problem(s)): a lock records a plan that can run")]
     Infeasible { problems: usize },
 }
@@ -207,7 +219,14 @@ pub fn lock_of(
         softcut: BuildRef::current(),
         plan,
         calibrations: files.collect(),
-        check: LockedCheck {
+        check: LockedCheck::of(check),
+    })
+}
+
+impl LockedCheck {
+    /// The reviewed part of a check.
+    pub fn of(check: &Feasibility) -> LockedCheck {
+        LockedCheck {
             feasible: check.feasible,
             curve_length_m: check.curve_length_m,
             passages: check.passages.clone(),
@@ -215,25 +234,61 @@ pub fn lock_of(
             max_joint_speed_ratio: check.max_joint_speed_ratio,
             min_manipulability: check.min_manipulability,
             problems: check.problems.clone(),
-        },
-    })
+        }
+    }
 }
 
 impl PlanLock {
     /// Parses a lock's bytes (`path` names it in errors) and checks its format version.
     pub fn parse(path: &Path, bytes: &[u8]) -> Result<PlanLock, LockError> {
         let name = path.display().to_string();
-        let lock: PlanLock = serde_json::from_slice(bytes).map_err(|e| LockError::Malformed {
-            path: name.clone(),
-            line: e.line(),
-            column: e.column(),
-            reason: e.to_string(),
+        let lock: PlanLock = serde_json::from_slice(bytes).map_err(|e| {
+            // serde's text without its own position (reported as line:column) and type names.
+            let text = e.to_string();
+            let text = match text.rfind(" at line ") {
+                Some(i) => text[..i].to_string(),
+                None => text,
+            };
+            LockError::Malformed {
+                path: name.clone(),
+                line: e.line(),
+                column: e.column(),
+                reason: text
+                    .replace("struct PlanLock", "a plan lock")
+                    .replace("struct LockedFile", "a locked file {file, sha256}")
+                    .replace(
+                        "struct BuildRef",
+                        "the binary {version, commit, dirty, profile}",
+                    )
+                    .replace("struct LockedCheck", "the check's results"),
+            }
         })?;
         if lock.softcut_lock != LOCK_FORMAT {
             return Err(LockError::Format {
                 path: name,
                 found: lock.softcut_lock,
             });
+        }
+        let mut seen: Vec<&str> = Vec::new();
+        for f in std::iter::once(&lock.plan).chain(&lock.calibrations) {
+            let n = f.file.as_str();
+            if n.is_empty() || n.contains('\0') {
+                return Err(LockError::Malformed {
+                    path: name,
+                    line: 0,
+                    column: 0,
+                    reason: format!("a locked file has no usable path ({n:?})"),
+                });
+            }
+            if seen.contains(&n) {
+                return Err(LockError::Malformed {
+                    path: name,
+                    line: 0,
+                    column: 0,
+                    reason: format!("it names {n:?} twice"),
+                });
+            }
+            seen.push(n);
         }
         Ok(lock)
     }
@@ -248,9 +303,79 @@ impl PlanLock {
     /// Where the locked plan is, for a lock read from `lock_path` (relative to the working
     /// directory when `lock_path` is).
     pub fn plan_path(&self, lock_path: &Path) -> PathBuf {
-        match lock_path.parent() {
-            Some(p) if !p.as_os_str().is_empty() => p.join(&self.plan.file),
-            _ => PathBuf::from(&self.plan.file),
+        shown(lock_path, &self.plan.file)
+    }
+
+    /// Refuses a lock whose check results are not what this plan's check gives (the files and
+    /// the binary being the ones locked, only an edited lock differs).
+    pub fn check_matches(&self, lock_path: &Path, check: &Feasibility) -> Result<(), LockError> {
+        let now = LockedCheck::of(check);
+        let l = &self.check;
+        let same = |a: f64, b: f64| (a - b).abs() <= 1e-9 * a.abs().max(b.abs()).max(1e-12);
+        let mut differs: Option<(&str, String, String)> = None;
+        let mut test = |field: &'static str, ok: bool, locked: String, now: String| {
+            if !ok && differs.is_none() {
+                differs = Some((field, locked, now));
+            }
+        };
+        test(
+            "feasible",
+            l.feasible == now.feasible,
+            l.feasible.to_string(),
+            now.feasible.to_string(),
+        );
+        test(
+            "curve_length_m",
+            same(l.curve_length_m, now.curve_length_m),
+            l.curve_length_m.to_string(),
+            now.curve_length_m.to_string(),
+        );
+        test(
+            "min_joint_margin_rad",
+            same(l.min_joint_margin_rad, now.min_joint_margin_rad),
+            l.min_joint_margin_rad.to_string(),
+            now.min_joint_margin_rad.to_string(),
+        );
+        test(
+            "max_joint_speed_ratio",
+            same(l.max_joint_speed_ratio, now.max_joint_speed_ratio),
+            l.max_joint_speed_ratio.to_string(),
+            now.max_joint_speed_ratio.to_string(),
+        );
+        test(
+            "min_manipulability",
+            same(l.min_manipulability, now.min_manipulability),
+            l.min_manipulability.to_string(),
+            now.min_manipulability.to_string(),
+        );
+        test(
+            "problems",
+            l.problems.len() == now.problems.len(),
+            l.problems.len().to_string(),
+            now.problems.len().to_string(),
+        );
+        let passages_same = l.passages.len() == now.passages.len()
+            && l.passages.iter().zip(&now.passages).all(|(a, b)| {
+                a.index == b.index
+                    && same(a.depth_m, b.depth_m)
+                    && same(a.duration_s, b.duration_s)
+                    && same(a.predicted_deviation_m, b.predicted_deviation_m)
+            });
+        test(
+            "passages",
+            passages_same,
+            format!("{} passage(s)", l.passages.len()),
+            format!("{} passage(s)", now.passages.len()),
+        );
+        match differs {
+            None => Ok(()),
+            Some((field, locked, now)) => Err(LockError::CheckDiffers {
+                path: lock_path.display().to_string(),
+                plan: self.plan_path(lock_path).display().to_string(),
+                field: field.into(),
+                locked,
+                now,
+            }),
         }
     }
 
@@ -279,38 +404,40 @@ impl PlanLock {
     }
 
     /// Every difference between the files a fresh load read and the locked ones (empty: the load
-    /// read exactly what was locked). Files are matched by their path relative to the lock.
+    /// read exactly what was locked). Files are matched by where they are (canonical paths; a
+    /// locked file that is gone by its path as written), and named relative to the working
+    /// directory as the lock's path is.
     pub fn changes(&self, lock_path: &Path, loaded: &Loaded) -> Result<Vec<Change>, LockError> {
         let dir = lock_dir(lock_path)?;
-        let mut now = Vec::with_capacity(loaded.files.len());
-        for f in &loaded.files {
-            now.push(LockedFile {
-                file: relative_to(&dir, &canonical(&f.path)?),
-                sha256: f.sha256.clone(),
-            });
-        }
-        let locked: Vec<&LockedFile> = std::iter::once(&self.plan)
+        let locked: Vec<(PathBuf, &LockedFile)> = std::iter::once(&self.plan)
             .chain(self.calibrations.iter())
+            .map(|l| {
+                let p = dir.join(&l.file);
+                (canonical(&p).unwrap_or_else(|_| lexical_normal(&p)), l)
+            })
             .collect();
+        let mut now: Vec<(PathBuf, &crate::plan::SourceFile)> = Vec::new();
+        for f in &loaded.files {
+            now.push((canonical(&f.path)?, f));
+        }
+        let name = |l: &LockedFile| shown(lock_path, &l.file).display().to_string();
         let mut changes = Vec::new();
-        for n in &now {
-            match locked.iter().find(|l| l.file == n.file) {
-                Some(l) if l.sha256 != n.sha256 => changes.push(Change::Modified {
-                    file: n.file.clone(),
+        for (p, f) in &now {
+            match locked.iter().find(|(q, _)| q == p) {
+                Some((_, l)) if l.sha256 != f.sha256 => changes.push(Change::Modified {
+                    file: name(l),
                     locked: l.sha256.clone(),
-                    now: n.sha256.clone(),
+                    now: f.sha256.clone(),
                 }),
                 Some(_) => {}
                 None => changes.push(Change::Added {
-                    file: n.file.clone(),
+                    file: lexical_normal(&f.path).display().to_string(),
                 }),
             }
         }
-        for l in &locked {
-            if !now.iter().any(|n| n.file == l.file) {
-                changes.push(Change::Removed {
-                    file: l.file.clone(),
-                });
+        for (q, l) in &locked {
+            if !now.iter().any(|(p, _)| p == q) {
+                changes.push(Change::Removed { file: name(l) });
             }
         }
         Ok(changes)
@@ -364,11 +491,60 @@ pub fn canonical(path: &Path) -> Result<PathBuf, LockError> {
 
 /// The canonical directory a lock at `lock_path` lives in (its parent; `.` for a bare name).
 fn lock_dir(lock_path: &Path) -> Result<PathBuf, LockError> {
+    if let Ok(real) = canonical(lock_path) {
+        if let Some(p) = real.parent() {
+            return Ok(p.to_path_buf());
+        }
+    }
     let parent = match lock_path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
     };
     canonical(parent)
+}
+
+/// A locked file's path as people see it: beside the lock as given (relative to the working
+/// directory when the lock's path is), or beside its target for a symlinked lock, `..` folded.
+fn shown(lock_path: &Path, file: &str) -> PathBuf {
+    let is_link = std::fs::symlink_metadata(lock_path).is_ok_and(|m| m.file_type().is_symlink());
+    let base = if is_link {
+        canonical(lock_path)
+            .ok()
+            .and_then(|p| p.parent().map(Path::to_path_buf))
+    } else {
+        lock_path
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .map(Path::to_path_buf)
+    };
+    let joined = match base {
+        Some(b) => b.join(file),
+        None => PathBuf::from(file),
+    };
+    lexical_normal(&joined)
+}
+
+/// `a/b/../c` -> `a/c` and `./a` -> `a`, without the filesystem (a leading `..` stays).
+pub fn lexical_normal(p: &Path) -> PathBuf {
+    let mut out: Vec<Component> = Vec::new();
+    for c in p.components() {
+        match c {
+            Component::CurDir => {}
+            Component::ParentDir => match out.last() {
+                Some(Component::Normal(_)) => {
+                    out.pop();
+                }
+                Some(Component::RootDir) | Some(Component::Prefix(_)) => {}
+                _ => out.push(c),
+            },
+            other => out.push(other),
+        }
+    }
+    if out.is_empty() {
+        PathBuf::from(".")
+    } else {
+        out.iter().collect()
+    }
 }
 
 /// `target` relative to `base` (both absolute and canonical), `/`-separated: `../x/y.yaml`.
@@ -426,7 +602,7 @@ mod tests {
             softcut: BuildRef {
                 version: "0.1.0".into(),
                 commit: "a".repeat(40),
-                dirty: "false".into(),
+                dirty: Some(false),
                 profile: "release".into(),
             },
             plan: LockedFile {

@@ -82,7 +82,12 @@ fn a_lock_records_every_file_read_by_its_sha256_the_binary_and_the_check() {
             "{key} {v} in {version}"
         );
     }
-    assert!(version.contains(&format!("dirty: {}", b["dirty"].as_str().expect("dirty"))));
+    let dirty = match &b["dirty"] {
+        Value::Bool(d) => d.to_string(),
+        Value::Null => "unknown".into(),
+        other => panic!("dirty is a bool or null: {other}"),
+    };
+    assert!(version.contains(&format!("dirty: {dirty}")), "{version}");
     // The check's results are `softcut plan`'s.
     let o = in_dir(d, &["plan", "tasks/foam-block.yaml", "--format", "json"]);
     let plan: Value = serde_json::from_slice(&o.stdout).expect("plan JSON");
@@ -286,8 +291,81 @@ fn an_infeasible_plan_is_not_locked_and_a_broken_lock_is_refused() {
     .expect("write");
     let o = in_dir(d, &["dry-run", "bad.lock"]);
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
-    assert!(stderr(&o).contains("bad.lock`:3:"), "{}", stderr(&o));
+    assert!(stderr(&o).contains("bad.lock:3:"), "{}", stderr(&o));
     let o = in_dir(d, &["dry-run", "missing.lock"]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("missing.lock"), "{}", stderr(&o));
+}
+
+#[test]
+fn a_lock_is_never_written_over_the_plan_a_calibration_a_link_or_another_file() {
+    let dir = checkout();
+    let d = dir.path();
+    let plan = d.join("tasks/foam-block.yaml");
+    let before = std::fs::read(&plan).expect("plan");
+    std::fs::write(d.join("notes.txt"), "mine").expect("write");
+    std::os::unix::fs::symlink(d.join("notes.txt"), d.join("link.lock")).expect("symlink");
+    for (target, why) in [
+        ("tasks/foam-block.yaml", "which this plan reads"),
+        ("calibrations/camera.yaml", "which this plan reads"),
+        ("notes.txt", "is not a plan lock"),
+        ("link.lock", "not a regular file"),
+        ("tasks", "not a regular file"),
+    ] {
+        let o = in_dir(d, &["plan", "tasks/foam-block.yaml", "--out", target]);
+        assert_eq!(o.status.code(), Some(2), "{target}: {}", stderr(&o));
+        assert!(stderr(&o).contains(why), "{target}: {}", stderr(&o));
+    }
+    assert_eq!(std::fs::read(&plan).expect("plan"), before);
+    assert_eq!(
+        std::fs::read_to_string(d.join("notes.txt")).expect("notes"),
+        "mine"
+    );
+    // A lock already there is replaced by the new one.
+    lock_paper(d);
+    lock_paper(d);
+}
+
+#[test]
+fn an_edited_lock_or_a_symlinked_one_is_judged_by_what_it_says() {
+    let dir = checkout();
+    let d = dir.path();
+    let (path, lock) = lock_paper(d);
+    // Edited check results: refused (the files and the binary being the locked ones).
+    let mut edited = lock.clone();
+    edited["check"]["min_joint_margin_rad"] = Value::from(9.0);
+    std::fs::write(&path, edited.to_string()).expect("write");
+    assert_refused(
+        d,
+        "locks/cut.lock",
+        &["min_joint_margin_rad", "check results differ"],
+    );
+    // A file named twice.
+    let mut twice = lock.clone();
+    let first = twice["calibrations"][0].clone();
+    twice["calibrations"]
+        .as_array_mut()
+        .expect("calibrations")
+        .push(first);
+    std::fs::write(&path, twice.to_string()).expect("write");
+    assert_refused(d, "locks/cut.lock", &["twice"]);
+    // The same file spelled another way is the same file.
+    let mut spelled = lock.clone();
+    spelled["plan"]["file"] = Value::from("../tasks/./foam-block.yaml");
+    std::fs::write(&path, spelled.to_string()).expect("write");
+    let o = in_dir(d, &["plan", "locks/cut.lock"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    // A symlink to the lock resolves the lock's paths beside its target.
+    std::fs::write(&path, lock.to_string()).expect("write");
+    std::fs::create_dir_all(d.join("elsewhere")).expect("mkdir");
+    std::os::unix::fs::symlink(&path, d.join("elsewhere/cut.lock")).expect("symlink");
+    let o = in_dir(d, &["plan", "elsewhere/cut.lock", "--format", "json"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let v: Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    assert_eq!(v["lock"]["file"], "elsewhere/cut.lock");
+    assert!(stderr(&o).contains("are as locked"), "{}", stderr(&o));
+    // A YAML plan that happens to be named *.lock is a plan.
+    std::fs::copy(d.join("tasks/foam-block.yaml"), d.join("tasks/plan.lock")).expect("copy");
+    let o = in_dir(d, &["plan", "tasks/plan.lock"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
 }

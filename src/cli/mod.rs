@@ -268,10 +268,15 @@ pub(crate) fn load_plan_or_lock(path: &Path) -> Result<PlanInput, u8> {
                 unreadable: Vec::new(),
             };
             eprint!("{}", report.render_text());
+            let what = if failure.unreadable {
+                "is locked but cannot be read (moved or deleted?)"
+            } else {
+                "is locked but no longer loads (a file it reads changed or is gone)"
+            };
             eprintln!(
-                "error: {}: the locked plan {} cannot be loaded: nothing moved",
+                "error: {}: the plan {} {what}: nothing moved",
                 path.display(),
-                locked.plan.file
+                plan_path.display()
             );
             // A locked file that is gone or unreadable is a changed file: refused as invalid.
             return Err(exit::INVALID);
@@ -291,6 +296,17 @@ pub(crate) fn load_plan_or_lock(path: &Path) -> Result<PlanInput, u8> {
         );
         return Err(exit::INVALID);
     }
+    // The same files and binary give the same check: only an edited lock differs here.
+    let check = crate::feasibility::check(&loaded.plan).map_err(|e| {
+        eprintln!("error: {}: {e}: nothing moved", plan_path.display());
+        exit::INVALID
+    })?;
+    locked.check_matches(path, &check).map_err(refuse)?;
+    progress::note(format!(
+        "{}: the plan and its {} calibration file(s) are as locked",
+        path.display(),
+        locked.calibrations.len()
+    ));
     let sha256 = crate::plan::sha256_hex(&bytes);
     Ok(PlanInput {
         loaded,

@@ -29,6 +29,8 @@ pub struct PlanArgs {
 #[derive(Serialize)]
 struct PlanOutput<'a> {
     plan: PlanRef,
+    /// The lock `plan LOCK` verified (extension); null for a plan given itself.
+    lock: Option<PlanRef>,
     #[serde(flatten)]
     check: &'a Feasibility,
 }
@@ -38,7 +40,7 @@ pub fn run(args: &PlanArgs) -> u8 {
         Ok(i) => i,
         Err(code) => return code,
     };
-    let (loaded, plan_path) = (input.loaded, input.plan_path);
+    let (loaded, plan_path, lock_ref) = (input.loaded, input.plan_path, input.lock);
     let check = match feasibility::check(&loaded.plan) {
         Ok(c) => c,
         Err(e) => {
@@ -51,6 +53,7 @@ pub fn run(args: &PlanArgs) -> u8 {
         Format::Json => {
             let out = PlanOutput {
                 plan: plan_ref,
+                lock: lock_ref,
                 check: &check,
             };
             match serde_json::to_string(&out) {
@@ -73,6 +76,41 @@ pub fn run(args: &PlanArgs) -> u8 {
     }
 }
 
+/// Where a lock may be written: a new file, or a regular file that holds a lock already (it is
+/// replaced); never the plan or a calibration file it reads, a symlink, a device or a directory.
+fn lock_target_is_safe(
+    lock_path: &std::path::Path,
+    loaded: &crate::plan::Loaded,
+) -> Result<(), String> {
+    let Ok(meta) = std::fs::symlink_metadata(lock_path) else {
+        return Ok(());
+    };
+    if meta.file_type().is_symlink() || !meta.is_file() {
+        return Err(
+            "it exists and is not a regular file (a symlink, a directory or a device): write the lock to a file of its own".into(),
+        );
+    }
+    let target = std::fs::canonicalize(lock_path).map_err(|e| e.to_string())?;
+    for f in &loaded.files {
+        if std::fs::canonicalize(&f.path).is_ok_and(|p| p == target) {
+            return Err(format!(
+                "it is {}, which this plan reads: write the lock to a file of its own (e.g. cut.lock)",
+                f.path.display()
+            ));
+        }
+    }
+    let mut head = Vec::new();
+    {
+        use std::io::Read;
+        let f = std::fs::File::open(lock_path).map_err(|e| e.to_string())?;
+        let _ = f.take(4096).read_to_end(&mut head);
+    }
+    if !crate::lock::looks_like_lock(&head) {
+        return Err("it exists and is not a plan lock: not overwritten".into());
+    }
+    Ok(())
+}
+
 /// Writes the plan lock (atomically: a temporary file in the same directory, then renamed), or
 /// says why not: 1 for an infeasible plan or one read from stdin, 2 for a file that cannot be
 /// written.
@@ -82,6 +120,10 @@ fn write_lock(
     loaded: &crate::plan::Loaded,
     check: &Feasibility,
 ) -> u8 {
+    if let Err(why) = lock_target_is_safe(lock_path, loaded) {
+        eprintln!("error: {}: not written: {why}", lock_path.display());
+        return exit::USAGE;
+    }
     let secs = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_secs())
@@ -96,7 +138,12 @@ fn write_lock(
                 }
                 _ => exit::USAGE,
             };
-            eprintln!("error: {}: not written: {e}", lock_path.display());
+            let kept = if lock_path.exists() {
+                " (the file already there was left as it was: it no longer matches this plan)"
+            } else {
+                ""
+            };
+            eprintln!("error: {}: not written: {e}{kept}", lock_path.display());
             return code;
         }
     };
