@@ -23,14 +23,14 @@ use crate::plan::{kind_of_bytes, Loaded, SchemaKind, SourceFile};
 pub struct FieldChange {
     /// Field path as validate's diagnostics name it (`pull.force[1]`).
     pub path: String,
-    /// The value as shown (in the field's unit for a quantity); null where the field is absent.
+    /// The value as the file writes it (`"450 mm"`, `0.2`); null where the field is absent.
     pub old: Option<String>,
     pub new: Option<String>,
-    /// The unit `old` and `new` are shown in (quantities only).
-    pub unit: Option<String>,
-    /// SI values (quantities only).
+    /// SI values of a quantity (compared), in `si_unit`.
     pub old_si: Option<f64>,
     pub new_si: Option<f64>,
+    /// The SI unit of `old_si` and `new_si` (`m`, `N`, `s`); null for a plain number.
+    pub si_unit: Option<String>,
     /// Line of the field in the new file (the old one's where it was removed).
     pub line: usize,
 }
@@ -45,11 +45,14 @@ impl FieldChange {
     }
 }
 
-/// One pair of files (the plans, or two calibration files of one kind).
+/// One pair of files (the plans, or the calibration files of one role).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct FileDiff {
     /// `plan`, `robot`, `cell`, `camera`, `force-sensor`.
     pub kind: String,
+    /// What the plans read the files as: `plan`, `cell`, `cutter`, `puller` (`cutter, puller`
+    /// for one robot file serving both), `camera`, `force_sensor`.
+    pub role: String,
     /// Null when the new plan reads a file of a kind the old one did not (or the reverse).
     pub old_file: Option<String>,
     pub new_file: Option<String>,
@@ -65,7 +68,8 @@ pub struct FileDiff {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Consequences {
     pub feasible: bool,
-    pub problems: usize,
+    /// How many problems `softcut plan` lists.
+    pub problem_count: usize,
     pub curve_length_m: f64,
     /// Passages in the schedule.
     pub passages: usize,
@@ -80,7 +84,7 @@ impl Consequences {
     pub fn of(c: &Feasibility) -> Consequences {
         Consequences {
             feasible: c.feasible,
-            problems: c.problems.len(),
+            problem_count: c.problems.len(),
             curve_length_m: c.curve_length_m,
             passages: c.passages.len(),
             scheduled_time_s: c.passages.iter().map(|p| p.duration_s).sum(),
@@ -115,9 +119,9 @@ pub fn diff(
     new_check: &Feasibility,
 ) -> PlanDiff {
     PlanDiff {
-        files: pair_files(&old.files, &new.files)
+        files: pair_files(old, new)
             .into_iter()
-            .map(|(kind, o, n)| file_diff(kind, o, n))
+            .map(|(role, kind, o, n)| file_diff(role, kind, o, n))
             .collect(),
         old: Some(Consequences::of(old_check)),
         new: Some(Consequences::of(new_check)),
@@ -127,50 +131,97 @@ pub fn diff(
 /// Compares two calibration files of one kind (validated by the caller).
 pub fn diff_files(kind: SchemaKind, old: &SourceFile, new: &SourceFile) -> PlanDiff {
     PlanDiff {
-        files: vec![file_diff(kind, Some(old), Some(new))],
+        files: vec![file_diff(
+            kind.name().to_string(),
+            kind,
+            Some(old),
+            Some(new),
+        )],
         old: None,
         new: None,
     }
 }
 
-/// The plans first, then the calibration files paired by kind in reading order; a file with no
-/// partner is paired with None.
-fn pair_files<'a>(
-    old: &'a [SourceFile],
-    new: &'a [SourceFile],
-) -> Vec<(SchemaKind, Option<&'a SourceFile>, Option<&'a SourceFile>)> {
-    let kind_of = |i: usize, f: &SourceFile| {
-        if i == 0 {
-            SchemaKind::Plan
-        } else {
-            kind_of_bytes(&f.bytes)
-        }
+/// The calibration roles of a plan file (`calibration.<role>`), in the order they are shown.
+const ROLES: [&str; 5] = ["cell", "cutter", "puller", "camera", "force_sensor"];
+
+/// The file a load read for each calibration role, found by the plan's reference (the file's
+/// path as the load resolved it ends with the reference).
+fn by_role(loaded: &Loaded) -> Vec<(&'static str, Option<&SourceFile>)> {
+    let refs = loaded
+        .files
+        .first()
+        .and_then(|f| yaml::parse(&f.bytes).ok())
+        .map(|t| to_json(&t));
+    ROLES
+        .iter()
+        .map(|role| {
+            let r = refs
+                .as_ref()
+                .and_then(|j| j.get("calibration"))
+                .and_then(|c| c.get(*role))
+                .and_then(|v| v.as_str());
+            let file = r.and_then(|r| {
+                loaded
+                    .files
+                    .iter()
+                    .skip(1)
+                    .find(|f| f.path.ends_with(std::path::Path::new(r)))
+            });
+            (*role, file)
+        })
+        .collect()
+}
+
+/// One pair of files to compare: role, kind, old, new.
+type Pair<'a> = (
+    String,
+    SchemaKind,
+    Option<&'a SourceFile>,
+    Option<&'a SourceFile>,
+);
+
+/// The plans first, then the calibration files paired by role; roles the same pair of files
+/// serves (one robot file for both arms) are listed once, their names joined.
+fn pair_files<'a>(old: &'a Loaded, new: &'a Loaded) -> Vec<Pair<'a>> {
+    let mut out: Vec<Pair<'a>> = vec![(
+        "plan".into(),
+        SchemaKind::Plan,
+        old.files.first(),
+        new.files.first(),
+    )];
+    let same = |a: Option<&SourceFile>, b: Option<&SourceFile>| match (a, b) {
+        (Some(a), Some(b)) => a.path == b.path && a.sha256 == b.sha256,
+        (None, None) => true,
+        _ => false,
     };
-    let mut out = Vec::new();
-    let mut taken = vec![false; new.len()];
-    for (i, o) in old.iter().enumerate() {
-        let k = kind_of(i, o);
-        let partner = new
-            .iter()
-            .enumerate()
-            .find(|(j, n)| !taken[*j] && kind_of(*j, n) == k && (i == 0) == (*j == 0));
-        match partner {
-            Some((j, n)) => {
-                taken[j] = true;
-                out.push((k, Some(o), Some(n)));
-            }
-            None => out.push((k, Some(o), None)),
+    for ((role, o), (_, n)) in by_role(old).into_iter().zip(by_role(new)) {
+        if o.is_none() && n.is_none() {
+            continue;
         }
-    }
-    for (j, n) in new.iter().enumerate() {
-        if !taken[j] {
-            out.push((kind_of(j, n), None, Some(n)));
+        if let Some(entry) = out
+            .iter_mut()
+            .skip(1)
+            .find(|e| same(e.2, o) && same(e.3, n))
+        {
+            entry.0 = format!("{}, {role}", entry.0);
+            continue;
         }
+        let kind = o
+            .or(n)
+            .map(|f| kind_of_bytes(&f.bytes))
+            .unwrap_or(SchemaKind::Plan);
+        out.push((role.to_string(), kind, o, n));
     }
     out
 }
 
-fn file_diff(kind: SchemaKind, old: Option<&SourceFile>, new: Option<&SourceFile>) -> FileDiff {
+fn file_diff(
+    role: String,
+    kind: SchemaKind,
+    old: Option<&SourceFile>,
+    new: Option<&SourceFile>,
+) -> FileDiff {
     let tree = |f: Option<&SourceFile>| f.and_then(|f| yaml::parse(&f.bytes).ok());
     let (ot, nt) = (tree(old), tree(new));
     let changed = old.map(|f| &f.sha256) != new.map(|f| &f.sha256);
@@ -179,10 +230,12 @@ fn file_diff(kind: SchemaKind, old: Option<&SourceFile>, new: Option<&SourceFile
     } else {
         Vec::new()
     };
+    let shown = |f: &SourceFile| crate::lock::lexical_normal(&f.path).display().to_string();
     FileDiff {
         kind: kind.name().to_string(),
-        old_file: old.map(|f| f.path.display().to_string()),
-        new_file: new.map(|f| f.path.display().to_string()),
+        role,
+        old_file: old.map(shown),
+        new_file: new.map(shown),
         old_sha256: old.map(|f| f.sha256.clone()),
         new_sha256: new.map(|f| f.sha256.clone()),
         changed,
@@ -190,9 +243,10 @@ fn file_diff(kind: SchemaKind, old: Option<&SourceFile>, new: Option<&SourceFile
     }
 }
 
-/// What one side holds at a path: a quantity (SI, with its row) or any other leaf.
+/// What one side holds at a path: a quantity (SI, its row, its text as written) or any other
+/// leaf; each with its line.
 enum Leaf<'b> {
-    Quantity(f64, &'b bounds::Bound, usize),
+    Quantity(f64, &'b bounds::Bound, String, usize),
     Other(serde_json::Value, usize),
 }
 
@@ -201,14 +255,18 @@ fn leaves(kind: SchemaKind, tree: Option<&Node>) -> BTreeMap<String, Leaf<'stati
     let Some(tree) = tree else {
         return out;
     };
-    let mut lines = BTreeMap::new();
+    let mut written = BTreeMap::new();
     flatten(tree, String::new(), &mut |p, n| {
-        lines.insert(p.clone(), n.line);
-        out.insert(p, Leaf::Other(to_json(n), n.line));
+        let v = to_json(n);
+        written.insert(p.clone(), (show_json(&v), n.line));
+        out.insert(p, Leaf::Other(v, n.line));
     });
     for (p, v, b) in bounds::quantities(tree, kind) {
-        let line = lines.get(&p).copied().unwrap_or(0);
-        out.insert(p, Leaf::Quantity(v, b, line));
+        let (text, line) = written
+            .get(&p)
+            .cloned()
+            .unwrap_or_else(|| (b.show_si(v), 0));
+        out.insert(p, Leaf::Quantity(v, b, text, line));
     }
     out
 }
@@ -247,62 +305,40 @@ fn field_changes(kind: SchemaKind, old: Option<&Node>, new: Option<&Node>) -> Ve
     for p in paths {
         let (a, b) = (o.get(p), n.get(p));
         let change = match (a, b) {
-            (Some(Leaf::Quantity(x, rx, _)), Some(Leaf::Quantity(y, ry, line))) => {
-                let tol = SAME_SI_REL * x.abs().max(y.abs());
-                if (x - y).abs() <= tol {
-                    continue;
-                }
-                FieldChange {
-                    path: p.clone(),
-                    old: Some(rx.show_si(*x)),
-                    new: Some(ry.show_si(*y)),
-                    unit: Some(ry.unit.to_string()).filter(|u| !u.is_empty()),
-                    old_si: Some(*x),
-                    new_si: Some(*y),
-                    line: *line,
-                }
+            (Some(Leaf::Quantity(x, _, _, _)), Some(Leaf::Quantity(y, _, _, _)))
+                if (x - y).abs() <= SAME_SI_REL * x.abs().max(y.abs()) =>
+            {
+                continue;
             }
-            (Some(Leaf::Other(x, _)), Some(Leaf::Other(y, line))) => {
-                if x == y {
-                    continue;
-                }
-                FieldChange {
-                    path: p.clone(),
-                    old: Some(show_json(x)),
-                    new: Some(show_json(y)),
-                    unit: None,
-                    old_si: None,
-                    new_si: None,
-                    line: *line,
-                }
-            }
+            (Some(Leaf::Other(x, _)), Some(Leaf::Other(y, _))) if x == y => continue,
             (a, b) => {
-                let show = |l: Option<&Leaf>| match l {
-                    Some(Leaf::Quantity(v, r, _)) => Some(r.show_si(*v)),
+                let text = |l: Option<&Leaf>| match l {
+                    Some(Leaf::Quantity(_, _, t, _)) => Some(t.clone()),
                     Some(Leaf::Other(v, _)) => Some(show_json(v)),
                     None => None,
                 };
                 let si = |l: Option<&Leaf>| match l {
-                    Some(Leaf::Quantity(v, _, _)) => Some(*v),
+                    Some(Leaf::Quantity(v, _, _, _)) => Some(*v),
                     _ => None,
                 };
                 let line = |l: Option<&Leaf>| match l {
-                    Some(Leaf::Quantity(_, _, line)) | Some(Leaf::Other(_, line)) => *line,
+                    Some(Leaf::Quantity(_, _, _, line)) | Some(Leaf::Other(_, line)) => *line,
                     None => 0,
                 };
-                let unit = match (a, b) {
-                    (_, Some(Leaf::Quantity(_, r, _))) | (Some(Leaf::Quantity(_, r, _)), _) => {
-                        Some(r.unit.to_string()).filter(|u| !u.is_empty())
+                let si_unit = match (a, b) {
+                    (_, Some(Leaf::Quantity(_, r, _, _)))
+                    | (Some(Leaf::Quantity(_, r, _, _)), _) => {
+                        r.dim.map(|d| d.si_unit().to_string())
                     }
                     _ => None,
                 };
                 FieldChange {
                     path: p.clone(),
-                    old: show(a),
-                    new: show(b),
-                    unit,
+                    old: text(a),
+                    new: text(b),
                     old_si: si(a),
                     new_si: si(b),
+                    si_unit,
                     line: if b.is_some() { line(b) } else { line(a) },
                 }
             }
@@ -345,7 +381,8 @@ mod tests {
         );
         let force = &c[2];
         assert_eq!((force.old_si, force.new_si), (Some(8.0), Some(12.0)));
-        assert_eq!(force.unit.as_deref(), Some("N"));
+        assert_eq!(force.si_unit.as_deref(), Some("N"));
+        assert_eq!(force.new.as_deref(), Some("12 N"));
         assert_eq!(force.relative(), Some(0.5));
         assert_eq!(force.line, 2);
         assert_eq!(c[1].old, None);

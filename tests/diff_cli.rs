@@ -54,9 +54,10 @@ fn a_plan_change_shows_its_fields_in_si_and_what_it_does_to_the_cut() {
     assert_eq!(plan["changed"], true);
     assert_eq!(paths_of(plan), ["passages.feed", "pull.force[1]"], "{plan}");
     let feed = &plan["fields"][0];
+    // As each file writes it; compared and given in SI.
     assert_eq!(feed["old"], "10 mm/s");
-    assert_eq!(feed["new"], "12.5 mm/s");
-    assert_eq!(feed["unit"], "mm/s");
+    assert_eq!(feed["new"], "0.0125 m/s");
+    assert_eq!(feed["si_unit"], "m/s");
     assert!((feed["old_si"].as_f64().expect("si") - 0.010).abs() < 1e-15);
     assert!((feed["new_si"].as_f64().expect("si") - 0.0125).abs() < 1e-15);
     let force = &plan["fields"][1];
@@ -254,4 +255,150 @@ fn files_of_two_kinds_an_invalid_plan_and_a_missing_file_are_refused() {
         ],
     );
     assert_eq!(o.status.code(), Some(2));
+}
+
+#[test]
+fn robot_files_pair_by_the_arm_they_serve() {
+    let dir = checkout();
+    let d = dir.path();
+    // The puller gets its own copy of the robot file, one value changed.
+    let robot = d.join("calibrations/kuka-lwr4plus.yaml");
+    let text = std::fs::read_to_string(&robot).expect("robot");
+    std::fs::write(d.join("calibrations/kuka-2.yaml"), &text).expect("write");
+    let new = d.join("tasks/new.yaml");
+    std::fs::copy(d.join("tasks/foam-block.yaml"), &new).expect("copy");
+    edit(
+        &new,
+        "puller: ../calibrations/kuka-lwr4plus.yaml",
+        "puller: ../calibrations/kuka-2.yaml",
+    );
+    let v = json_of(&in_dir(
+        d,
+        &[
+            "diff",
+            "tasks/foam-block.yaml",
+            "tasks/new.yaml",
+            "--format",
+            "json",
+        ],
+    ));
+    let files = v["files"].as_array().expect("files");
+    let role = |r: &str| {
+        files
+            .iter()
+            .find(|f| f["role"] == r)
+            .unwrap_or_else(|| panic!("no {r}: {v}"))
+    };
+    assert_eq!(paths_of(role("plan")), ["calibration.puller"]);
+    assert_eq!(role("cutter")["changed"], false);
+    let puller = role("puller");
+    assert_eq!(puller["kind"], "robot");
+    assert_eq!(puller["old_file"], "calibrations/kuka-lwr4plus.yaml");
+    assert_eq!(puller["new_file"], "calibrations/kuka-2.yaml");
+    // Same bytes: only the file changed, not a field of it.
+    assert!(paths_of(puller).is_empty(), "{puller}");
+    // One value of the puller's copy changed: that field, and only for the puller.
+    let first = text
+        .lines()
+        .find(|l| l.trim_start().starts_with("qd_max:"))
+        .expect("qd_max line")
+        .to_string();
+    let changed = first.replacen("110", "100", 1);
+    assert_ne!(changed, first);
+    edit(&d.join("calibrations/kuka-2.yaml"), &first, &changed);
+    let v = json_of(&in_dir(
+        d,
+        &[
+            "diff",
+            "tasks/foam-block.yaml",
+            "tasks/new.yaml",
+            "--format",
+            "json",
+        ],
+    ));
+    let files = v["files"].as_array().expect("files");
+    let puller = files
+        .iter()
+        .find(|f| f["role"] == "puller")
+        .expect("puller");
+    assert_eq!(paths_of(puller), ["qd_max[0]"], "{puller}");
+    let total: usize = files.iter().map(|f| paths_of(f).len()).sum();
+    assert_eq!(total, 2, "calibration.puller and qd_max[0]: {v}");
+}
+
+#[test]
+fn a_dry_run_diff_reruns_with_force_and_skips_an_infeasible_plan() {
+    let dir = checkout();
+    let d = dir.path();
+    let args = |extra: &[&'static str]| {
+        let mut a = vec![
+            "diff",
+            "tasks/foam-block.yaml",
+            "tasks/foam-block.yaml",
+            "--dry-run",
+            "--fault",
+            "stop@1s",
+            "--out",
+            "runs/again",
+        ];
+        a.extend_from_slice(extra);
+        a
+    };
+    assert_eq!(in_dir(d, &args(&[])).status.code(), Some(0));
+    let o = in_dir(d, &args(&[]));
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "a second run into the same DIR is refused"
+    );
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--force"));
+    assert_eq!(in_dir(d, &args(&["--force"])).status.code(), Some(0));
+    // An infeasible plan: the diff and its consequences, no rehearsal, no directories.
+    let far = d.join("tasks/far.yaml");
+    std::fs::copy(d.join("tasks/foam-block.yaml"), &far).expect("copy");
+    edit(
+        &far,
+        "translation: [\"450 mm\", \"100 mm\", 0]",
+        "translation: [\"1400 mm\", \"100 mm\", 0]",
+    );
+    let o = in_dir(
+        d,
+        &[
+            "diff",
+            "tasks/foam-block.yaml",
+            "tasks/far.yaml",
+            "--dry-run",
+            "--out",
+            "runs/far",
+            "--format",
+            "json",
+        ],
+    );
+    let v = json_of(&o);
+    assert_eq!(v["new"]["feasible"], false);
+    assert!(v["new"]["problem_count"].as_u64().expect("count") > 0);
+    assert!(v["dry_run"].is_null());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("not rehearsed"));
+    assert!(!d.join("runs/far").exists());
+    // --base that is not a directory; a lock instead of a plan.
+    let o = in_dir(
+        d,
+        &[
+            "diff",
+            "tasks/foam-block.yaml",
+            "tasks/far.yaml",
+            "--base",
+            "nowhere",
+        ],
+    );
+    assert_eq!(o.status.code(), Some(2));
+    let o = in_dir(d, &["plan", "tasks/foam-block.yaml", "--out", "cut.lock"]);
+    assert_eq!(o.status.code(), Some(0));
+    let o = in_dir(d, &["diff", "cut.lock", "tasks/far.yaml"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("is a plan lock: diff the plan it locks"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }

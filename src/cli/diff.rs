@@ -53,6 +53,9 @@ pub struct DiffArgs {
     /// Where the dry runs record: DIR/old and DIR/new [default: <project>/runs/diff-<UTC time>].
     #[arg(long, value_name = "DIR", requires = "dry_run")]
     pub out: Option<PathBuf>,
+    /// Record into DIR/old and DIR/new even if they hold previous runs (as `dry-run --force`).
+    #[arg(long, requires = "dry_run")]
+    pub force: bool,
     /// `text`: a table on stdout; `json`: one JSON document on stdout.
     #[arg(long, value_enum, default_value_t = Format::Text)]
     pub format: Format,
@@ -104,6 +107,14 @@ fn load_side(path: &Path, bases: &[PathBuf]) -> Result<crate::plan::Loaded, u8> 
         unreadable: Vec::new(),
     };
     eprint!("{}", report.render_text());
+    if missing_file && !bases.is_empty() {
+        let tried: Vec<String> = bases.iter().map(|b| b.display().to_string()).collect();
+        eprintln!(
+            "note: {}: its calibration files were not found from {} either (--base DIR names the directory its references are relative to, e.g. tasks)",
+            path.display(),
+            tried.join(" nor from ")
+        );
+    }
     Err(if first.unreadable {
         exit::USAGE
     } else {
@@ -193,8 +204,28 @@ fn print_output(out: &DiffOutput, format: Format) -> u8 {
 
 pub fn run(args: &DiffArgs) -> u8 {
     use crate::plan::SchemaKind;
+    if let Some(b) = &args.base {
+        if !b.is_dir() {
+            eprintln!("error: --base {}: not a directory", b.display());
+            return exit::USAGE;
+        }
+    }
     let (old_kind, new_kind) = match (kind_of(&args.old), kind_of(&args.new)) {
-        (Ok((o, _)), Ok((n, _))) => (o, n),
+        (Ok((o, ob)), Ok((n, nb))) => {
+            for (p, b) in [(&args.old, &ob), (&args.new, &nb)] {
+                if crate::lock::looks_like_lock(b) {
+                    let plan = crate::lock::PlanLock::parse(p, b)
+                        .map(|l| l.plan_path(p).display().to_string())
+                        .unwrap_or_else(|_| "the plan it names".into());
+                    eprintln!(
+                        "error: {} is a plan lock: diff the plan it locks ({plan}), or the two locks' plans",
+                        p.display()
+                    );
+                    return exit::INVALID;
+                }
+            }
+            (o, n)
+        }
         (Err(code), _) | (_, Err(code)) => return code,
     };
     if old_kind != new_kind {
@@ -237,7 +268,18 @@ pub fn run(args: &DiffArgs) -> u8 {
         Err(code) => return code,
     };
     let diff = crate::diff::diff(&old, &old_check, &new, &new_check);
-    let summaries = if args.dry_run {
+    let infeasible: Vec<&str> = [("old", &old_check), ("new", &new_check)]
+        .iter()
+        .filter(|(_, c)| !c.feasible)
+        .map(|(n, _)| *n)
+        .collect();
+    let summaries = if args.dry_run && !infeasible.is_empty() {
+        super::progress::note(format!(
+            "not rehearsed: the {} plan is infeasible (see the consequences)",
+            infeasible.join(" and the ")
+        ));
+        None
+    } else if args.dry_run {
         match dry_run_both(args, &old, &new) {
             Ok(s) => Some(s),
             Err(code) => return code,
@@ -295,7 +337,7 @@ fn dry_run_both(
             Some(&root.join(name)),
             path,
             &loaded.plan.name,
-            false,
+            args.force,
             &command_line,
         )?;
         dirs.push(dir);
@@ -383,7 +425,12 @@ fn render_text(out: &DiffOutput) -> String {
             (None, Some(n)) => format!("{n} (newly read)"),
             (None, None) => continue,
         };
-        let _ = writeln!(s, "\n  {} {name}", f.kind);
+        let label = if f.role == f.kind || f.role == "plan" {
+            f.kind.clone()
+        } else {
+            format!("{} ({})", f.kind, f.role)
+        };
+        let _ = writeln!(s, "\n  {label} {name}");
         if f.fields.is_empty() {
             let _ = writeln!(s, "    (comments or layout only)");
         }
@@ -427,7 +474,7 @@ fn render_text(out: &DiffOutput) -> String {
                 if x.feasible {
                     "yes".into()
                 } else {
-                    format!("NO ({})", x.problems)
+                    format!("NO ({})", x.problem_count)
                 }
             }),
         ),
