@@ -2,26 +2,35 @@
 //! correction -> Cartesian law -> bounded QP (J_O^+ of Section IV) -> joint position command, then
 //! the independent supervisor; plus the puller's impedance command (eqs. 7-8).
 //!
-//! One [`CutterController::tick`] per control period dt (plan's cell period):
-//! 1. force: debias, wrench to T, low-pass, zdot_T = min(0, k_z f_x) (eq. 16);
-//! 2. kinematics: X_OT = X_OW X_WT(q), J_O = blkdiag(R_OW, R_OW) J_W(q) (eq. 1);
-//! 3. vision (while cutting, on a new image): eqs. 17-19 with the camera at X_OW X_WF(q) X_FC,
-//!    q the measured joints closest to the exposure time (last 512 ticks kept);
-//!    the deviation is held when too few dots are seen, and integrated into the path offset;
-//! 4. passage machine: desired pose X_OT^d (eqs. 9-15, slicing lift along z_T) and V_ff;
-//! 5. Fig. 3's law: V* = V_ff + K dX(X_OT, X*), X* = vision offset applied to X_OT^d;
-//! 6. QP (`qp::VelocityQp`, hard joint bounds): qdot, q_cmd = q_ref + qdot dt from the servo's
-//!    set-point q_ref, the last command (`Supervisor::servo_base`) (FRI joint position
+//! One [`CutterController::tick`] per control period dt (plan's cell period), one named step per
+//! block of Fig. 3:
+//! 1. `measure`, kinematics: X_OT = X_OW X_WT(q), J_O = blkdiag(R_OW, R_OW)
+//!    J_W(q) (eq. 1);
+//! 2. `force_term`: debias, the tool's weight removed, wrench to T, low-pass, the tare before each
+//!    passage, zdot_T = min(0, k_z f_x) (eq. 16);
+//! 3. `vision_term` (from the approach on, on a new image): eqs. 17-19 with the camera at
+//!    X_OW X_WF(q) X_FC, q the measured joints closest to the exposure time (last 512 ticks
+//!    kept); the deviation is held when too few dots are seen, and integrated into the path
+//!    offset;
+//! 4. `passage_term`, the passage machine: desired pose X_OT^d (eqs. 9-15, slicing lift along
+//!    z_T) and V_ff, on a clock that follows the achieved progress;
+//! 5. `cartesian_term`, Fig. 3's law: V* = V_ff + K dX(X_OT, X*), X* = vision offset applied to
+//!    X_OT^d;
+//! 6. `qp_term` (`qp::VelocityQp`, hard joint bounds): qdot, q_cmd = q_ref + qdot dt from the
+//!    servo's set-point q_ref, the last command (`Supervisor::servo_base`) (FRI joint position
 //!    mode);
-//! 7. supervisor: every limit re-checked; the reaction (hold / retract / stop) replaces the
-//!    command when needed, and the replacement is checked again.
+//! 7. `supervise`: every limit re-checked; the reaction (hold / retract / withdraw / stop)
+//!    replaces the command when needed, and the replacement is checked again.
 #![allow(non_snake_case)]
 
-use nalgebra::{Isometry3, Vector3, Vector6};
+use nalgebra::{Isometry3, SMatrix, Vector3, Vector6};
+
+/// J_O of the cutter (eq. 1).
+type Jac = SMatrix<f64, 6, DOF>;
 
 use super::force::{ForceController, TareStatus};
 use super::law::{cartesian_law, VisionOffset};
-use super::passage::{Event, EventKind, Finish, FinishKind, PassageMachine, Phase};
+use super::passage::{Event, EventKind, Finish, FinishKind, PassageMachine, Phase, Setpoint};
 use super::pulling::puller_command;
 use super::supervisor::{
     CheckInput, PullerCheck, RawWrenchWatch, Reaction, Supervisor, Violation, ViolationCode,
@@ -50,6 +59,26 @@ struct VisionState {
     /// Exposure time of the last fresh correction.
     t_valid: Option<f64>,
     lost: bool,
+}
+
+/// How the passage machine ended a tick early (step 4).
+enum PassageEnd {
+    /// The withdraw ran out of time: an emergency.
+    Stop(Violation),
+    /// The machine finished (in the phase given).
+    Finished(Finish, Phase),
+}
+
+/// What the supervisor (step 7) judges: the tick's input, where the tool is, the nominal
+/// command and the faults the earlier steps found.
+struct Supervised<'a> {
+    input: &'a TickInput,
+    phase: Phase,
+    X_OT: Isometry3<f64>,
+    X_OT_planned: Isometry3<f64>,
+    nominal: CutterCommand,
+    qp_violation: Option<Violation>,
+    tare_fault: Option<Violation>,
 }
 
 /// Which of the paper's controllers are on (`softcut dry-run --no-force/--no-vision/--no-pull`).
@@ -377,6 +406,9 @@ impl CutterController {
     }
 
     /// One control period. Pure: the same inputs in the same order give the same outputs.
+    /// One named step per block of Fig. 3: `measure` (eq. 1), `force_term` (eq. 16),
+    /// `vision_term` (eqs. 17-19), `passage_term` (Section V, the trajectory of eqs. 9-15),
+    /// `cartesian_term` (Fig. 3's law), `qp_term` (Section IV's bounded J_O^+) and `supervise`.
     pub fn tick(&mut self, input: &TickInput) -> TickOutput {
         let t = input.t_s;
         let q = input.cutter.q;
@@ -391,7 +423,7 @@ impl CutterController {
         self.base = self
             .supervisor
             .servo_base(&q, self.last_cmd.as_ref().map(|c| &c.q_cmd));
-        let mut puller = self.puller(t);
+        let puller = self.puller(t);
         let mut terms = ControlTerms {
             t_s: t,
             passage: self.machine.passage(),
@@ -424,18 +456,73 @@ impl CutterController {
             return self.stop_output(t, v, puller, terms, events);
         }
 
-        // 1. kinematics (eq. 1)
-        let (X_WT, J_W) = self.chain.fk_jacobian(&q);
+        let (X_WT, X_OT, J_O) = self.measure(&q, &mut terms);
+        let (zdot, tare_fault) = self.force_term(t, input, &X_WT, &mut terms, &mut events);
+        let fresh = self.vision_term(t, input, &q, &mut events);
+        let (sp, phase, X_OT_planned) = match self.passage_term(t, &X_OT, zdot, &mut events) {
+            Ok(step) => step,
+            Err(PassageEnd::Stop(v)) => return self.stop_output(t, v, puller, terms, events),
+            Err(PassageEnd::Finished(f, phase)) => {
+                let cmd = self.rest_command(&self.base);
+                self.commit(cmd);
+                terms.phase = phase.as_str().into();
+                return TickOutput {
+                    cutter: cmd,
+                    puller,
+                    terms,
+                    events,
+                    safety: None,
+                    finished: Some(f),
+                };
+            }
+        };
+        let V_star = self.cartesian_term(t, &X_OT, &sp, phase, fresh, &mut terms);
+        let (nominal, qp_violation) = self.qp_term(J_O, V_star, &mut terms);
+        self.supervise(
+            Supervised {
+                input,
+                phase,
+                X_OT,
+                X_OT_planned,
+                nominal,
+                qp_violation,
+                tare_fault,
+            },
+            puller,
+            terms,
+            events,
+        )
+    }
+
+    /// Step 1, the measurement (eq. 1): X_OT = X_OW X_WT(q) and J_O = blkdiag(R_OW, R_OW) J_W(q).
+    fn measure(
+        &self,
+        q: &Joints,
+        terms: &mut ControlTerms,
+    ) -> (Isometry3<f64>, Isometry3<f64>, Jac) {
+        let (X_WT, J_W) = self.chain.fk_jacobian(q);
         let X_OT = self.X_OW * X_WT;
         let J_O = jacobian_in(&self.X_OW.rotation, &J_W);
         terms.p_OT = arr3(&X_OT.translation.vector);
+        (X_WT, X_OT, J_O)
+    }
 
-        // 2. force (eq. 16): bias and the tool's weight at the measured orientation removed;
-        // above the curve start, before the first cut, the tare
+    /// Step 2, the force term (eq. 16): the wrench with the bias and the tool's weight at the
+    /// measured orientation removed, moved to T and filtered; the tare above the curve start
+    /// before each passage's descent; the slicing velocity zdot_T = min(0, k_z f_x) (0 with the
+    /// force controller off). Returns zdot_T and the tare's fault, if any.
+    fn force_term(
+        &mut self,
+        t: f64,
+        input: &TickInput,
+        X_WT: &Isometry3<f64>,
+        terms: &mut ControlTerms,
+        events: &mut Vec<Event>,
+    ) -> (f64, Option<Violation>) {
         if let Some(w) = &input.wrench {
             self.force.update(w.t_s, &w.wrench_S, &X_WT.rotation);
         }
-        let tare_fault = self.tare(t, input, &X_WT.rotation, &mut events);
+        let tare_fault = self.tare(t, input, &X_WT.rotation, events);
         let zdot = if self.options.force {
             self.force.slicing_velocity()
         } else {
@@ -446,8 +533,22 @@ impl CutterController {
             terms.resistive_force_n = w[0];
         }
         terms.zdot_slice_m_s = zdot;
+        (zdot, tare_fault)
+    }
 
-        // 3. vision (eqs. 17-19), with the camera and the tool where they were at the exposure
+    /// Step 3, the vision term (eqs. 17-19): on a new image, the correction with the camera and
+    /// the tool where they were at the exposure (the measured joints closest to it); the last
+    /// correction held when too few dots are seen; integrated into the path offset. Vision
+    /// corrects from the approach on, so that the blade enters the material already on the seen
+    /// cut line. Returns whether this tick brought a fresh correction.
+    fn vision_term(
+        &mut self,
+        t: f64,
+        input: &TickInput,
+        q: &Joints,
+        events: &mut Vec<Event>,
+    ) -> bool {
+        let q = *q;
         if self.history.len() >= JOINT_HISTORY {
             self.history.pop_front();
         }
@@ -502,8 +603,20 @@ impl CutterController {
                     .update(c.dp_y, &c.dR, self.k_p_vision, self.k_r_vision, self.dt);
             }
         }
+        fresh
+    }
 
-        // 4. passage machine
+    /// Step 4, the passage machine (Section V; the trajectory of eqs. 9-15 with the slicing lift
+    /// along z_T): the set-point, on a clock that follows the achieved progress, judged on the
+    /// planned path (the vision offset taken out of the measured pose). Ends the tick when the
+    /// withdraw ran out of time (an emergency) or the machine finished.
+    fn passage_term(
+        &mut self,
+        t: f64,
+        X_OT: &Isometry3<f64>,
+        zdot: f64,
+        events: &mut Vec<Event>,
+    ) -> Result<(Setpoint, Phase, Isometry3<f64>), PassageEnd> {
         let phase_before = self.machine.phase();
         // The clock follows the achieved progress: it stops while the supervisor holds, and
         // otherwise advances by the share of the period that the last command's speed scale let
@@ -515,7 +628,7 @@ impl CutterController {
         };
         // The machine judges arrival and progress on the planned path: the vision offset that
         // the tool follows is taken out of the measured pose first.
-        let X_OT_planned = self.offset.remove(&X_OT);
+        let X_OT_planned = self.offset.remove(X_OT);
         if let Some((since, reason)) = self.withdrawing.clone() {
             if t - since > self.withdraw_budget_s {
                 let v = Violation {
@@ -526,38 +639,37 @@ impl CutterController {
                         self.withdraw_budget_s
                     ),
                 };
-                return self.stop_output(t, v, puller, terms, events);
+                return Err(PassageEnd::Stop(v));
             }
             if !self.machine.withdrawing() {
-                self.machine
-                    .withdraw(t, &X_OT_planned, &reason, &mut events);
+                self.machine.withdraw(t, &X_OT_planned, &reason, events);
             }
         }
-        let sp = self
-            .machine
-            .step(t, step_dt, &X_OT_planned, zdot, &mut events);
+        let sp = self.machine.step(t, step_dt, &X_OT_planned, zdot, events);
         let phase = self.machine.phase();
         if phase.cutting() && !phase_before.cutting() {
             self.t_cut_start = Some(t);
         }
         if let Some(f) = self.machine.finish().cloned() {
-            let cmd = self.rest_command(&self.base);
-            self.commit(cmd);
-            terms.phase = phase.as_str().into();
-            return TickOutput {
-                cutter: cmd,
-                puller,
-                terms,
-                events,
-                safety: None,
-                finished: Some(f),
-            };
+            return Err(PassageEnd::Finished(f, phase));
         }
+        Ok((sp, phase, X_OT_planned))
+    }
 
-        // 5. Fig. 3 law
+    /// Step 5, Fig. 3's Cartesian law: V* = V_ff + K dX(X_OT, X*), X* the vision offset applied
+    /// to the set-point X_OT^d.
+    fn cartesian_term(
+        &self,
+        t: f64,
+        X_OT: &Isometry3<f64>,
+        sp: &Setpoint,
+        phase: Phase,
+        fresh: bool,
+        terms: &mut ControlTerms,
+    ) -> Vector6<f64> {
         let X_star = self.offset.apply(&sp.X_OT);
         let V_star = cartesian_law(
-            &X_OT,
+            X_OT,
             &X_star,
             &sp.V_ff,
             self.tracking.k_position,
@@ -572,10 +684,20 @@ impl CutterController {
             V_star[0], V_star[1], V_star[2], V_star[3], V_star[4], V_star[5],
         ];
         terms.vision = self.vision_terms(t, fresh, phase);
+        V_star
+    }
 
-        // 6. QP
+    /// Step 6, the bounded pseudo-inverse (Section IV, `qp::VelocityQp`, hard joint bounds): qdot
+    /// and q_cmd = q_ref + qdot dt from the servo's set-point q_ref. A QP that fails holds, with
+    /// its violation for the supervisor; the passage clock follows the speed scale.
+    fn qp_term(
+        &mut self,
+        J: Jac,
+        V_star: Vector6<f64>,
+        terms: &mut ControlTerms,
+    ) -> (CutterCommand, Option<Violation>) {
         let sol = self.qp.solve(&QpInput {
-            J: J_O,
+            J,
             V_star,
             weights: Vector6::repeat(1.0),
             // the joint bounds hold for the command, which steps from the servo's set-point
@@ -584,7 +706,7 @@ impl CutterController {
             q_preferred: self.q_preferred,
             dt: self.dt,
         });
-        let (nominal, qp_violation) = match sol {
+        match sol {
             Ok(s) => {
                 terms.qp = QpTerms {
                     status: format!("{:?}", s.status),
@@ -619,9 +741,29 @@ impl CutterController {
                     }),
                 )
             }
-        };
+        }
+    }
 
-        // 7. supervisor
+    /// Step 7, the supervisor: every limit re-checked, independently of the QP; the reaction
+    /// (hold, retract, withdraw, stop) replaces the command when needed, and the replacement is
+    /// checked again; faults that outlast their reaction escalate.
+    fn supervise(
+        &mut self,
+        step: Supervised,
+        mut puller: PullerCommand,
+        terms: ControlTerms,
+        mut events: Vec<Event>,
+    ) -> TickOutput {
+        let Supervised {
+            input,
+            phase,
+            X_OT,
+            X_OT_planned,
+            nominal,
+            qp_violation,
+            tare_fault,
+        } = step;
+        let t = input.t_s;
         // Vision is required while dots can lie ahead on the curve: within the last lookahead
         // distance of the end there are none, and the last correction is held without a fault.
         // "Ahead" is measured from the tool point, as the vision controller measures it: a slice
