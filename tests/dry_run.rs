@@ -47,6 +47,32 @@ shared_run!(
 );
 shared_run!(wave, "wave", "tasks/wave-slab.yaml", &["--seed", "1"]);
 
+/// The force limit out of reach for `--no-force`: the paper's plan with `limits.max_force` at 60 N
+/// (below the sensor's 65 N range), so that the material, not the supervisor, decides the run.
+fn no_force_unlimited() -> &'static Run {
+    static R: OnceLock<Run> = OnceLock::new();
+    R.get_or_init(|| {
+        let text = std::fs::read_to_string(root().join("tasks/foam-block.yaml")).expect("plan");
+        let plan = text
+            .replace("max_force: \"25 N\"", "max_force: \"60 N\"")
+            .replace(
+                "../calibrations/",
+                &format!("{}/calibrations/", root().display()),
+            );
+        assert!(plan.contains("\"60 N\""), "the plan's force limit is 25 N");
+        let path = std::env::temp_dir().join(format!(
+            "softcut-test-{}-no-force-60N.yaml",
+            std::process::id()
+        ));
+        std::fs::write(&path, plan).expect("write the plan");
+        dry_run(
+            "no-force-60N",
+            path.to_str().expect("utf-8"),
+            &["--seed", "1", "--no-force"],
+        )
+    })
+}
+
 /// The calibration the plans use carries the 0.3 kg tool these runs are about.
 fn calibrated_tool() -> (f64, [f64; 3]) {
     let text = std::fs::read_to_string(root().join("calibrations/force-sensor.yaml"))
@@ -372,15 +398,22 @@ fn without_vision_the_cut_misses_the_deformed_line() {
     assert_eq!(s["controllers"]["vision"], false);
 }
 
+/// Judged by the material, with the force limit out of reach: pressing without slicing needs
+/// more than twice the force and deforms the whole block (a defect the paper's plan never has).
 #[test]
 fn without_force_control_the_peak_force_doubles_and_the_block_deforms() {
     let with = f(&paper().summary, "peak_resistive_force_n");
-    let s = &no_force().summary;
+    let s = &no_force_unlimited().summary;
     let without = f(s, "peak_resistive_force_n");
     assert!(
         without >= 2.0 * with,
         "slicing halves the peak force: {with} vs {without}"
     );
+    assert!(
+        without < 0.9 * 60.0,
+        "the 60 N limit is out of reach: {without} N"
+    );
+    assert_eq!(s["stop_reason"], Value::Null, "{s}");
     assert_eq!(paper().summary["global_deformation_events"], 0);
     let defects = s["global_deformation_events"].as_u64().unwrap_or(0);
     assert!(
@@ -388,7 +421,15 @@ fn without_force_control_the_peak_force_doubles_and_the_block_deforms() {
         "pressing alone deforms the block: {defects} events"
     );
     assert_eq!(s["controllers"]["force"], false);
-    // The force limit retracts two passages in a row: the run ends with the blade lifted out.
+    assert_eq!(s["blade_in_material_at_end"], false);
+}
+
+/// The committed plan's 25 N limit, without force control: the supervisor retracts two passages
+/// in a row and the run ends withdrawn, the blade lifted out.
+#[test]
+fn without_force_control_the_force_limit_withdraws_the_blade() {
+    let s = &no_force().summary;
+    assert_eq!(s["controllers"]["force"], false);
     assert_eq!(s["end"], "withdrawn", "{s}");
     assert_eq!(s["blade_in_material_at_end"], false);
     assert!(f(s, "final_tool_z_m") > 0.1, "{s}");
