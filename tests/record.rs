@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use serde_json::{json, Value};
+use softcut::control::{ControlTerms, QpTerms, VisionTerms};
 use softcut::plan::model::CameraCalibration;
 use softcut::record::fox::{self, LogLevel};
 use softcut::record::{Attachment, Record, RecordMeta, Recorder, Topic};
@@ -202,15 +203,37 @@ fn write_run(rec: &Recorder) -> BTreeMap<&'static str, u64> {
             send(
                 Topic::ControlTerms,
                 t,
-                json!({
-                    "t_s": t, "passage": p, "phase": "cut", "s_m": s, "p_OT": p_OT,
-                    "resistive_force_n": -f, "slicing_velocity_mps": -0.001,
-                    "vision": {"cut_points_O": [[p_OT[0], p_OT[1], 0.04], [p_OT[0] + 0.01, p_OT[1], 0.04]],
-                               "dp_y": 0.0001, "dR": [0.0, 0.0, 0.001]},
-                    "V_star": [0.01, 0.0, -0.001, 0.0, 0.0, 0.0],
-                    "qp": {"status": "solved", "active": [null, null, "velocity", null, null, null, null]},
-                    "manipulability": 0.05
-                }),
+                // The controller's own record type, so that the layout's plots are checked
+                // against the field names the recording really has.
+                serde_json::to_value(ControlTerms {
+                    t_s: t,
+                    passage: p as usize,
+                    phase: "cut".into(),
+                    s_m: s,
+                    p_OT,
+                    resistive_force_n: -f,
+                    zdot_slice_m_s: -0.001,
+                    lift_m: -0.0005,
+                    vision: VisionTerms {
+                        valid: true,
+                        cut_points_O: vec![
+                            [p_OT[0], p_OT[1], 0.04],
+                            [p_OT[0] + 0.01, p_OT[1], 0.04],
+                        ],
+                        dp_y_m: 0.0001,
+                        dR_rotvec: [0.0, 0.0, 0.001],
+                        ..VisionTerms::default()
+                    },
+                    V_star_O: [0.01, 0.0, -0.001, 0.0, 0.0, 0.0],
+                    qp: QpTerms {
+                        status: "solved".into(),
+                        active: vec![None, None, Some("velocity".into()), None, None, None, None],
+                        manipulability: 0.05,
+                        ..QpTerms::default()
+                    },
+                    ..ControlTerms::default()
+                })
+                .expect("terms"),
             );
             if i % 10 == 0 {
                 send(
@@ -846,9 +869,17 @@ fn foxglove_layout_names_only_recorded_topics_and_frames() {
         }
     }
     assert!(
-        topics.len() >= 7 && plot_paths.len() == 4,
+        topics.len() >= 7 && plot_paths.len() == 6,
         "{topics:?} {plot_paths:?}"
     );
+    // The plots README promises: the resistive force, the tool z and the slicing speed.
+    for p in [
+        "/control/terms.resistive_force_n",
+        "/control/terms.p_OT[2]",
+        "/control/terms.zdot_slice_m_s",
+    ] {
+        assert!(plot_paths.iter().any(|x| x == p), "{p} in {plot_paths:?}");
+    }
     for t in &topics {
         assert!(
             Topic::from_name(t).is_some(),
