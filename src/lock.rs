@@ -324,30 +324,31 @@ impl PlanLock {
             l.feasible.to_string(),
             now.feasible.to_string(),
         );
-        test(
-            "curve_length_m",
-            same(l.curve_length_m, now.curve_length_m),
-            l.curve_length_m.to_string(),
-            now.curve_length_m.to_string(),
-        );
-        test(
-            "min_joint_margin_rad",
-            same(l.min_joint_margin_rad, now.min_joint_margin_rad),
-            l.min_joint_margin_rad.to_string(),
-            now.min_joint_margin_rad.to_string(),
-        );
-        test(
-            "max_joint_speed_ratio",
-            same(l.max_joint_speed_ratio, now.max_joint_speed_ratio),
-            l.max_joint_speed_ratio.to_string(),
-            now.max_joint_speed_ratio.to_string(),
-        );
-        test(
-            "min_manipulability",
-            same(l.min_manipulability, now.min_manipulability),
-            l.min_manipulability.to_string(),
-            now.min_manipulability.to_string(),
-        );
+        for (field, locked, now) in [
+            ("curve_length_m", l.curve_length_m, now.curve_length_m),
+            (
+                "min_joint_margin_rad",
+                l.min_joint_margin_rad,
+                now.min_joint_margin_rad,
+            ),
+            (
+                "max_joint_speed_ratio",
+                l.max_joint_speed_ratio,
+                now.max_joint_speed_ratio,
+            ),
+            (
+                "min_manipulability",
+                l.min_manipulability,
+                now.min_manipulability,
+            ),
+        ] {
+            test(
+                field,
+                same(locked, now),
+                locked.to_string(),
+                now.to_string(),
+            );
+        }
         test(
             "problems",
             l.problems.len() == now.problems.len(),

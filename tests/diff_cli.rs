@@ -18,6 +18,11 @@ fn json_of(o: &Output) -> Value {
     serde_json::from_slice(&o.stdout).expect("one JSON document on stdout")
 }
 
+/// `softcut diff OLD NEW --format json` in `cwd`, which must exit 0.
+fn diff_json(cwd: &std::path::Path, old: &str, new: &str) -> Value {
+    json_of(&in_dir(cwd, &["diff", old, new, "--format", "json"]))
+}
+
 fn paths_of(file: &Value) -> Vec<String> {
     file["fields"]
         .as_array()
@@ -272,16 +277,7 @@ fn robot_files_pair_by_the_arm_they_serve() {
         "puller: ../calibrations/kuka-lwr4plus.yaml",
         "puller: ../calibrations/kuka-2.yaml",
     );
-    let v = json_of(&in_dir(
-        d,
-        &[
-            "diff",
-            "tasks/foam-block.yaml",
-            "tasks/new.yaml",
-            "--format",
-            "json",
-        ],
-    ));
+    let v = diff_json(d, "tasks/foam-block.yaml", "tasks/new.yaml");
     let files = v["files"].as_array().expect("files");
     let role = |r: &str| {
         files
@@ -306,16 +302,7 @@ fn robot_files_pair_by_the_arm_they_serve() {
     let changed = first.replacen("110", "100", 1);
     assert_ne!(changed, first);
     edit(&d.join("calibrations/kuka-2.yaml"), &first, &changed);
-    let v = json_of(&in_dir(
-        d,
-        &[
-            "diff",
-            "tasks/foam-block.yaml",
-            "tasks/new.yaml",
-            "--format",
-            "json",
-        ],
-    ));
+    let v = diff_json(d, "tasks/foam-block.yaml", "tasks/new.yaml");
     let files = v["files"].as_array().expect("files");
     let puller = files
         .iter()
