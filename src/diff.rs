@@ -111,20 +111,23 @@ impl PlanDiff {
     }
 }
 
+/// One side of a plan comparison: the load, the directory its calibration references were
+/// resolved from (the plan's own, or the one the load was given), and its check.
+pub struct Side<'a> {
+    pub loaded: &'a Loaded,
+    pub base: &'a std::path::Path,
+    pub check: &'a Feasibility,
+}
+
 /// Compares two loaded, checked plans.
-pub fn diff(
-    old: &Loaded,
-    old_check: &Feasibility,
-    new: &Loaded,
-    new_check: &Feasibility,
-) -> PlanDiff {
+pub fn diff(old: Side, new: Side) -> PlanDiff {
     PlanDiff {
-        files: pair_files(old, new)
+        files: pair_files(&old, &new)
             .into_iter()
             .map(|(role, kind, o, n)| file_diff(role, kind, o, n))
             .collect(),
-        old: Some(Consequences::of(old_check)),
-        new: Some(Consequences::of(new_check)),
+        old: Some(Consequences::of(old.check)),
+        new: Some(Consequences::of(new.check)),
     }
 }
 
@@ -145,9 +148,12 @@ pub fn diff_files(kind: SchemaKind, old: &SourceFile, new: &SourceFile) -> PlanD
 /// The calibration roles of a plan file (`calibration.<role>`), in the order they are shown.
 const ROLES: [&str; 5] = ["cell", "cutter", "puller", "camera", "force_sensor"];
 
-/// The file a load read for each calibration role, found by the plan's reference (the file's
-/// path as the load resolved it ends with the reference).
-fn by_role(loaded: &Loaded) -> Vec<(&'static str, Option<&SourceFile>)> {
+/// The file a load read for each calibration role: the one at the path the loader resolved the
+/// plan's reference to (`base` joined with it).
+fn by_role<'a>(
+    loaded: &'a Loaded,
+    base: &std::path::Path,
+) -> Vec<(&'static str, Option<&'a SourceFile>)> {
     let refs = loaded
         .files
         .first()
@@ -162,11 +168,8 @@ fn by_role(loaded: &Loaded) -> Vec<(&'static str, Option<&SourceFile>)> {
                 .and_then(|c| c.get(*role))
                 .and_then(|v| v.as_str());
             let file = r.and_then(|r| {
-                loaded
-                    .files
-                    .iter()
-                    .skip(1)
-                    .find(|f| f.path.ends_with(std::path::Path::new(r)))
+                let at = base.join(r);
+                loaded.files.iter().skip(1).find(|f| f.path == at)
             });
             (*role, file)
         })
@@ -183,19 +186,22 @@ type Pair<'a> = (
 
 /// The plans first, then the calibration files paired by role; roles the same pair of files
 /// serves (one robot file for both arms) are listed once, their names joined.
-fn pair_files<'a>(old: &'a Loaded, new: &'a Loaded) -> Vec<Pair<'a>> {
+fn pair_files<'a>(old: &Side<'a>, new: &Side<'a>) -> Vec<Pair<'a>> {
     let mut out: Vec<Pair<'a>> = vec![(
         "plan".into(),
         SchemaKind::Plan,
-        old.files.first(),
-        new.files.first(),
+        old.loaded.files.first(),
+        new.loaded.files.first(),
     )];
     let same = |a: Option<&SourceFile>, b: Option<&SourceFile>| match (a, b) {
         (Some(a), Some(b)) => a.path == b.path && a.sha256 == b.sha256,
         (None, None) => true,
         _ => false,
     };
-    for ((role, o), (_, n)) in by_role(old).into_iter().zip(by_role(new)) {
+    for ((role, o), (_, n)) in by_role(old.loaded, old.base)
+        .into_iter()
+        .zip(by_role(new.loaded, new.base))
+    {
         if o.is_none() && n.is_none() {
             continue;
         }

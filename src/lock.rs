@@ -118,6 +118,8 @@ pub enum LockError {
     FromStdin,
     #[error("{path}: {reason}")]
     Path { path: String, reason: String },
+    #[error("{path}: not a usable plan lock: {reason}")]
+    Invalid { path: String, reason: String },
     #[error("{path}: the lock's check results differ from this plan's check ({field}: {locked} locked, {now} now): the lock was edited, or the check changed. Check the plan again (`softcut plan {plan} --out {path}`)")]
     CheckDiffers {
         path: String,
@@ -198,13 +200,18 @@ pub fn lock_of(
         });
     }
     let dir = lock_dir(lock_path)?;
-    let mut files = Vec::with_capacity(loaded.files.len());
+    let mut files: Vec<LockedFile> = Vec::with_capacity(loaded.files.len());
     for f in &loaded.files {
         if f.path == Path::new(STDIN_NAME) {
             return Err(LockError::FromStdin);
         }
+        let file = relative_to(&dir, &canonical(&f.path)?);
+        // One file reached by two paths (a symlink): locked once.
+        if files.iter().any(|l| l.file == file) {
+            continue;
+        }
         files.push(LockedFile {
-            file: relative_to(&dir, &canonical(&f.path)?),
+            file,
             sha256: f.sha256.clone(),
         });
     }
@@ -273,18 +280,14 @@ impl PlanLock {
         for f in std::iter::once(&lock.plan).chain(&lock.calibrations) {
             let n = f.file.as_str();
             if n.is_empty() || n.contains('\0') {
-                return Err(LockError::Malformed {
+                return Err(LockError::Invalid {
                     path: name,
-                    line: 0,
-                    column: 0,
                     reason: format!("a locked file has no usable path ({n:?})"),
                 });
             }
             if seen.contains(&n) {
-                return Err(LockError::Malformed {
+                return Err(LockError::Invalid {
                     path: name,
-                    line: 0,
-                    column: 0,
                     reason: format!("it names {n:?} twice"),
                 });
             }
@@ -303,7 +306,19 @@ impl PlanLock {
     /// Where the locked plan is, for a lock read from `lock_path` (relative to the working
     /// directory when `lock_path` is).
     pub fn plan_path(&self, lock_path: &Path) -> PathBuf {
-        shown(lock_path, &self.plan.file)
+        // The folded path reads better, but `..` after a symlinked directory goes elsewhere than
+        // it reads: take it only when it is the same file as beside the lock's real directory.
+        let nice = shown(lock_path, &self.plan.file);
+        match lock_dir(lock_path) {
+            Ok(dir) => {
+                let real = dir.join(&self.plan.file);
+                match (canonical(&nice), canonical(&real)) {
+                    (Ok(a), Ok(b)) if a == b => nice,
+                    _ => real,
+                }
+            }
+            Err(_) => nice,
+        }
     }
 
     /// Refuses a lock whose check results are not what this plan's check gives (the files and
@@ -312,10 +327,10 @@ impl PlanLock {
         let now = LockedCheck::of(check);
         let l = &self.check;
         let same = |a: f64, b: f64| (a - b).abs() <= 1e-9 * a.abs().max(b.abs()).max(1e-12);
-        let mut differs: Option<(&str, String, String)> = None;
+        let mut differs: Option<(String, String, String)> = None;
         let mut test = |field: &'static str, ok: bool, locked: String, now: String| {
             if !ok && differs.is_none() {
-                differs = Some((field, locked, now));
+                differs = Some((field.to_string(), locked, now));
             }
         };
         test(
@@ -355,25 +370,37 @@ impl PlanLock {
             l.problems.len().to_string(),
             now.problems.len().to_string(),
         );
-        let passages_same = l.passages.len() == now.passages.len()
-            && l.passages.iter().zip(&now.passages).all(|(a, b)| {
-                a.index == b.index
-                    && same(a.depth_m, b.depth_m)
-                    && same(a.duration_s, b.duration_s)
-                    && same(a.predicted_deviation_m, b.predicted_deviation_m)
-            });
         test(
             "passages",
-            passages_same,
+            l.passages.len() == now.passages.len(),
             format!("{} passage(s)", l.passages.len()),
             format!("{} passage(s)", now.passages.len()),
         );
+        for (a, b) in l.passages.iter().zip(&now.passages) {
+            for (field, x, y) in [
+                ("depth_m", a.depth_m, b.depth_m),
+                ("duration_s", a.duration_s, b.duration_s),
+                (
+                    "predicted_deviation_m",
+                    a.predicted_deviation_m,
+                    b.predicted_deviation_m,
+                ),
+            ] {
+                if !same(x, y) && differs.is_none() {
+                    differs = Some((
+                        format!("passages[{}].{field}", a.index),
+                        x.to_string(),
+                        y.to_string(),
+                    ));
+                }
+            }
+        }
         match differs {
             None => Ok(()),
             Some((field, locked, now)) => Err(LockError::CheckDiffers {
                 path: lock_path.display().to_string(),
                 plan: self.plan_path(lock_path).display().to_string(),
-                field: field.into(),
+                field,
                 locked,
                 now,
             }),
@@ -419,7 +446,10 @@ impl PlanLock {
             .collect();
         let mut now: Vec<(PathBuf, &crate::plan::SourceFile)> = Vec::new();
         for f in &loaded.files {
-            now.push((canonical(&f.path)?, f));
+            let p = canonical(&f.path)?;
+            if !now.iter().any(|(q, _)| *q == p) {
+                now.push((p, f));
+            }
         }
         let name = |l: &LockedFile| shown(lock_path, &l.file).display().to_string();
         let mut changes = Vec::new();

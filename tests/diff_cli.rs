@@ -9,9 +9,14 @@ use common::{checkout, edit, in_dir};
 use serde_json::Value;
 
 fn json_of(o: &Output) -> Value {
+    json_with(o, 0)
+}
+
+/// The one JSON document on stdout of a command that exited `code`.
+fn json_with(o: &Output, code: i32) -> Value {
     assert_eq!(
         o.status.code(),
-        Some(0),
+        Some(code),
         "{}",
         String::from_utf8_lossy(&o.stderr)
     );
@@ -198,7 +203,8 @@ fn both_plans_are_rehearsed_side_by_side_with_the_same_seed() {
             "json",
         ],
     );
-    let v = json_of(&o);
+    // Both rehearsals were stopped by the fault: exit 3, as for dry-run.
+    let v = json_with(&o, 3);
     for side in ["old", "new"] {
         let s = &v["dry_run"][side];
         assert_eq!(s["seed"], 4, "{side}");
@@ -331,7 +337,11 @@ fn a_dry_run_diff_reruns_with_force_and_skips_an_infeasible_plan() {
         a.extend_from_slice(extra);
         a
     };
-    assert_eq!(in_dir(d, &args(&[])).status.code(), Some(0));
+    assert_eq!(
+        in_dir(d, &args(&[])).status.code(),
+        Some(3),
+        "stopped by the fault: exit 3"
+    );
     let o = in_dir(d, &args(&[]));
     assert_eq!(
         o.status.code(),
@@ -339,7 +349,7 @@ fn a_dry_run_diff_reruns_with_force_and_skips_an_infeasible_plan() {
         "a second run into the same DIR is refused"
     );
     assert!(String::from_utf8_lossy(&o.stderr).contains("--force"));
-    assert_eq!(in_dir(d, &args(&["--force"])).status.code(), Some(0));
+    assert_eq!(in_dir(d, &args(&["--force"])).status.code(), Some(3));
     // An infeasible plan: the diff and its consequences, no rehearsal, no directories.
     let far = d.join("tasks/far.yaml");
     std::fs::copy(d.join("tasks/foam-block.yaml"), &far).expect("copy");
@@ -388,4 +398,48 @@ fn a_dry_run_diff_reruns_with_force_and_skips_an_infeasible_plan() {
         "{}",
         String::from_utf8_lossy(&o.stderr)
     );
+}
+
+/// Two robot files of one name in two directories: each arm's reference resolves as the loader
+/// resolves it (the plan's directory joined with the reference), so a puller's own copy beside
+/// the plan is not taken for the cutter's file, and its change shows.
+#[test]
+fn a_reference_resolves_to_the_file_the_loader_read_not_one_of_the_same_name() {
+    let dir = checkout();
+    let d = dir.path();
+    let robot = std::fs::read_to_string(d.join("calibrations/kuka-lwr4plus.yaml")).expect("robot");
+    let line = robot
+        .lines()
+        .find(|l| l.trim_start().starts_with("qd_max:"))
+        .expect("qd_max")
+        .to_string();
+    std::fs::create_dir_all(d.join("other")).expect("mkdir");
+    // The same plan twice, each with the puller's robot file beside it; b's differs in one value.
+    std::fs::write(d.join("tasks/kuka-lwr4plus.yaml"), &robot).expect("write");
+    std::fs::write(
+        d.join("other/kuka-lwr4plus.yaml"),
+        robot.replacen(&line, &line.replacen("110", "100", 1), 1),
+    )
+    .expect("write");
+    for p in [d.join("tasks/a.yaml"), d.join("other/b.yaml")] {
+        std::fs::copy(d.join("tasks/foam-block.yaml"), &p).expect("copy");
+        edit(
+            &p,
+            "puller: ../calibrations/kuka-lwr4plus.yaml",
+            "puller: kuka-lwr4plus.yaml",
+        );
+    }
+    let v = diff_json(d, "tasks/a.yaml", "other/b.yaml");
+    let files = v["files"].as_array().expect("files");
+    let puller = files
+        .iter()
+        .find(|f| f["role"] == "puller")
+        .unwrap_or_else(|| panic!("no puller: {v}"));
+    assert_eq!(paths_of(puller), ["qd_max[0]"], "{puller}");
+    let cutter = files
+        .iter()
+        .find(|f| f["role"] == "cutter")
+        .expect("cutter");
+    assert_eq!(cutter["changed"], false, "{cutter}");
+    assert_eq!(cutter["old_file"], "calibrations/kuka-lwr4plus.yaml");
 }

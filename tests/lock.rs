@@ -6,7 +6,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
-use common::{checkout, copy_dir, in_dir, read_mcap};
+use common::{checkout, copy_dir, edit, in_dir, read_mcap};
 use serde_json::Value;
 use sha2::{Digest, Sha256};
 
@@ -367,5 +367,56 @@ fn an_edited_lock_or_a_symlinked_one_is_judged_by_what_it_says() {
     // A YAML plan that happens to be named *.lock is a plan.
     std::fs::copy(d.join("tasks/foam-block.yaml"), d.join("tasks/plan.lock")).expect("copy");
     let o = in_dir(d, &["plan", "tasks/plan.lock"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+}
+
+/// A calibration reached by two paths (a symlink) is locked once, and the lock is usable; a lock
+/// reached through a symlinked directory resolves its paths beside its real directory.
+#[test]
+fn symlinked_calibrations_and_directories_give_usable_locks() {
+    let dir = checkout();
+    let d = dir.path();
+    std::os::unix::fs::symlink(
+        d.join("calibrations/kuka-lwr4plus.yaml"),
+        d.join("calibrations/kuka-link.yaml"),
+    )
+    .expect("symlink");
+    edit(
+        &d.join("tasks/foam-block.yaml"),
+        "puller: ../calibrations/kuka-lwr4plus.yaml",
+        "puller: ../calibrations/kuka-link.yaml",
+    );
+    let (_, lock) = lock_paper(d);
+    let files: Vec<&str> = lock["calibrations"]
+        .as_array()
+        .expect("calibrations")
+        .iter()
+        .map(|c| c["file"].as_str().expect("file"))
+        .collect();
+    assert_eq!(
+        files
+            .iter()
+            .filter(|f| f.ends_with("kuka-lwr4plus.yaml"))
+            .count(),
+        1,
+        "{files:?}"
+    );
+    let o = in_dir(d, &["plan", "locks/cut.lock"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    // locks/ moved two levels down and reached through a symlink at the top.
+    std::fs::create_dir_all(d.join("deep/er")).expect("mkdir");
+    let mut moved = lock.clone();
+    moved["plan"]["file"] = Value::from("../../../tasks/foam-block.yaml");
+    for c in moved["calibrations"].as_array_mut().expect("calibrations") {
+        let f = c["file"]
+            .as_str()
+            .expect("file")
+            .replacen("../", "../../../", 1);
+        c["file"] = Value::from(f);
+    }
+    std::fs::create_dir_all(d.join("deep/er/locks")).expect("mkdir");
+    std::fs::write(d.join("deep/er/locks/cut.lock"), moved.to_string()).expect("write");
+    std::os::unix::fs::symlink(d.join("deep/er/locks"), d.join("L")).expect("symlink");
+    let o = in_dir(d, &["plan", "L/cut.lock"]);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
 }

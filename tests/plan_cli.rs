@@ -452,7 +452,23 @@ fn plan_predicts_the_tilted_edges_deviation_and_validate_warns_above_half_a_mill
     let d = paper["passages"][0]["predicted_deviation_m"]
         .as_f64()
         .expect("predicted");
-    assert!(d > 0.2e-3 && d < 0.5e-3, "{d}");
+    // Its curve y = a0 + a1 x + a2 x^2 + a3 x^3 on [0, 0.2]: the largest curvature, by dense
+    // sampling of the closed form, times half the lead squared.
+    let [_, a1, a2, a3] = [0.096523, 0.40077, -5.49, 18.3];
+    let k_max = (0..=20_000)
+        .map(|i| {
+            let x = 0.2 * i as f64 / 20_000.0;
+            let (y1, y2) = (
+                a1 + 2.0 * a2 * x + 3.0 * a3 * x * x,
+                2.0 * a2 + 6.0 * a3 * x,
+            );
+            y2.abs() / (1.0 + y1 * y1).powf(1.5)
+        })
+        .fold(0.0, f64::max);
+    let lead = 0.1 * 5f64.to_radians().tan();
+    let expected = 0.5 * k_max * lead * lead;
+    assert!((d - expected).abs() < 1e-3 * expected, "{d} vs {expected}");
+    assert!(d < 0.5e-3, "{d}");
     let out = softcut()
         .args(["validate", "--format", "json", "tasks/foam-block.yaml"])
         .current_dir(root())

@@ -22,7 +22,8 @@ cell (same seed, in parallel) and their summaries shown side by side.
 
 A plan copied out of its repository (git difftool's old side) cannot find its calibration files
 by its relative references: they are then resolved from --base, else from the other plan's
-directory, and a note says so. Exit codes: 0 compared, 1 a plan invalid, 2 unreadable.";
+directory, and a note says so. Exit codes: 0 compared, 1 a plan invalid, 2 unreadable, 3 a
+rehearsal was stopped (a fault, Ctrl-C).";
 
 const DIFF_EXAMPLES: &str = "\
   softcut diff tasks/foam-block.yaml tasks/foam-block-12N.yaml
@@ -78,10 +79,14 @@ struct SideBySide<'a> {
     new: &'a Summary,
 }
 
-/// Loads one side; a plan that cannot find its calibrations retries from `bases` in order.
-fn load_side(path: &Path, bases: &[PathBuf]) -> Result<crate::plan::Loaded, u8> {
+/// Loads one side, with the directory its calibration references resolved from; a plan that
+/// cannot find its calibrations retries from `bases` in order.
+fn load_side(path: &Path, bases: &[PathBuf]) -> Result<(crate::plan::Loaded, PathBuf), u8> {
     let first = match crate::plan::load_with_sources(path) {
-        Ok(l) => return Ok(l),
+        Ok(l) => {
+            let own = path.parent().map(Path::to_path_buf).unwrap_or_default();
+            return Ok((l, own));
+        }
         Err(f) => f,
     };
     // Retried only when the plan could not find a calibration file: any other problem is the
@@ -98,7 +103,7 @@ fn load_side(path: &Path, bases: &[PathBuf]) -> Result<crate::plan::Loaded, u8> 
                     path.display(),
                     base.display()
                 ));
-                return Ok(l);
+                return Ok((l, base.clone()));
             }
         }
     }
@@ -245,11 +250,11 @@ pub fn run(args: &DiffArgs) -> u8 {
     old_bases.push(parent_of(&args.new));
     let mut new_bases: Vec<PathBuf> = args.base.iter().cloned().collect();
     new_bases.push(parent_of(&args.old));
-    let old = match load_side(&args.old, &old_bases) {
+    let (old, old_base) = match load_side(&args.old, &old_bases) {
         Ok(l) => l,
         Err(code) => return code,
     };
-    let new = match load_side(&args.new, &new_bases) {
+    let (new, new_base) = match load_side(&args.new, &new_bases) {
         Ok(l) => l,
         Err(code) => return code,
     };
@@ -267,7 +272,18 @@ pub fn run(args: &DiffArgs) -> u8 {
         Ok(c) => c,
         Err(code) => return code,
     };
-    let diff = crate::diff::diff(&old, &old_check, &new, &new_check);
+    let diff = crate::diff::diff(
+        crate::diff::Side {
+            loaded: &old,
+            base: &old_base,
+            check: &old_check,
+        },
+        crate::diff::Side {
+            loaded: &new,
+            base: &new_base,
+            check: &new_check,
+        },
+    );
     let infeasible: Vec<&str> = [("old", &old_check), ("new", &new_check)]
         .iter()
         .filter(|(_, c)| !c.feasible)
@@ -295,7 +311,16 @@ pub fn run(args: &DiffArgs) -> u8 {
             .as_ref()
             .map(|(o, n)| SideBySide { old: o, new: n }),
     };
-    print_output(&out, args.format)
+    let printed = print_output(&out, args.format);
+    // A rehearsal that was stopped (a fault, Ctrl-C) is the contract's exit 3, as for dry-run.
+    let stopped = summaries
+        .as_ref()
+        .is_some_and(|(o, n)| o.stop_reason.is_some() || n.stop_reason.is_some());
+    if printed == exit::OK && stopped {
+        exit::STOPPED
+    } else {
+        printed
+    }
 }
 
 /// Both plans on the simulated cell, in parallel, recorded into DIR/old and DIR/new.
@@ -550,8 +575,10 @@ fn render_text(out: &DiffOutput) -> String {
         for (name, (o, n)) in rows {
             row(&mut s, name, o, n);
         }
-        if let (Some(o), Some(n)) = (&r.old.stop_reason, &r.new.stop_reason) {
-            let _ = writeln!(s, "    stopped: old: {o}; new: {n}");
+        for (side, x) in [("old", r.old), ("new", r.new)] {
+            if let Some(reason) = &x.stop_reason {
+                let _ = writeln!(s, "    {side} stopped: {reason}");
+            }
         }
     }
     s
