@@ -61,6 +61,24 @@ struct VisionState {
     lost: bool,
 }
 
+/// The output of a tick after the run's end: the arm held at rest, the finish reported.
+fn finished_output(
+    cmd: CutterCommand,
+    puller: PullerCommand,
+    terms: ControlTerms,
+    events: Vec<Event>,
+    f: Finish,
+) -> TickOutput {
+    TickOutput {
+        cutter: cmd,
+        puller,
+        terms,
+        events,
+        safety: None,
+        finished: Some(f),
+    }
+}
+
 /// How the passage machine ended a tick early (step 4).
 enum PassageEnd {
     /// The withdraw ran out of time: an emergency.
@@ -438,14 +456,7 @@ impl CutterController {
         {
             let cmd = self.rest_command(&self.base);
             terms.phase = Phase::Done.as_str().into();
-            return TickOutput {
-                cutter: cmd,
-                puller,
-                terms,
-                events,
-                safety: None,
-                finished: Some(f),
-            };
+            return finished_output(cmd, puller, terms, events, f);
         }
         if !(finite_joints(&q) && finite_joints(&input.cutter.qdot) && t.is_finite()) {
             let v = Violation {
@@ -466,14 +477,7 @@ impl CutterController {
                 let cmd = self.rest_command(&self.base);
                 self.commit(cmd);
                 terms.phase = phase.as_str().into();
-                return TickOutput {
-                    cutter: cmd,
-                    puller,
-                    terms,
-                    events,
-                    safety: None,
-                    finished: Some(f),
-                };
+                return finished_output(cmd, puller, terms, events, f);
             }
         };
         let V_star = self.cartesian_term(t, &X_OT, &sp, phase, fresh, &mut terms);
