@@ -283,6 +283,14 @@ fn an_infeasible_plan_is_not_locked_and_a_broken_lock_is_refused() {
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
     assert!(stderr(&o).contains("infeasible"), "{}", stderr(&o));
     assert!(!d.join("far.lock").exists());
+    // A lock already at that path is left as it was, and the message says it no longer matches.
+    let o = in_dir(d, &["plan", "tasks/foam-block.yaml", "--out", "kept.lock"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let kept = std::fs::read(d.join("kept.lock")).expect("lock");
+    let o = in_dir(d, &["plan", "tasks/far.yaml", "--out", "kept.lock"]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("left as it was"), "{}", stderr(&o));
+    assert_eq!(std::fs::read(d.join("kept.lock")).expect("lock"), kept);
     // A lock that is not one: located error, exit 1; a lock that is not there: exit 2.
     std::fs::write(
         d.join("bad.lock"),
