@@ -152,6 +152,17 @@ impl PlannedCurve {
             .fold(0.0, |acc, (k, c)| acc * x + (k * (k - 1)) as f64 * c)
     }
 
+    /// y, dy/dx and d^2y/dx^2 in one Horner pass.
+    fn y_dy_d2y(&self, x: f64) -> (f64, f64, f64) {
+        let (mut y, mut d, mut d2) = (0.0, 0.0, 0.0);
+        for c in self.coefficients.iter().rev() {
+            d2 = d2 * x + 2.0 * d;
+            d = d * x + y;
+            y = y * x + c;
+        }
+        (y, d, d2)
+    }
+
     fn speed(&self, x: f64) -> f64 {
         let d = self.dy(x);
         (1.0 + d * d).sqrt()
@@ -270,13 +281,14 @@ impl PlannedCurve {
     pub fn project(&self, q: &Vector2<f64>, x_guess: f64) -> (f64, f64, f64) {
         let mut x = if x_guess.is_finite() { x_guess } else { q.x };
         for _ in 0..12 {
-            let y = self.y(x);
-            let d = self.dy(x);
+            let (y, d, d2) = self.y_dy_d2y(x);
             let g = (x - q.x) + (y - q.y) * d;
-            let gp = 1.0 + d * d + (y - q.y) * self.d2y(x);
+            let gp = 1.0 + d * d + (y - q.y) * d2;
             let step = if gp > 1e-9 { g / gp } else { g / (1.0 + d * d) };
             x -= step;
-            if step.abs() < 1e-12 {
+            // Newton converges quadratically: after a step of 1 nm the error is of the order of
+            // the curvature times 1e-18 m.
+            if step.abs() < 1e-9 {
                 break;
             }
         }
@@ -373,6 +385,9 @@ pub struct Material {
     /// the row within the footprint): an edge that enters a row from the top, not through the
     /// near face, plunges into it.
     last_edge: Vec<f64>,
+    /// x of each row's projection onto the curve at the previous tick (NaN: none), the warm
+    /// start of this tick's (the edge moves microns per tick).
+    last_x: Vec<f64>,
     /// Toughness per arc-length cell (N/m).
     toughness: Vec<f64>,
     dev_sum_sq: f64,
@@ -466,6 +481,7 @@ impl Material {
             front: vec![s_lo; n_rows],
             start: vec![s_lo; n_rows],
             last_edge: vec![f64::NAN; n_rows],
+            last_x: vec![f64::NAN; n_rows],
             toughness,
             dev_sum_sq: 0.0,
             dev_count: 0,
@@ -553,8 +569,14 @@ impl Material {
             if q.x < -g || q.x > self.size.x + g || q.y < -g || q.y > self.size.y + g {
                 continue;
             }
-            let (xp, s_edge, lateral) = self.curve.project(&Vector2::new(q.x, q.y), x_guess);
+            let warm = self.last_x.get(j).copied().filter(|x| x.is_finite());
+            let (xp, s_edge, lateral) = self
+                .curve
+                .project(&Vector2::new(q.x, q.y), warm.unwrap_or(x_guess));
             x_guess = xp;
+            if let Some(slot) = self.last_x.get_mut(j) {
+                *slot = xp;
+            }
             if !s_edge.is_finite() {
                 continue;
             }
@@ -836,6 +858,24 @@ pub(crate) mod tests {
                 (x, c)
             })
             .collect()
+    }
+
+    #[test]
+    fn one_horner_pass_gives_the_cubic_and_its_derivatives_in_closed_form() {
+        // y = 0.096523 + 0.40077 x - 5.49 x^2 + 18.3 x^3 (the paper plan's curve).
+        let c = PlannedCurve::new(&CurveSpec {
+            coefficients: vec![0.096523, 0.40077, -5.49, 18.3],
+            x_start_m: 0.0,
+            x_end_m: 0.2,
+        })
+        .unwrap();
+        for x in [0.0, 0.037, 0.1, 0.163, 0.2, -0.05, 0.31] {
+            let (y, d, d2) = c.y_dy_d2y(x);
+            let y_ = 0.096523 + 0.40077 * x - 5.49 * x * x + 18.3 * x * x * x;
+            let d_ = 0.40077 - 2.0 * 5.49 * x + 3.0 * 18.3 * x * x;
+            let d2_ = -2.0 * 5.49 + 6.0 * 18.3 * x;
+            assert!((y - y_).abs() < 1e-15 && (d - d_).abs() < 1e-14 && (d2 - d2_).abs() < 1e-13);
+        }
     }
 
     #[test]
