@@ -43,6 +43,8 @@ fn bench_dry_run(c: &mut Criterion) {
         command_line: vec!["bench".into()],
         sources: Vec::new(),
         lock: None,
+        vision_model: Default::default(),
+        record: true,
     };
     let stop = AtomicBool::new(false);
     let mut group = c.benchmark_group("dry_run");

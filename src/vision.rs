@@ -202,6 +202,47 @@ pub fn undistort_points_cv(
     Ok(out)
 }
 
+/// Where points given in the camera frame C (m, z forward) appear in the distorted image of `cam`
+/// (OpenCV `projectPoints`, pinhole with k1, k2, p1, p2, k3). Points at or behind the camera plane
+/// are left out: the result holds (index into `p_C`, pixel) pairs, in order.
+pub fn project_points_cv(
+    cam: &CameraCalibration,
+    p_C: &[[f64; 3]],
+) -> Result<Vec<(usize, [f64; 2])>, VisionError> {
+    validate_calibration(cam)?;
+    let ahead: Vec<usize> = (0..p_C.len())
+        .filter(|&i| p_C[i].iter().all(|v| v.is_finite()) && p_C[i][2] > 1e-6)
+        .collect();
+    if ahead.is_empty() {
+        return Ok(Vec::new());
+    }
+    let obj: Vector<core::Point3d> = ahead
+        .iter()
+        .map(|&i| core::Point3d::new(p_C[i][0], p_C[i][1], p_C[i][2]))
+        .collect();
+    let zero = Mat::from_slice(&[0.0_f64; 3])?.try_clone()?;
+    let mut out: Vector<Point2d> = Vector::new();
+    calib3d::project_points_def(
+        &obj,
+        &zero,
+        &zero,
+        &camera_matrix(cam)?,
+        &dist_coeffs(cam)?,
+        &mut out,
+    )?;
+    if out.len() != ahead.len() {
+        return Err(VisionError::OpenCv(
+            "projectPoints returned a different number of points".into(),
+        ));
+    }
+    Ok(ahead
+        .into_iter()
+        .zip(out.iter())
+        .filter(|(_, q)| q.x.is_finite() && q.y.is_finite())
+        .map(|(i, q)| (i, [q.x, q.y]))
+        .collect())
+}
+
 /// Encodes a grey image as PNG (OpenCV imgcodecs), for recording frames as
 /// foxglove.CompressedImage.
 pub fn encode_png(img: &GrayImage) -> Result<Vec<u8>, VisionError> {

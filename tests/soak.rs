@@ -310,6 +310,8 @@ fn in_process_dry_runs_alone() {
             command_line: vec!["soak".into()],
             sources: Vec::new(),
             lock: None,
+            vision_model: Default::default(),
+            record: true,
         };
         let summary = runner::dry_run(&plan, Path::new(&plan_path), &opts, &stop, &mut |_| {})
             .expect("dry run");

@@ -389,6 +389,8 @@ fn dry_run_both(
                     command_line: command_line.clone(),
                     sources: loaded.files.clone(),
                     lock: None,
+                    vision_model: Default::default(),
+                    record: true,
                 };
                 let stop = &stop;
                 s.spawn(move || runner::dry_run(&loaded.plan, path, &opts, stop, &mut |_| {}))

@@ -40,6 +40,13 @@ pub struct DryRunArgs {
     /// model_mismatch).
     #[arg(long)]
     pub no_mismatch: bool,
+    /// How the camera is simulated: `images` renders every frame and detects the dots with the
+    /// OpenCV pipeline a real camera's frames go through; `projected` projects the dots through
+    /// the simulated camera with the detector's measured noise and latency (no image is made:
+    /// several times faster, used by `softcut tune`, agreeing with `images` within the bounds
+    /// README states).
+    #[arg(long, value_enum, default_value_t = VisionModelArg::Images)]
+    pub vision_model: VisionModelArg,
     /// Inject a fault, e.g. `wrench-dropout@5s`, `force-spike@8s:80N`, `camera-dropout@3s`,
     /// `joint-freeze@4s`, `stop@10s` (operator stop). Repeatable.
     #[arg(long = "fault", value_name = "SPEC")]
@@ -48,6 +55,22 @@ pub struct DryRunArgs {
     /// there. Progress and diagnostics go to stderr either way.
     #[arg(long, value_enum, default_value_t = Format::Text)]
     pub format: Format,
+}
+
+/// `--vision-model` on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum VisionModelArg {
+    Images,
+    Projected,
+}
+
+impl From<VisionModelArg> for runner::VisionModel {
+    fn from(v: VisionModelArg) -> Self {
+        match v {
+            VisionModelArg::Images => runner::VisionModel::Images,
+            VisionModelArg::Projected => runner::VisionModel::Projected,
+        }
+    }
 }
 
 pub fn run(args: &DryRunArgs) -> u8 {
@@ -103,6 +126,8 @@ pub fn run(args: &DryRunArgs) -> u8 {
         command_line,
         sources,
         lock: input.lock,
+        vision_model: args.vision_model.into(),
+        record: true,
     };
     let mut progress = super::progress::Reporter::stderr();
     let result = runner::dry_run(&plan, &plan_path, &opts, &stop, &mut |p| progress.update(p));

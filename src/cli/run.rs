@@ -173,6 +173,8 @@ pub fn run(args: &RunArgs) -> u8 {
         command_line,
         sources,
         lock: input.lock,
+        vision_model: Default::default(),
+        record: true,
     };
     let grasp = Arc::new(AtomicBool::new(args.confirm));
     let reader_started = AtomicBool::new(false);

@@ -78,6 +78,141 @@ impl VisionFeed for RenderedVision {
     }
 }
 
+/// Standard deviation of the detector's centre error on rendered frames (px, each axis), as
+/// measured by the test `projected_noise_is_the_detectors` on views of the paper's plan (blur,
+/// noise, texture and perspective of the renderer, grey-weighted centroids of the detector):
+/// 0.044 px across and 0.033 px along, with a bias of 0.02 px.
+pub const DETECTOR_CENTRE_SIGMA_PX: f64 = 0.04;
+
+/// Pixels a dot's image must keep from the border to be returned (the detector's border margin
+/// and its centroid margin).
+const PROJECTED_BORDER_PX: f64 = 4.0;
+
+/// The fast vision model of `softcut tune`: the dots the simulated cell exposes are projected
+/// through the real camera (OpenCV `projectPoints`, the world's intrinsics, distortion and pose,
+/// not the calibration's) and returned with Gaussian noise of the detector's measured spread,
+/// one camera period after capture like the rendered feed. A dot is returned when its whole
+/// image lies inside the frame (its projected radius plus the detector's margins); the
+/// detector's losses beyond that (a dot merged with a dark edge) are not modelled, and the
+/// summary's agreement with the image pipeline is bounded by the test
+/// `projected_vision_gives_the_summary_of_the_images` (tests/tune.rs).
+pub struct ProjectedVision {
+    camera: crate::plan::model::CameraCalibration,
+    dot_radius_m: f64,
+    jobs: Receiver<Job>,
+    sender: Option<mpsc::Sender<Job>>,
+    pending: VecDeque<Pending>,
+    latency_s: f64,
+    rng: rand_chacha::ChaCha8Rng,
+    noise: rand_distr::Normal<f64>,
+}
+
+impl ProjectedVision {
+    /// The model of `world`'s real camera, plugged into `sim` (frames delivered one camera
+    /// period of `plan` after capture); its noise is drawn from `seed`.
+    pub fn attach(
+        sim: &mut SimCell,
+        world: &World,
+        plan: &Plan,
+        seed: u64,
+    ) -> Result<ProjectedVision, crate::vision::VisionError> {
+        use rand::SeedableRng;
+        let camera = world.calibration.camera.clone();
+        crate::vision::validate_calibration(&camera)?;
+        let (tx, rx) = mpsc::channel::<Job>();
+        let noise = rand_distr::Normal::new(0.0, DETECTOR_CENTRE_SIGMA_PX)
+            .map_err(|e| crate::vision::VisionError::InvalidInput(e.to_string()))?;
+        let latency_s = 1.0 / plan.vision.camera_rate_hz;
+        let mut v = ProjectedVision {
+            camera,
+            dot_radius_m: 0.5 * plan.object.markers.diameter_m,
+            jobs: rx,
+            sender: Some(tx),
+            pending: VecDeque::new(),
+            latency_s: if latency_s.is_finite() && latency_s > 0.0 {
+                latency_s
+            } else {
+                0.0
+            },
+            rng: rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x005e_ed0f_d075),
+            noise,
+        };
+        if let Some(tx) = v.sender.take() {
+            sim.set_camera(Box::new(move |X_WC, dots_W| {
+                let _ = tx.send(Job {
+                    X_WC: *X_WC,
+                    dots_W: dots_W.to_vec(),
+                });
+                GrayImage {
+                    width: 0,
+                    height: 0,
+                    data: Vec::new(),
+                }
+            }));
+        }
+        Ok(v)
+    }
+
+    /// The dots of one exposure as the detector would return them.
+    fn observe(&mut self, job: &Job) -> Vec<[f64; 2]> {
+        use rand::distr::Distribution;
+        let X_CW = job.X_WC.inverse();
+        let p_C: Vec<[f64; 3]> = job
+            .dots_W
+            .iter()
+            .map(|p| {
+                let q = X_CW * p;
+                [q.x, q.y, q.z]
+            })
+            .collect();
+        let Ok(seen) = crate::vision::project_points_cv(&self.camera, &p_C) else {
+            return Vec::new();
+        };
+        let (w, h) = (self.camera.width as f64, self.camera.height as f64);
+        let f = self.camera.fx.max(self.camera.fy);
+        let mut out = Vec::with_capacity(seen.len());
+        for (i, [u, v]) in seen {
+            let r = f * self.dot_radius_m / p_C[i][2] + PROJECTED_BORDER_PX;
+            if u - r < 0.0 || v - r < 0.0 || u + r > w - 1.0 || v + r > h - 1.0 {
+                continue;
+            }
+            let du = self.noise.sample(&mut self.rng);
+            let dv = self.noise.sample(&mut self.rng);
+            out.push([u + du, v + dv]);
+        }
+        out
+    }
+}
+
+impl VisionFeed for ProjectedVision {
+    fn captured(&mut self, t_s: f64, kept: bool) {
+        self.pending.push_back(Pending { t_s, keep: kept });
+    }
+
+    fn ready(&mut self, t_s: f64) -> Vec<Result<Seen, String>> {
+        let mut out = Vec::new();
+        while let Some(p) = self.pending.front().copied() {
+            if t_s + 1e-9 < p.t_s + self.latency_s {
+                break;
+            }
+            self.pending.pop_front();
+            // The cell sent the exposure when it captured it; a frame without one shows no dot.
+            let points_px = match self.jobs.try_recv() {
+                Ok(job) => self.observe(&job),
+                Err(_) => Vec::new(),
+            };
+            if p.keep {
+                out.push(Ok(Seen {
+                    t_s: p.t_s,
+                    points_px,
+                    image: None,
+                }));
+            }
+        }
+        out
+    }
+}
+
 /// Frames the thread may be asked for ahead of the loop.
 const QUEUE: usize = 8;
 
@@ -231,6 +366,94 @@ mod tests {
 
     fn camera() -> CameraCalibration {
         crate::sim::tests::test_plan().calibration.camera
+    }
+
+    /// The detector's centre error on rendered frames of the paper's plan, seen from the start
+    /// pose of a dry run and from poses moved along and across the cut: per-axis spread (the
+    /// model's [`DETECTOR_CENTRE_SIGMA_PX`]), mean bias and the share of projected dots found.
+    #[test]
+    fn projected_noise_is_the_detectors() {
+        use nalgebra::{Translation3, UnitQuaternion, Vector3};
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tasks/foam-block.yaml");
+        let plan = crate::plan::load(&path).expect("paper plan loads");
+        let (q_c, q_p) = crate::runner::start_configurations(&plan).expect("start");
+        let sim = SimCell::new(&plan, crate::sim::SimOptions::default(), q_c, q_p).expect("sim");
+        let cam = plan.calibration.camera.clone();
+        let top = TopSurface {
+            X_WO: sim.X_WM(),
+            size: plan.object.size,
+        };
+        let dots = sim.dots_W();
+        let mut renderer = Renderer::new(&cam, 11).expect("renderer");
+        let mut detector = crate::hw::camera::plan_detector(&plan).expect("detector");
+        let X_WC0 = sim.camera_pose_W();
+        let (mut errs, mut expected, mut found) = (Vec::new(), 0usize, 0usize);
+        for k in 0..12 {
+            // Moved along x and y of W by up to 40 mm, tilted by up to 3 deg.
+            let t = k as f64;
+            let shift = Translation3::new(0.04 * (t / 11.0 - 0.5), 0.01 * (t % 3.0 - 1.0), 0.0);
+            let tilt =
+                UnitQuaternion::from_scaled_axis(Vector3::new(0.05 * (t % 2.0 - 0.5), 0.0, 0.0));
+            let X_WC =
+                nalgebra::Isometry3::from_parts(shift * X_WC0.translation, tilt * X_WC0.rotation);
+            let img = renderer
+                .render(&X_WC, &top, &dots, plan.object.markers.diameter_m)
+                .unwrap();
+            let seen = detector.detect(&img).unwrap();
+            let X_CW = X_WC.inverse();
+            let p_C: Vec<[f64; 3]> = dots
+                .iter()
+                .map(|p| {
+                    let q = X_CW * p;
+                    [q.x, q.y, q.z]
+                })
+                .collect();
+            let f = cam.fx.max(cam.fy);
+            for (i, [u, v]) in crate::vision::project_points_cv(&cam, &p_C).unwrap() {
+                let r = f * 0.5 * plan.object.markers.diameter_m / p_C[i][2] + PROJECTED_BORDER_PX;
+                if u - r < 0.0
+                    || v - r < 0.0
+                    || u + r > cam.width as f64 - 1.0
+                    || v + r > cam.height as f64 - 1.0
+                {
+                    continue;
+                }
+                expected += 1;
+                if let Some(d) = seen
+                    .iter()
+                    .map(|s| [s[0] - u, s[1] - v])
+                    .find(|d| d[0].hypot(d[1]) < 2.0)
+                {
+                    found += 1;
+                    errs.push(d);
+                }
+            }
+        }
+        assert!(expected > 100, "{expected} dots in view");
+        let n = errs.len() as f64;
+        let mean = |k: usize| errs.iter().map(|e| e[k]).sum::<f64>() / n;
+        let sd = |k: usize| {
+            let m = mean(k);
+            (errs.iter().map(|e| (e[k] - m).powi(2)).sum::<f64>() / n).sqrt()
+        };
+        let (sx, sy) = (sd(0), sd(1));
+        eprintln!(
+            "detector vs projection: {found}/{expected} found, bias ({:.4}, {:.4}) px, sd ({sx:.4}, {sy:.4}) px",
+            mean(0),
+            mean(1)
+        );
+        // Nearly every dot the model returns, the detector finds (240 of 252 here: the model's
+        // known optimism, bounded at the summary by tests/tune.rs).
+        assert!(found as f64 >= 0.9 * expected as f64, "{found}/{expected}");
+        // The model's spread is the detector's within a factor 2, and its bias is negligible
+        // against it.
+        for s in [sx, sy] {
+            assert!(
+                (0.5 * DETECTOR_CENTRE_SIGMA_PX..=2.0 * DETECTOR_CENTRE_SIGMA_PX).contains(&s),
+                "sd {s} px against the model's {DETECTOR_CENTRE_SIGMA_PX} px"
+            );
+        }
+        assert!(mean(0).abs() < 0.1 && mean(1).abs() < 0.1);
     }
 
     #[test]

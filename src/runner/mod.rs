@@ -56,9 +56,28 @@ pub struct RunOptions {
     /// first): hashed and attached to the recording without reading them again. Empty: the plan
     /// file is hashed from disk and nothing is attached.
     pub sources: Vec<crate::plan::SourceFile>,
+    /// Where the dry run's camera observations come from: the rendered images through the
+    /// OpenCV pipeline, or the fast model of [`camera::ProjectedVision`]. Only the dry run reads it.
+    pub vision_model: VisionModel,
+    /// Whether the run writes run.mcap (off only for `softcut tune`'s candidate runs, whose
+    /// summaries are their whole result).
+    pub record: bool,
     /// The plan lock the run was given (`softcut dry-run cut.lock`), verified: summary.json's
     /// `lock`. Its bytes are among `sources`.
     pub lock: Option<PlanRef>,
+}
+
+/// How the dry run's camera is simulated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VisionModel {
+    /// Every frame rendered and detected by the OpenCV pipeline (what a real camera goes
+    /// through).
+    #[default]
+    Images,
+    /// The dots projected through the real camera with the detector's measured noise and the
+    /// same latency ([`camera::ProjectedVision`]): no image is made.
+    Projected,
 }
 
 /// Progress of a run, for the command line (which alone decides what to print): handed to the
@@ -320,14 +339,29 @@ pub fn dry_run(
     };
     let mut sim = SimCell::in_world(plan, &world, sim_opts, q0_c, q0_p)
         .map_err(|e| RunError::Sim(e.to_string()))?;
-    // The real camera renders; the detector knows only the calibrated one.
-    let thread = camera::CameraThread::attach(&mut sim, &world, plan, opts.seed)
-        .map_err(|e| RunError::Sim(e.to_string()))?;
-    let detector =
-        crate::hw::camera::plan_detector(plan).map_err(|e| RunError::Sim(e.to_string()))?;
-    let mut eyes = camera::RenderedVision::new(thread, detector);
+    // The real camera renders (or projects); the detector knows only the calibrated one.
+    let mut eyes: Box<dyn camera::VisionFeed> = match opts.vision_model {
+        VisionModel::Images => {
+            let thread = camera::CameraThread::attach(&mut sim, &world, plan, opts.seed)
+                .map_err(|e| RunError::Sim(e.to_string()))?;
+            let detector =
+                crate::hw::camera::plan_detector(plan).map_err(|e| RunError::Sim(e.to_string()))?;
+            Box::new(camera::RenderedVision::new(thread, detector))
+        }
+        VisionModel::Projected => Box::new(
+            camera::ProjectedVision::attach(&mut sim, &world, plan, opts.seed)
+                .map_err(|e| RunError::Sim(e.to_string()))?,
+        ),
+    };
     let run = drive(
-        &mut sim, &mut eyes, plan, plan_path, opts, q0_c, stop, progress,
+        &mut sim,
+        eyes.as_mut(),
+        plan,
+        plan_path,
+        opts,
+        q0_c,
+        stop,
+        progress,
     )?;
     let mut summary = run.summary(opts, wall0.elapsed().as_secs_f64());
     summary.model_mismatch = world.drawn;
@@ -483,7 +517,24 @@ impl<'a> Drive<'a> {
                 data: f.bytes.clone(),
             })
             .collect();
-        let mcap_path = opts.out_dir.join("run.mcap");
+        let mcap_path = if opts.record {
+            opts.out_dir.join("run.mcap")
+        } else {
+            PathBuf::new()
+        };
+        if !opts.record {
+            return Ok(Self {
+                plan,
+                opts,
+                controller,
+                curve_length,
+                cutter_chain,
+                puller_chain,
+                plan_ref,
+                mcap_path,
+                rec: RunRecorder::off(),
+            });
+        }
         let recorder = Recorder::create(
             &mcap_path,
             RecordMeta {

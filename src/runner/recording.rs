@@ -28,9 +28,10 @@ pub const JPEG_QUALITY: i32 = 80;
 
 const JOINT_NAMES: [&str; 7] = ["a1", "a2", "a3", "a4", "a5", "a6", "a7"];
 
-/// Decimating front of the recorder for one run.
+/// Decimating front of the recorder for one run; without a recorder ([`RunRecorder::off`], the
+/// dry runs of `softcut tune`) it records nothing and costs nothing.
 pub struct RunRecorder {
-    rec: Recorder,
+    rec: Option<Recorder>,
     next_terms: f64,
     next_tf: f64,
     next_image: f64,
@@ -48,7 +49,7 @@ fn xyz(v: &nalgebra::Vector3<f64>) -> [f64; 3] {
 impl RunRecorder {
     pub fn new(rec: Recorder, planned_curve_O: Vec<[f64; 3]>) -> Self {
         RunRecorder {
-            rec,
+            rec: Some(rec),
             next_terms: 0.0,
             next_tf: 0.0,
             next_image: 0.0,
@@ -57,6 +58,25 @@ impl RunRecorder {
             vision_curve: Vec::new(),
             planned: planned_curve_O,
         }
+    }
+
+    /// A front that records nothing (no file is created).
+    pub fn off() -> Self {
+        RunRecorder {
+            rec: None,
+            next_terms: 0.0,
+            next_tf: 0.0,
+            next_image: 0.0,
+            next_scene: 0.0,
+            paths: Vec::new(),
+            vision_curve: Vec::new(),
+            planned: Vec::new(),
+        }
+    }
+
+    /// Whether anything is recorded.
+    pub fn is_on(&self) -> bool {
+        self.rec.is_some()
     }
 
     /// What is written once, at the start: the planned curve and the camera calibration.
@@ -77,16 +97,18 @@ impl RunRecorder {
     }
 
     fn send(&self, topic: Topic, t_s: f64, payload: Value) {
-        self.rec.send(Record {
-            topic,
-            t_s,
-            payload,
-        });
+        if let Some(rec) = &self.rec {
+            rec.send(Record {
+                topic,
+                t_s,
+                payload,
+            });
+        }
     }
 
     /// Messages dropped so far because the queue was full.
     pub fn dropped(&self) -> u64 {
-        self.rec.dropped()
+        self.rec.as_ref().map_or(0, Recorder::dropped)
     }
 
     /// One control period.
@@ -102,6 +124,9 @@ impl RunRecorder {
         X_WC: &Isometry3<f64>,
     ) {
         let t = m.t_s;
+        if self.rec.is_none() {
+            return;
+        }
         if due(t, TERMS_RATE_HZ, &mut self.next_terms) {
             if let Ok(v) = serde_json::to_value(terms) {
                 let mut v = v;
@@ -226,7 +251,7 @@ impl RunRecorder {
         jpeg: impl FnOnce() -> Option<Vec<u8>>,
         points_px: &[[f64; 2]],
     ) {
-        if !due(t_s, IMAGE_RATE_HZ, &mut self.next_image) {
+        if self.rec.is_none() || !due(t_s, IMAGE_RATE_HZ, &mut self.next_image) {
             return;
         }
         if let Some(bytes) = jpeg() {
@@ -246,6 +271,9 @@ impl RunRecorder {
 
     /// Controller events (passage transitions flush the chunk: a crash loses at most a passage).
     pub fn events(&self, events: &[Event]) {
+        let Some(rec) = &self.rec else {
+            return;
+        };
         for e in events {
             let (level, name) = match &e.kind {
                 EventKind::Phase { .. } => (fox::LogLevel::Info, "passage"),
@@ -266,7 +294,7 @@ impl RunRecorder {
             self.send(Topic::Events, e.t_s, fox::log(e.t_s, level, name, &msg));
             if let EventKind::Phase { to, .. } = &e.kind {
                 if to.as_str() == "return" {
-                    self.rec.flush_chunk();
+                    rec.flush_chunk();
                 }
             }
         }
@@ -289,16 +317,22 @@ impl RunRecorder {
 
     /// Why the recording failed, once a write to run.mcap failed (a cheap check).
     pub fn failure(&self) -> Option<String> {
-        if self.rec.failed() {
-            self.rec.failure()
-        } else {
-            None
-        }
+        self.rec
+            .as_ref()
+            .filter(|r| r.failed())
+            .and_then(Recorder::failure)
     }
 
-    /// Finish the file with the summary as metadata.
+    /// Finish the file with the summary as metadata (nothing to finish when off).
     pub fn finish(self, summary: &Value) -> Result<record::RecordStats, record::RecordError> {
-        self.rec.finish(summary)
+        match self.rec {
+            Some(rec) => rec.finish(summary),
+            None => Ok(record::RecordStats {
+                messages: 0,
+                dropped: 0,
+                bytes: 0,
+            }),
+        }
     }
 }
 
