@@ -16,6 +16,7 @@ object:
     pull_contact_reduction: 1.25
     deformation_tolerance: "6 mm"
     pull_deformation: "2 mm"
+    pull_reference: "5 N"          # the pull the two effects above are stated at
     placement_error: { dx: "-2 mm", dy: "2 mm", yaw: "-1 deg" }
 
 # y = -0.3 x^2 + 0.09 x + 0.05832 (metres): an arc 5 mm high about y = 60 mm.

@@ -236,6 +236,7 @@ pub(crate) mod fixture {
                     pull_contact_reduction: 0.5,
                     deformation_tolerance_m: 0.01,
                     pull_deformation_m: 0.003,
+                    pull_reference_n: None,
                     placement_error: PlacementError {
                         dx_m: 0.0,
                         dy_m: 0.0,

@@ -251,6 +251,15 @@ fn build() -> Vec<Bound> {
     );
     add(
         p,
+        "object.material.pull_reference",
+        Some(Force),
+        "N",
+        0.1,
+        200.0,
+        "a pull the puller can apply and the sensor measure",
+    );
+    add(
+        p,
         "object.material.deformation_tolerance",
         Some(Length),
         "mm",

@@ -660,6 +660,12 @@ pub fn load_with_sources_from(path: &Path, base: &Path) -> Result<Loaded, LoadFa
     loaded_of(semantic::load_plan_from(path, base))
 }
 
+/// A plan given as text (`softcut tune`'s candidates), reported as `path`, its calibration
+/// references resolved from `base`.
+pub fn load_text_from(path: &Path, bytes: Vec<u8>, base: &Path) -> Result<Loaded, LoadFailure> {
+    loaded_of(semantic::load_plan_text(path, bytes, base))
+}
+
 fn loaded_of(o: semantic::Outcome) -> Result<Loaded, LoadFailure> {
     match o.plan {
         Some(plan) => Ok(Loaded {

@@ -101,8 +101,19 @@ pub struct MaterialSpec {
     pub deformation_tolerance_m: f64,
     /// Lateral (y in O) displacement of the cut line at full pull, before the end of separation.
     pub pull_deformation_m: f64,
+    /// The pull (N) at which `pull_contact_reduction` and `pull_deformation_m` are stated;
+    /// `None`: at the plan's own |f_p| (see [`MaterialSpec::pull_reference`]).
+    pub pull_reference_n: Option<f64>,
     /// Placement error of the real block relative to the plan's X_WO.
     pub placement_error: PlacementError,
+}
+
+impl MaterialSpec {
+    /// The pull (N) the material's pull effects are stated at: `pull_reference_n`, else the
+    /// plan's own pull `plan_pull_n` (then any pull the plan asks for is "the nominal one").
+    pub fn pull_reference(&self, plan_pull_n: f64) -> f64 {
+        self.pull_reference_n.unwrap_or(plan_pull_n)
+    }
 }
 
 /// A stretch of the curve (in x of O) with a different toughness.

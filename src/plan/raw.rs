@@ -218,6 +218,12 @@ pub struct MaterialFile {
     pub deformation_tolerance: Length,
     /// Lateral displacement of the cut line at full pull.
     pub pull_deformation: Length,
+    /// The pull force at which pull_contact_reduction and pull_deformation are stated: a property
+    /// of the material, so that a plan pulling harder or softer opens the cut and shifts the block
+    /// more or less [default: the plan's own pull, |pull.force|, with which a change of the pull
+    /// changes nothing in the simulated material].
+    #[serde(default)]
+    pub pull_reference: Option<Force>,
     /// Where the real block sits relative to the plan's pose (object frame).
     pub placement_error: PlacementErrorFile,
 }

@@ -129,6 +129,19 @@ pub(crate) fn load_plan_from(path: &Path, base: &Path) -> Outcome {
     limited(load_plan_with(path, Some(base), Reader::default()))
 }
 
+/// [`load_plan_from`] of a plan whose text is given (a candidate of `softcut tune`, written by
+/// rewriting scalars of the plan at `path`): diagnostics name `path`; its calibration files are
+/// read from disk, relative to `base`.
+pub(crate) fn load_plan_text(path: &Path, bytes: Vec<u8>, base: &Path) -> Outcome {
+    let mut reader = Reader::default();
+    reader.files.push(SourceFile {
+        path: path.to_path_buf(),
+        sha256: sha256_hex(&bytes),
+        bytes,
+    });
+    limited(load_plan_with(path, Some(base), reader))
+}
+
 fn load_plan_with(path: &Path, base_override: Option<&Path>, mut reader: Reader) -> Outcome {
     let bytes = match reader.read(path) {
         Ok(b) => b.to_vec(),
@@ -423,6 +436,7 @@ fn check_plan(
                 pull_contact_reduction: mat.pull_contact_reduction,
                 deformation_tolerance_m: mat.deformation_tolerance.0,
                 pull_deformation_m: mat.pull_deformation.0,
+                pull_reference_n: mat.pull_reference.map(|f| f.0),
                 placement_error: PlacementError {
                     dx_m: pe.dx.0,
                     dy_m: pe.dy.0,

@@ -10,7 +10,8 @@
 //!   the real block's grasp (`X_WG = X_WP * X_OG`, X_WP the placed block), and the force the arm
 //!   applies to the block is f = R_WB (f_p + k_p (p_BG_cmd - p_BG)), the stiffness term of eq. 7 on
 //!   the translation error and the added wrench f_p. Only the part of that force along the plan's
-//!   nominal pull direction counts as pulling (`pull_ratio` = that part / |f_p,nominal|, >= 0).
+//!   nominal pull direction counts as pulling (`pull_ratio` = that part / the material's
+//!   `pull_reference`, >= 0; the reference defaults to |f_p,nominal|).
 //!   With `SimOptions::pull = false` the puller only holds: `pull_ratio = 0`. The puller is modelled
 //!   in Cartesian space only: its measured joints stay at `q0_puller` with zero velocity.
 #![allow(non_snake_case)]
@@ -69,21 +70,30 @@ pub struct Puller {
     X_WB: Isometry3<f64>,
     q: Joints,
     enabled: bool,
-    /// Unit direction of the nominal pull in W and its magnitude.
+    /// Unit direction of the nominal pull in W, and the material's pull reference (N).
     u_nominal_W: Vector3<f64>,
     nominal_n: f64,
     applied_W: Vector3<f64>,
 }
 
 impl Puller {
-    /// `f_nominal_W`: the plan's pull force f_p expressed in W.
-    pub fn new(X_WB: Isometry3<f64>, q0: Joints, f_nominal_W: Vector3<f64>, enabled: bool) -> Self {
+    /// `f_nominal_W`: the plan's pull force f_p expressed in W; `reference_n`: the pull the
+    /// material's pull effects are stated at (the pull ratio is the pull applied along f_p over
+    /// it).
+    pub fn new(
+        X_WB: Isometry3<f64>,
+        q0: Joints,
+        f_nominal_W: Vector3<f64>,
+        reference_n: f64,
+        enabled: bool,
+    ) -> Self {
         let n = f_nominal_W.norm();
-        let (u, nominal) = if n.is_finite() && n > 0.0 {
-            (f_nominal_W / n, n)
-        } else {
-            (Vector3::zeros(), 0.0)
-        };
+        let (u, nominal) =
+            if n.is_finite() && n > 0.0 && reference_n.is_finite() && reference_n > 0.0 {
+                (f_nominal_W / n, reference_n)
+            } else {
+                (Vector3::zeros(), 0.0)
+            };
         Self {
             X_WB,
             q: q0,
@@ -159,7 +169,7 @@ mod tests {
             ),
         );
         let f_nom_W = Vector3::new(0.0, 10.0, 0.0);
-        let mut p = Puller::new(X_WB, Joints::zeros(), f_nom_W, true);
+        let mut p = Puller::new(X_WB, Joints::zeros(), f_nom_W, f_nom_W.norm(), true);
         let X_WG = Isometry3::translation(0.5, 0.2, 0.1);
         let X_BG = X_WB.inverse() * X_WG;
         // f_p in B along +x_B = +y_W, 10 N; hooks exactly at the command: ratio 1.
@@ -174,7 +184,7 @@ mod tests {
         let X_WG2 = Isometry3::translation(0.5, 0.202, 0.1);
         assert!((p.step(&cmd, &X_WG2) - 0.8).abs() < 1e-9);
         assert!((p.applied_W() - Vector3::new(0.0, 8.0, 0.0)).norm() < 1e-9);
-        let mut off = Puller::new(X_WB, Joints::zeros(), f_nom_W, false);
+        let mut off = Puller::new(X_WB, Joints::zeros(), f_nom_W, f_nom_W.norm(), false);
         assert_eq!(off.step(&cmd, &X_WG), 0.0);
     }
 }

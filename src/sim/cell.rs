@@ -153,6 +153,7 @@ impl SimCell {
             cal.cell.X_WB_puller,
             q0_puller,
             plan.object.X_WO.rotation * f_nom_O,
+            plan.object.material.pull_reference(f_nom_O.norm()),
             opts.pull,
         );
         let mut cell = SimCell {

@@ -191,6 +191,7 @@ pub(crate) mod tests {
                     pull_contact_reduction: 0.8,
                     deformation_tolerance_m: 0.006,
                     pull_deformation_m: 0.004,
+                    pull_reference_n: None,
                     placement_error: PlacementError {
                         dx_m: 0.0,
                         dy_m: 0.0,
