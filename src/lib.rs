@@ -21,5 +21,6 @@ pub mod runner;
 pub mod sim;
 pub mod sim_cell;
 pub mod trajectory;
+pub mod tune;
 pub mod units;
 pub mod vision;

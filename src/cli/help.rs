@@ -75,6 +75,14 @@ pub const DRY_RUN_EXAMPLES: &str = "\
   softcut -q dry-run tasks/foam-block.yaml --format json | jq .separated
   softcut dry-run cut.lock --seed 3                     rehearse exactly the locked plan";
 
+pub const TUNE_EXAMPLES: &str = "\
+  softcut tune tasks/foam-block.yaml --vary pull.force[1]=4N..16N --out runs/tune
+  softcut tune tasks/foam-block.yaml --vary pull.force[1]=4N..16N --vary force.k_z=\"2..10 (mm/s)/N\" --seeds 5
+  softcut tune tasks/foam-block.yaml --vary pull.force[1]=4N..16N --minimise deviation --max-deviation-mm 1
+  softcut tune tasks/foam-block.yaml --vary pull.force[1]=4N..16N --shard 2/4 --out runs/tune-2
+  softcut tune --merge runs/tune-1 runs/tune-2 runs/tune-3 runs/tune-4 --out runs/tune
+  git diff --no-index tasks/foam-block.yaml runs/tune/tuned.yaml   the tuning as a small diff";
+
 pub const REPORT_EXAMPLES: &str = "\
   softcut report runs/demo/run.mcap                     figures into runs/demo/report/
   softcut report runs/demo/run.mcap --out /tmp/figs";

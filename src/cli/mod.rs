@@ -17,6 +17,7 @@ pub mod report;
 pub mod run;
 pub mod schema;
 pub mod sim_cell;
+pub mod tune;
 pub mod validate;
 
 /// Exit codes of the command-line contract.
@@ -99,6 +100,8 @@ pub enum Command {
     Report(report::ReportArgs),
     /// What a plan change does: the fields changed (with units) and the consequences.
     Diff(diff::DiffArgs),
+    /// Search plan parameters in dry runs (model mismatch on, several seeds) and write the tuned plan.
+    Tune(tune::TuneArgs),
     /// Measure this machine against the control cycle.
     Bench(bench::BenchArgs),
     /// Cut on a cell over the real protocols (KUKA FRI, ATI Net F/T, a camera).
@@ -154,6 +157,7 @@ pub fn main() -> ExitCode {
         Command::DryRun(args) => dry_run::run(args),
         Command::Report(args) => report::run(args),
         Command::Diff(args) => diff::run(args),
+        Command::Tune(args) => tune::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Run(args) => run::run(args),
         Command::SimCell(args) => sim_cell::run(args),

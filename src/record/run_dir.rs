@@ -24,7 +24,15 @@ use serde::{Deserialize, Serialize};
 pub const LOCK_FILE: &str = ".softcut.lock";
 
 /// What a run writes into its directory; a directory holding any of them holds a run.
-pub const RUN_FILES: [&str; 3] = ["run.mcap", "summary.json", "report"];
+pub const RUN_FILES: [&str; 7] = [
+    "run.mcap",
+    "summary.json",
+    "report",
+    "tune.json",
+    "tuned.yaml",
+    "pareto.svg",
+    "index.html",
+];
 
 /// Temporary name summary.json is written under before it is renamed into place.
 pub const SUMMARY_TMP: &str = ".summary.json.tmp";

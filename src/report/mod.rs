@@ -13,6 +13,7 @@
 #![allow(non_snake_case)]
 
 pub mod svg;
+pub mod tune;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

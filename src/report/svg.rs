@@ -84,7 +84,7 @@ pub fn sequential(t: f64) -> String {
 }
 
 /// Colours available to [`Style::Markers`] series (others fall back to the first).
-pub const MARKER_COLORS: [&str; 2] = ["#D55E00", "#0072B2"];
+pub const MARKER_COLORS: [&str; 5] = ["#D55E00", "#0072B2", "#999999", "#000000", "#009E73"];
 
 fn marker_attrs(color: &str) -> String {
     let k = MARKER_COLORS.iter().position(|c| *c == color).unwrap_or(0);

@@ -17,7 +17,7 @@ pub enum Outcome {
 }
 
 /// Which plan produced a run.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize, PartialEq)]
 pub struct PlanRef {
     pub file: String,
     pub sha256: String,

@@ -26,6 +26,29 @@ pub fn checkout() -> tempfile::TempDir {
     dir
 }
 
+/// A checkout with tasks/slab.yaml: the paper's plan on a 20 mm slab with a stiffer force law
+/// (k_z 1 (mm/s)/N), which separates in eight passages without deforming the block, about 8 s
+/// of wall time a dry run:
+/// for tests of what a command does with dry runs rather than of the cut itself.
+pub fn slab_checkout() -> tempfile::TempDir {
+    let dir = checkout();
+    let slab = dir.path().join("tasks/slab.yaml");
+    std::fs::copy(dir.path().join("tasks/foam-block.yaml"), &slab).expect("copy plan");
+    edit(
+        &slab,
+        r#"size: ["200 mm", "200 mm", "100 mm"]"#,
+        r#"size: ["200 mm", "200 mm", "20 mm"]"#,
+    );
+    edit(&slab, r#"depths: ["100 mm"]"#, r#"depths: ["20 mm"]"#);
+    edit(
+        &slab,
+        r#"grasp: { translation: ["100 mm", "170 mm", "100 mm"]"#,
+        r#"grasp: { translation: ["100 mm", "170 mm", "20 mm"]"#,
+    );
+    edit(&slab, r#"k_z: "6 (mm/s)/N""#, r#"k_z: "1 (mm/s)/N""#);
+    dir
+}
+
 /// Copies a directory tree.
 pub fn copy_dir(from: &Path, to: &Path) {
     std::fs::create_dir_all(to).expect("mkdir");
