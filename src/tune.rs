@@ -56,6 +56,9 @@ pub struct Parameter {
     pub plan_si: f64,
     /// The field's physical bounds, as validate states them.
     pub allowed: String,
+    /// A plain number the plan writes as an integer (`max_passages: 40`): candidates are whole.
+    #[serde(default)]
+    pub integer: bool,
 }
 
 impl Parameter {
@@ -151,6 +154,13 @@ pub fn resolve(spec: &str, tree: &Node) -> Result<Parameter, TuneError> {
     }
     let (lo_n, lo_u) = number_and_unit(&lo);
     let (hi_n, hi_u) = number_and_unit(&hi);
+    if let (Some(d), true) = (bound.dim, lo_u.is_empty() && hi_u.is_empty()) {
+        return Err(err(format!(
+            "give the range a unit (a bare number would be read in {}): {}",
+            d.si_unit(),
+            units::help_for(d)
+        )));
+    }
     let unit = match (lo_u.is_empty(), hi_u.is_empty()) {
         (_, false) => hi_u.clone(),
         (false, true) => lo_u.clone(),
@@ -190,6 +200,9 @@ pub fn resolve(spec: &str, tree: &Node) -> Result<Parameter, TuneError> {
         .dim
         .map(|d| d.si_unit().to_string())
         .unwrap_or_default();
+    let integer = bound.dim.is_none()
+        && matches!(tree.at_path(&path).map(|n| &n.value), Some(Value::Scalar { text, quoted: false })
+            if !text.is_empty() && text.trim_start_matches('-').chars().all(|c| c.is_ascii_digit()));
     Ok(Parameter {
         path,
         lo_si,
@@ -198,6 +211,7 @@ pub fn resolve(spec: &str, tree: &Node) -> Result<Parameter, TuneError> {
         si_unit,
         plan_si,
         allowed: bound.allowed(),
+        integer,
     })
 }
 
@@ -216,10 +230,26 @@ pub fn round_significant(v: f64) -> f64 {
     (v * scale).round() / scale
 }
 
-/// `v` (SI) in the parameter's unit, rounded, back in SI: the value a candidate is run with.
+/// `v` (SI) in the parameter's unit, rounded to a step of a thousandth of the range's order of
+/// magnitude (4 significant digits of its width; a whole number for an integer field), kept
+/// within the range, back in SI: the value a candidate is run with.
 fn rounded_si(p: &Parameter, dim: Option<units::Dimension>, v: f64) -> f64 {
     let f = p.factor(dim);
-    round_significant(v / f) * f
+    let (lo, hi, x) = (p.lo_si / f, p.hi_si / f, v / f);
+    let step = if p.integer {
+        1.0
+    } else {
+        10f64.powi((hi - lo).log10().floor() as i32 - (SIGNIFICANT_DIGITS - 1))
+    };
+    let r = if step.is_finite() && step > 0.0 {
+        // Rounded in the step's decimal digits, so that 4.52 is 4.52 and not 4.5200000001.
+        let digits = (-step.log10().round()).max(0.0) as i32;
+        let scale = 10f64.powi(digits);
+        ((x / step).round() * step * scale).round() / scale
+    } else {
+        x
+    };
+    r.clamp(lo.min(hi), hi.max(lo)) * f
 }
 
 /// Points of a unit hypercube [0, 1]^d for the candidates: a grid for one or two dimensions
@@ -261,22 +291,24 @@ pub fn unit_points(d: usize, n: usize, seed: u64) -> Vec<Vec<f64>> {
     }
 }
 
-/// The radical inverse of `i` in `base` with each digit permuted by a seeded shift (a simple
-/// Owen-free scramble that keeps the sequence's stratification).
+/// The radical inverse of `i` in `base`, rotated by a seeded offset modulo 1 (Cranley-Patterson
+/// rotation: the points keep their spacing; seed 0 is the plain Halton sequence).
 fn scrambled_radical_inverse(mut i: u64, base: u64, seed: u64, dim: usize) -> f64 {
-    let shift = (seed
-        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        .wrapping_add(dim as u64 * 0xBF58_476D_1CE4_E5B9))
-        >> 33;
     let mut f = 1.0 / base as f64;
     let mut r = 0.0;
     while i > 0 {
-        let digit = ((i % base) + shift) % base;
-        r += digit as f64 * f;
+        r += (i % base) as f64 * f;
         i /= base;
         f /= base as f64;
     }
-    r
+    if seed == 0 {
+        return r;
+    }
+    let h = seed
+        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        .wrapping_add((dim as u64).wrapping_mul(0xBF58_476D_1CE4_E5B9));
+    let offset = (h >> 11) as f64 / (1u64 << 53) as f64;
+    (r + offset).fract()
 }
 
 /// One point in parameter space.
@@ -474,6 +506,9 @@ pub fn rewrite(
             None if new.contains(' ') => format!("\"{new}\""),
             None => new.clone(),
         };
+        if edits.iter().any(|(x, y, _)| a < *y && *x < b) {
+            return Err(fail("the same scalar is rewritten twice"));
+        }
         written.push(new_scalar.clone());
         edits.push((a, b, new_scalar));
     }
@@ -483,6 +518,11 @@ pub fn rewrite(
         out.replace_range(a..b, &s);
     }
     Ok((out, written))
+}
+
+/// A float that tune.json may hold as null (serde_json writes NaN and infinities as null).
+fn f64_or_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Option::<f64>::deserialize(d).map(|v| v.unwrap_or(f64::NAN))
 }
 
 /// What one dry run of a candidate gave (from its summary.json).
@@ -495,16 +535,22 @@ pub struct SeedResult {
     /// How it ended (`completed`, `withdrawn`, `emergency`).
     pub end: Option<String>,
     /// Simulated time of the whole cut (s): the cut time the objective minimises.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub sim_time_s: f64,
     pub passages: usize,
+    #[serde(deserialize_with = "f64_or_nan")]
     pub cut_deviation_rms_mm: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
     pub cut_deviation_max_mm: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
     pub peak_resistive_force_n: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
     pub mean_friction_force_n: f64,
     pub global_deformation_events: usize,
     pub limit_violations: usize,
     pub uncut_area_mm2: Option<f64>,
     /// Wall time of this dry run (s).
+    #[serde(deserialize_with = "f64_or_nan")]
     pub wall_time_s: f64,
 }
 
@@ -568,8 +614,11 @@ impl Objective {
 /// A candidate's worst seed on each objective.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Worst {
+    #[serde(deserialize_with = "f64_or_nan")]
     pub sim_time_s: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
     pub cut_deviation_rms_mm: f64,
+    #[serde(deserialize_with = "f64_or_nan")]
     pub peak_resistive_force_n: f64,
 }
 
@@ -849,8 +898,14 @@ mod tests {
         assert_eq!(c.len(), 25);
         assert_eq!(c[1].values_si, vec![4.0]);
         assert_eq!(c[24].values_si, vec![16.0]);
-        // 4 + 12/23 = 4.52173... -> 4.522
-        assert_eq!(c[2].values_si, vec![4.522]);
+        // 4 + 12/23 = 4.52173... -> 4.52 (steps of 0.01 N: 4 digits of the 12 N width)
+        assert_eq!(c[2].values_si, vec![4.52]);
+        // An integer field gets whole candidates (5, 6, ... 20 without repeats).
+        let m = resolve("passages.max_passages=5..20", &t).unwrap();
+        assert!(m.integer);
+        let c = candidates(std::slice::from_ref(&m), &t, 24, 0).unwrap();
+        assert!(c.iter().all(|c| c.values_si[0].fract() == 0.0));
+        assert_eq!(c.len(), 17, "the plan's 40 and 5..=20");
         let two = candidates(
             &[p, resolve("force.k_z=2..10 (mm/s)/N", &t).unwrap()],
             &t,

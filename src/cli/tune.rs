@@ -70,14 +70,14 @@ pub struct TuneArgs {
     pub search: Search,
     /// What the winner minimises, on its worst seed, among the candidates that meet every
     /// constraint: `time` (the cut's duration), `deviation` (RMS cut deviation), `force` (peak
-    /// resistive force).
-    #[arg(long, visible_alias = "minimize", value_enum, default_value_t = Objective::Time)]
-    pub minimise: Objective,
-    /// Constraint: the RMS cut deviation on every seed at most this (mm). Besides it every seed
-    /// must separate, with no global deformation, no limit violation and the peak force within
-    /// the plan's limits.max_force.
-    #[arg(long, default_value_t = 2.0)]
-    pub max_deviation_mm: f64,
+    /// resistive force) [default: time]. With --merge: chooses over the shares with it.
+    #[arg(long, visible_alias = "minimize", value_enum)]
+    pub minimise: Option<Objective>,
+    /// Constraint: the RMS cut deviation on every seed at most this (mm) [default: 2]. Besides
+    /// it every seed must separate, with no global deformation, no limit violation and the peak
+    /// force within the plan's limits.max_force. With --merge: re-judges the shares with it.
+    #[arg(long)]
+    pub max_deviation_mm: Option<f64>,
     /// How the candidates' dry runs see the camera (see `softcut dry-run --help`); the winner is
     /// confirmed with `images` unless --no-confirm.
     #[arg(long, value_enum, default_value_t = VisionModelArg::Projected)]
@@ -228,6 +228,18 @@ pub fn run(args: &TuneArgs) -> u8 {
     }
 }
 
+/// `--max-deviation-mm` when not given.
+const DEFAULT_MAX_DEVIATION_MM: f64 = 2.0;
+
+fn check_max_deviation(args: &TuneArgs) -> Result<(), u8> {
+    match args.max_deviation_mm {
+        Some(v) if !(v.is_finite() && v > 0.0) => Err(usage(format!(
+            "--max-deviation-mm {v}: a positive number of millimetres"
+        ))),
+        _ => Ok(()),
+    }
+}
+
 fn usage(e: impl std::fmt::Display) -> u8 {
     eprintln!("error: {e}");
     exit::USAGE
@@ -325,12 +337,7 @@ fn sweep(args: &TuneArgs) -> Result<u8, u8> {
     let Some(plan_path) = args.plan.as_deref() else {
         return Err(usage("softcut tune needs a PLAN (or --merge DIR...)"));
     };
-    if !(args.max_deviation_mm.is_finite() && args.max_deviation_mm > 0.0) {
-        return Err(usage(format!(
-            "--max-deviation-mm {}: a positive number of millimetres",
-            args.max_deviation_mm
-        )));
-    }
+    check_max_deviation(args)?;
     let s = subject(plan_path)?;
     let params: Vec<Parameter> = args
         .vary
@@ -352,10 +359,15 @@ fn sweep(args: &TuneArgs) -> Result<u8, u8> {
         (Search::Auto, _) => Search::Halving,
         (other, _) => other,
     };
+    if shard.is_some() && search == Search::Halving {
+        return Err(usage(
+            "--shard with successive halving: each share would halve only its own candidates, and the merge would depend on the number of shares; use --search grid",
+        ));
+    }
     let dir = out_dir(args, &s.plan_path, &s.plan.name)?;
     let stop = install_stop();
     let constraints = Constraints {
-        max_deviation_mm: args.max_deviation_mm,
+        max_deviation_mm: args.max_deviation_mm.unwrap_or(DEFAULT_MAX_DEVIATION_MM),
         max_force_n: s.plan.limits.max_force_n,
     };
     let jobs = args
@@ -372,6 +384,14 @@ fn sweep(args: &TuneArgs) -> Result<u8, u8> {
             }
         }
         let made = make_candidate(&s, &params, &mut c);
+        if c.baseline {
+            if let Err(why) = &made {
+                return Err(usage(format!(
+                    "{}: the plan's own values do not make the plan again ({why}): nothing was run",
+                    s.plan_path.display()
+                )));
+            }
+        }
         let mut e = Evaluated::new(c);
         match made {
             Ok((_, plan)) => plans.push(Some(plan)),
@@ -404,7 +424,7 @@ fn sweep(args: &TuneArgs) -> Result<u8, u8> {
         &s.plan_path,
         &seeds,
         search,
-        args.minimise,
+        args.minimise.unwrap_or(Objective::Time),
         &constraints,
         model,
         jobs,
@@ -419,7 +439,7 @@ fn sweep(args: &TuneArgs) -> Result<u8, u8> {
         parameters: params.clone(),
         seeds: seeds.clone(),
         search,
-        objective: args.minimise,
+        objective: args.minimise.unwrap_or(Objective::Time),
         constraints,
         vision_model: model,
         mismatch: true,
@@ -711,9 +731,12 @@ fn conclude(file: &mut TuneFile, s: &Subject, confirm: bool, jobs: usize, stop: 
             }
         }
     }
+    if stop.load(Ordering::SeqCst) && file.chosen.is_none() {
+        file.interrupted = true;
+    }
     file.confirm_wall_time_s = t0.elapsed().as_secs_f64();
     file.improvement = match (file.chosen, file.baseline) {
-        (Some(c), Some(b)) => {
+        (Some(c), Some(b)) if file.candidates[b].feasible => {
             let o = file.objective;
             let w = |i: usize| file.candidates[i].worst.map(|w| w.get(o));
             let per_seed: Vec<SeedComparison> = file.candidates[b]
@@ -772,7 +795,13 @@ fn write_results(
     let mut failed = false;
     if let (Some(i), None) = (file.chosen, file.shard) {
         let mut c = file.candidates[i].candidate.clone();
-        match make_candidate(s, &file.parameters, &mut c) {
+        // The committed plan as the winner: tuned.yaml is the plan, byte for byte.
+        let made = if c.baseline {
+            Ok((s.source.clone(), ()))
+        } else {
+            make_candidate(s, &file.parameters, &mut c).map(|(t, _)| (t, ()))
+        };
+        match made {
             Ok((text, _)) => match dir.write_file_atomically("tuned.yaml", text.as_bytes()) {
                 Ok(p) => file.tuned_plan = Some(p.display().to_string()),
                 Err(e) => {
@@ -881,6 +910,12 @@ fn render_text(f: &TuneFile, dir: &Path) -> String {
     match f.chosen {
         Some(i) => {
             let _ = writeln!(o, "chosen: {}", line(&f.candidates[i]));
+            if f.candidates[i].candidate.baseline {
+                let _ = writeln!(
+                    o,
+                    "        the committed plan is already the best candidate: tuned.yaml is the plan unchanged"
+                );
+            }
             if let Some(c) = f
                 .confirmation
                 .iter()
@@ -938,6 +973,22 @@ fn render_text(f: &TuneFile, dir: &Path) -> String {
                 "a share: join the shares with `softcut tune --merge DIR...`"
             );
         }
+        None if feasible > 0 => {
+            let _ = writeln!(
+                o,
+                "{feasible} candidate(s) met every constraint with the {} vision model, but the best {} failed the image pipeline's confirmation: no tuned plan",
+                vision_name(f.vision_model),
+                f.confirmation.len()
+            );
+            for c in &f.confirmation {
+                let _ = writeln!(
+                    o,
+                    "  candidate {}: {}",
+                    c.candidate,
+                    c.violations.join("; ")
+                );
+            }
+        }
         None => {
             let _ = writeln!(o, "no candidate met every constraint on every seed");
             for c in &f.confirmation {
@@ -958,7 +1009,22 @@ fn render_text(f: &TuneFile, dir: &Path) -> String {
 fn read_share(dir: &Path) -> Result<TuneFile, String> {
     use std::io::Read as _;
     let path = dir.join("tune.json");
-    let f = std::fs::File::open(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let cannot = |e: std::io::Error| format!("{}: {e}", path.display());
+    // A regular file only, opened without blocking (a FIFO named tune.json is refused).
+    if !std::fs::metadata(&path).map_err(cannot)?.is_file() {
+        return Err(format!("{}: not a regular file", path.display()));
+    }
+    let mut options = std::fs::OpenOptions::new();
+    options.read(true);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        options.custom_flags(libc::O_NONBLOCK);
+    }
+    let f = options.open(&path).map_err(cannot)?;
+    if !f.metadata().map_err(cannot)?.is_file() {
+        return Err(format!("{}: not a regular file", path.display()));
+    }
     let mut bytes = Vec::new();
     f.take(MAX_TUNE_JSON_BYTES + 1)
         .read_to_end(&mut bytes)
@@ -982,6 +1048,7 @@ fn read_share(dir: &Path) -> Result<TuneFile, String> {
 }
 
 fn merge(args: &TuneArgs) -> Result<u8, u8> {
+    check_max_deviation(args)?;
     let shares: Vec<TuneFile> = args
         .merge
         .iter()
@@ -1018,6 +1085,33 @@ fn merge(args: &TuneArgs) -> Result<u8, u8> {
                 d.display()
             )));
         };
+        if tune::parse_shard(&format!("{k}/{n}")).is_err() {
+            return Err(invalid(format!(
+                "{}: share {k}/{n} is not a share",
+                d.display()
+            )));
+        }
+        let seeds_ok = !t.seeds.is_empty()
+            && t.seeds.len() as u64 <= tune::MAX_SEEDS
+            && t.seeds.iter().enumerate().all(|(i, s)| *s == i as u64);
+        if !seeds_ok || t.candidates_total > tune::MAX_CANDIDATES + 1 {
+            return Err(invalid(format!(
+                "{}: its seeds or candidate count are not a sweep's",
+                d.display()
+            )));
+        }
+        for e in &t.candidates {
+            let i = e.candidate.index;
+            if i >= t.candidates_total
+                || !tune::in_shard(i, (k, n))
+                || e.candidate.values_si.len() != t.parameters.len()
+            {
+                return Err(invalid(format!(
+                    "{}: candidate {i} does not belong to share {k}/{n}",
+                    d.display()
+                )));
+            }
+        }
         if *n_shards.get_or_insert(n) != n {
             return Err(invalid(format!(
                 "{} is share {k}/{n}, the others are of {}",
@@ -1055,8 +1149,27 @@ fn merge(args: &TuneArgs) -> Result<u8, u8> {
             plan_path.display()
         )));
     }
+    // The shares' parameters must still be fields of this plan, each once.
+    for (i, p) in first.parameters.iter().enumerate() {
+        let known = crate::plan::bounds::quantities(&s.tree, crate::plan::SchemaKind::Plan)
+            .iter()
+            .any(|(q, _, _)| *q == p.path);
+        if !known || first.parameters[..i].iter().any(|q| q.path == p.path) {
+            return Err(invalid(format!(
+                "the shares vary `{}`, which is not a field of {} (or is varied twice)",
+                p.path,
+                plan_path.display()
+            )));
+        }
+    }
     let mut candidates: Vec<Evaluated> = shares.iter().flat_map(|t| t.candidates.clone()).collect();
     candidates.sort_by_key(|e| e.candidate.index);
+    if candidates
+        .windows(2)
+        .any(|w| w[0].candidate.index == w[1].candidate.index)
+    {
+        return Err(invalid("a candidate appears in two shares".into()));
+    }
     let dir = out_dir(args, &s.plan_path, &s.plan.name)?;
     let stop = install_stop();
     let jobs = args
@@ -1095,6 +1208,13 @@ fn merge(args: &TuneArgs) -> Result<u8, u8> {
         improvement: None,
         tuned_plan: None,
     };
+    // Chosen over the shares with this command's objective and deviation bound, when given.
+    if let Some(o) = args.minimise {
+        file.objective = o;
+    }
+    if let Some(d) = args.max_deviation_mm {
+        file.constraints.max_deviation_mm = d;
+    }
     let confirm = !args.no_confirm && file.vision_model != VisionModel::Images;
     conclude(&mut file, &s, confirm, jobs, &stop);
     write_results(&file, &s, &dir, args.format)

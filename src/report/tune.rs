@@ -56,8 +56,7 @@ fn panel(s: &Sweep, y_label: &str, y: fn(&crate::tune::Worst) -> f64) -> Panel {
         width,
         in_legend: true,
     };
-    let mut front = points(s, |_, e| e.pareto, y);
-    front.sort_by(|a, b| a[0].total_cmp(&b[0]));
+    let front = points(s, |_, e| e.pareto, y);
     let mut out = vec![
         series(
             "broke a constraint / dropped",
@@ -73,8 +72,14 @@ fn panel(s: &Sweep, y_label: &str, y: fn(&crate::tune::Worst) -> f64) -> Panel {
             1.0,
             points(s, |_, e| e.feasible && !e.pareto, y),
         ),
-        series("Pareto front", FRONT, Style::Dashed, 1.5, front.clone()),
-        series("on the front", FRONT, Style::Markers, 1.0, front),
+        // The front is over three objectives: in each panel its points, not a line through them.
+        series(
+            "Pareto front (time, deviation, force)",
+            FRONT,
+            Style::Markers,
+            1.0,
+            front,
+        ),
     ];
     if let Some(b) = s.baseline {
         out.push(series(
