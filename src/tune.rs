@@ -95,21 +95,7 @@ pub fn split_vary(spec: &str) -> Result<(String, String, String), TuneError> {
 
 /// The number and unit of one end (`16N` -> ("16", "N"), `10 (mm/s)/N` -> ("10", "(mm/s)/N")).
 fn number_and_unit(text: &str) -> (String, String) {
-    let t = text.trim();
-    let split = t
-        .char_indices()
-        .find(|(i, c)| {
-            !(c.is_ascii_digit()
-                || *c == '.'
-                || ((*c == '-' || *c == '+') && (*i == 0 || t[..*i].ends_with(['e', 'E'])))
-                || ((*c == 'e' || *c == 'E')
-                    && *i > 0
-                    && t[i + 1..]
-                        .starts_with(|n: char| n.is_ascii_digit() || n == '-' || n == '+')))
-        })
-        .map(|(i, _)| i)
-        .unwrap_or(t.len());
-    let (n, u) = t.split_at(split);
+    let (n, u) = units::split_number(text);
     (n.trim().to_string(), u.trim().to_string())
 }
 

@@ -161,9 +161,9 @@ pub enum UnitError {
     UnknownUnit(String),
 }
 
-/// Parse `"<number> <unit>"` into SI for dimension `d` (the unit is required: a bare number is
-/// written as a YAML number, not a string).
-pub fn parse(text: &str, d: Dimension) -> Result<f64, UnitError> {
+/// `"<number> <unit>"` split where the number ends (`"16N"` -> (`"16"`, `"N"`), `"10 (mm/s)/N"`
+/// -> (`"10"`, `" (mm/s)/N"`)); the text is trimmed first, the parts are not.
+pub fn split_number(text: &str) -> (&str, &str) {
     let t = text.trim();
     let split = t
         .char_indices()
@@ -178,7 +178,13 @@ pub fn parse(text: &str, d: Dimension) -> Result<f64, UnitError> {
         })
         .map(|(i, _)| i)
         .unwrap_or(t.len());
-    let (num, unit) = t.split_at(split);
+    t.split_at(split)
+}
+
+/// Parse `"<number> <unit>"` into SI for dimension `d` (the unit is required: a bare number is
+/// written as a YAML number, not a string).
+pub fn parse(text: &str, d: Dimension) -> Result<f64, UnitError> {
+    let (num, unit) = split_number(text);
     let value: f64 = num
         .trim()
         .parse()

@@ -139,15 +139,8 @@ impl ProjectedVision {
         };
         if let Some(tx) = v.sender.take() {
             sim.set_camera(Box::new(move |X_WC, dots_W| {
-                let _ = tx.send(Job {
-                    X_WC: *X_WC,
-                    dots_W: dots_W.to_vec(),
-                });
-                GrayImage {
-                    width: 0,
-                    height: 0,
-                    data: Vec::new(),
-                }
+                let _ = tx.send(Job::of(X_WC, dots_W));
+                placeholder()
             }));
         }
         Ok(v)
@@ -219,6 +212,24 @@ const QUEUE: usize = 8;
 struct Job {
     X_WC: Isometry3<f64>,
     dots_W: Vec<Point3<f64>>,
+}
+
+impl Job {
+    fn of(X_WC: &Isometry3<f64>, dots_W: &[Point3<f64>]) -> Job {
+        Job {
+            X_WC: *X_WC,
+            dots_W: dots_W.to_vec(),
+        }
+    }
+}
+
+/// What a producer hands the simulated cell in place of the image (which the feed delivers).
+fn placeholder() -> GrayImage {
+    GrayImage {
+        width: 0,
+        height: 0,
+        data: Vec::new(),
+    }
 }
 
 /// A frame captured by the simulated camera and not yet delivered.
@@ -321,16 +332,9 @@ impl CameraThread {
         Box::new(move |X_WC, dots_W| {
             if let Some(tx) = &jobs {
                 // A full queue waits for the thread; a dead thread is seen at delivery.
-                let _ = tx.send(Job {
-                    X_WC: *X_WC,
-                    dots_W: dots_W.to_vec(),
-                });
+                let _ = tx.send(Job::of(X_WC, dots_W));
             }
-            GrayImage {
-                width: 0,
-                height: 0,
-                data: Vec::new(),
-            }
+            placeholder()
         })
     }
 

@@ -517,40 +517,29 @@ impl<'a> Drive<'a> {
                 data: f.bytes.clone(),
             })
             .collect();
-        let mcap_path = if opts.record {
-            opts.out_dir.join("run.mcap")
+        let (mcap_path, rec) = if opts.record {
+            let mcap_path = opts.out_dir.join("run.mcap");
+            let recorder = Recorder::create(
+                &mcap_path,
+                RecordMeta {
+                    softcut_version: env!("CARGO_PKG_VERSION").into(),
+                    plan_file: plan_ref.file.clone(),
+                    plan_sha256: plan_ref.sha256.clone(),
+                    seed: Some(opts.seed),
+                    command_line: opts.command_line.clone(),
+                },
+                attachments,
+                RECORD_QUEUE,
+            )
+            .map_err(|e| RunError::Record(e.to_string()))?;
+            let planned =
+                recording::planned_curve_points(controller.curve(), plan.object.size.z, 200);
+            let mut rec = RunRecorder::new(recorder, planned);
+            rec.start(plan, curve_length);
+            (mcap_path, rec)
         } else {
-            PathBuf::new()
+            (PathBuf::new(), RunRecorder::off())
         };
-        if !opts.record {
-            return Ok(Self {
-                plan,
-                opts,
-                controller,
-                curve_length,
-                cutter_chain,
-                puller_chain,
-                plan_ref,
-                mcap_path,
-                rec: RunRecorder::off(),
-            });
-        }
-        let recorder = Recorder::create(
-            &mcap_path,
-            RecordMeta {
-                softcut_version: env!("CARGO_PKG_VERSION").into(),
-                plan_file: plan_ref.file.clone(),
-                plan_sha256: plan_ref.sha256.clone(),
-                seed: Some(opts.seed),
-                command_line: opts.command_line.clone(),
-            },
-            attachments,
-            RECORD_QUEUE,
-        )
-        .map_err(|e| RunError::Record(e.to_string()))?;
-        let planned = recording::planned_curve_points(controller.curve(), plan.object.size.z, 200);
-        let mut rec = RunRecorder::new(recorder, planned);
-        rec.start(plan, curve_length);
         Ok(Self {
             plan,
             opts,

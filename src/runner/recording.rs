@@ -48,8 +48,17 @@ fn xyz(v: &nalgebra::Vector3<f64>) -> [f64; 3] {
 
 impl RunRecorder {
     pub fn new(rec: Recorder, planned_curve_O: Vec<[f64; 3]>) -> Self {
+        Self::with(Some(rec), planned_curve_O)
+    }
+
+    /// A front that records nothing (no file is created).
+    pub fn off() -> Self {
+        Self::with(None, Vec::new())
+    }
+
+    fn with(rec: Option<Recorder>, planned_curve_O: Vec<[f64; 3]>) -> Self {
         RunRecorder {
-            rec: Some(rec),
+            rec,
             next_terms: 0.0,
             next_tf: 0.0,
             next_image: 0.0,
@@ -57,20 +66,6 @@ impl RunRecorder {
             paths: Vec::new(),
             vision_curve: Vec::new(),
             planned: planned_curve_O,
-        }
-    }
-
-    /// A front that records nothing (no file is created).
-    pub fn off() -> Self {
-        RunRecorder {
-            rec: None,
-            next_terms: 0.0,
-            next_tf: 0.0,
-            next_image: 0.0,
-            next_scene: 0.0,
-            paths: Vec::new(),
-            vision_curve: Vec::new(),
-            planned: Vec::new(),
         }
     }
 
