@@ -169,6 +169,16 @@ pub fn resolve(spec: &str, tree: &Node) -> Result<Parameter, TuneError> {
     };
     let lo_si = read(&lo_n, &lo_u).map_err(&err)?;
     let hi_si = read(&hi_n, &hi_u).map_err(&err)?;
+    let integer = bound.dim.is_none()
+        && matches!(tree.at_path(&path).map(|n| &n.value), Some(Value::Scalar { text, quoted: false })
+            if !text.is_empty() && text.trim_start_matches('-').chars().all(|c| c.is_ascii_digit()));
+    if integer && (lo_si.fract() != 0.0 || hi_si.fract() != 0.0) {
+        return Err(err(format!(
+            "`{path}` is a whole number: give whole ends (e.g. {}..{})",
+            lo_si.ceil(),
+            hi_si.floor()
+        )));
+    }
     if lo_si.partial_cmp(&hi_si) != Some(std::cmp::Ordering::Less) {
         return Err(err(format!(
             "the low end ({lo}) must be below the high end ({hi})"
@@ -186,9 +196,6 @@ pub fn resolve(spec: &str, tree: &Node) -> Result<Parameter, TuneError> {
         .dim
         .map(|d| d.si_unit().to_string())
         .unwrap_or_default();
-    let integer = bound.dim.is_none()
-        && matches!(tree.at_path(&path).map(|n| &n.value), Some(Value::Scalar { text, quoted: false })
-            if !text.is_empty() && text.trim_start_matches('-').chars().all(|c| c.is_ascii_digit()));
     Ok(Parameter {
         path,
         lo_si,

@@ -575,9 +575,9 @@ fn race(
         let work: Vec<(usize, u64)> = racing.iter().map(|&i| (i, seed)).collect();
         let mut results: Vec<(usize, Result<SeedResult, String>)> = Vec::new();
         {
-            let names: Vec<String> = all
+            let names: Vec<(usize, String)> = all
                 .iter()
-                .map(|e| tune::describe(params, &e.candidate))
+                .map(|e| (e.candidate.index, tune::describe(params, &e.candidate)))
                 .collect();
             let mut done = |i: usize, r: Result<SeedResult, String>| {
                 runs += 1;
@@ -601,9 +601,10 @@ fn race(
                     Err(e) => format!("failed: {e}"),
                 };
                 super::progress::note(format!(
-                    "tune: [{runs}/{planned_runs}, {:.0} s] candidate {i} ({}) seed {seed}: {line}",
+                    "tune: [{runs}/{planned_runs}, {:.0} s] candidate {} ({}) seed {seed}: {line}",
                     t0.elapsed().as_secs_f64(),
-                    names.get(i).map(String::as_str).unwrap_or("")
+                    names.get(i).map(|n| n.0).unwrap_or(i),
+                    names.get(i).map(|n| n.1.as_str()).unwrap_or("")
                 ));
                 results.push((i, r));
             };
@@ -1169,6 +1170,54 @@ fn merge(args: &TuneArgs) -> Result<u8, u8> {
         .any(|w| w[0].candidate.index == w[1].candidate.index)
     {
         return Err(invalid("a candidate appears in two shares".into()));
+    }
+    // Together the shares hold every candidate of the sweep once, in order (so a candidate's
+    // position is its index), the committed plan as candidate 0 only, each with results of the
+    // sweep's seeds and numbers a dry run can give, and values that still make a plan.
+    if candidates.len() != first.candidates_total
+        || candidates
+            .iter()
+            .enumerate()
+            .any(|(i, e)| e.candidate.index != i)
+    {
+        return Err(invalid(format!(
+            "the shares hold {} candidate(s), the sweep {}: a share is incomplete",
+            candidates.len(),
+            first.candidates_total
+        )));
+    }
+    for e in candidates.iter_mut() {
+        let i = e.candidate.index;
+        if e.candidate.baseline != (i == 0) {
+            return Err(invalid(format!(
+                "candidate {i}: only candidate 0 is the committed plan"
+            )));
+        }
+        let mut seen = Vec::new();
+        for r in &e.results {
+            let sane = [
+                r.sim_time_s,
+                r.cut_deviation_rms_mm,
+                r.cut_deviation_max_mm,
+                r.peak_resistive_force_n,
+            ]
+            .iter()
+            .all(|v| v.is_nan() || (v.is_finite() && *v >= 0.0));
+            if !first.seeds.contains(&r.seed) || seen.contains(&r.seed) || !sane {
+                return Err(invalid(format!(
+                    "candidate {i}: a result for seed {} is not one of this sweep's dry runs",
+                    r.seed
+                )));
+            }
+            seen.push(r.seed);
+        }
+        if e.error.is_none() {
+            if let Err(why) = make_candidate(&s, &first.parameters, &mut e.candidate) {
+                return Err(invalid(format!(
+                    "candidate {i}: its values do not make a plan: {why}"
+                )));
+            }
+        }
     }
     let dir = out_dir(args, &s.plan_path, &s.plan.name)?;
     let stop = install_stop();
