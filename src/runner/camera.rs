@@ -42,6 +42,9 @@ pub trait VisionFeed {
     /// The observations ready at loop time `t_s`, oldest first; an error is a frame the pipeline
     /// could not read (recorded, and no dots for the controller).
     fn ready(&mut self, t_s: f64) -> Vec<Result<Seen, String>>;
+    /// The run is over and the cell that captured frames is gone: let any thread of the feed
+    /// finish, so that nothing is still inside OpenCV when the process exits.
+    fn finish(&mut self) {}
 }
 
 /// The dry run's feed: frames rendered on the [`CameraThread`], detected in the loop's thread
@@ -60,6 +63,10 @@ impl RenderedVision {
 impl VisionFeed for RenderedVision {
     fn captured(&mut self, t_s: f64, kept: bool) {
         self.thread.captured(t_s, kept);
+    }
+
+    fn finish(&mut self) {
+        self.thread.finish();
     }
 
     fn ready(&mut self, t_s: f64) -> Vec<Result<Seen, String>> {
@@ -336,6 +343,15 @@ impl CameraThread {
             }
             placeholder()
         })
+    }
+
+    /// Ends the thread and waits for it, once the simulated cell holding the producer is dropped
+    /// (then at most the queued frames, milliseconds each, are still rendered).
+    pub fn finish(&mut self) {
+        self.jobs = None;
+        if let Some(h) = self._handle.take() {
+            let _ = h.join();
+        }
     }
 
     /// Notes a frame the cell captured at `t_s`; `keep` is false when a fault dropped it.

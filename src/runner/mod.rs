@@ -366,6 +366,10 @@ pub fn dry_run(
     let mut summary = run.summary(opts, wall0.elapsed().as_secs_f64());
     summary.model_mismatch = world.drawn;
     summary.uncut_area_mm2 = Some(sim.uncut_area_mm2());
+    // The cell (and its producer) first, then the camera thread, which ends once no producer is
+    // left: no rendering is still running inside OpenCV when the process exits.
+    drop(sim);
+    eyes.finish();
     Ok(summary)
 }
 
