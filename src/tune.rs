@@ -135,7 +135,7 @@ pub fn resolve(spec: &str, tree: &Node) -> Result<Parameter, TuneError> {
     };
     if path.starts_with("pull.force") && tree.at_path("object.material.pull_reference").is_none() {
         return Err(err(
-            "object.material.pull_reference is not set, so the material's pull effects (pull_contact_reduction, pull_deformation) are stated at the plan's own pull and a change of pull.force changes nothing in the simulated material; set pull_reference to the pull they were measured at".into(),
+            "object.material.pull_reference is not set, so the block's pull_deformation is stated at the plan's own pull and every candidate's pull would shift the block as far as the plan's; set pull_reference to the pull it was measured at".into(),
         ));
     }
     let (lo_n, lo_u) = number_and_unit(&lo);

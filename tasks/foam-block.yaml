@@ -23,10 +23,10 @@ object:
     stiffness: "20 kPa"          # F = k w delta
     friction_shear: "1.5 kPa"    # tau_f of eq. 6
     contact_length: "10 mm"      # L of eq. 6 without pulling
-    pull_contact_reduction: 1.25   # the pull opens the cut behind the crack fronts (fully at 80 %)
+    blade_thickness: "0.5 mm"      # the cut's faces rub on the blade where the pull opens it less
     deformation_tolerance: "10 mm" # line load / stiffness beyond which the whole block deforms
     pull_deformation: "3 mm"
-    pull_reference: "8 N"          # the pull the two lines above are stated at (a foam property)
+    pull_reference: "8 N"          # the pull pull_deformation is stated at (a foam property)
     placement_error: { dx: "2 mm", dy: "2 mm", yaw: "1.5 deg" }
 
 # y = a0 + a1 x + a2 x^2 + a3 x^3 in O (metres), a cubic bending +-5 mm about y = 100 mm.

@@ -13,10 +13,10 @@ object:
     stiffness: "30 kPa"
     friction_shear: "2 kPa"
     contact_length: "8 mm"
-    pull_contact_reduction: 1.25
+    blade_thickness: "0.5 mm"
     deformation_tolerance: "6 mm"
     pull_deformation: "2 mm"
-    pull_reference: "5 N"          # the pull the two effects above are stated at
+    pull_reference: "5 N"          # the pull pull_deformation is stated at
     placement_error: { dx: "-2 mm", dy: "2 mm", yaw: "-1 deg" }
 
 # y = -0.3 x^2 + 0.09 x + 0.05832 (metres): an arc 5 mm high about y = 60 mm.

@@ -233,7 +233,7 @@ pub(crate) mod fixture {
                     stiffness_n_per_m2: 2e5,
                     friction_shear_pa: 100.0,
                     contact_length_m: 0.01,
-                    pull_contact_reduction: 0.5,
+                    blade_thickness_m: 0.5e-3,
                     deformation_tolerance_m: 0.01,
                     pull_deformation_m: 0.003,
                     pull_reference_n: None,

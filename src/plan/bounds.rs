@@ -242,12 +242,12 @@ fn build() -> Vec<Bound> {
     );
     add(
         p,
-        "object.material.pull_contact_reduction",
-        None,
-        "",
-        0.0,
+        "object.material.blade_thickness",
+        Some(Length),
+        "mm",
+        0.05,
         5.0,
-        "a fraction of the contact, fully open at 1/5 of the pull at most",
+        "from a razor blade (0.1 mm) to a slicing knife's spine (a few mm)",
     );
     add(
         p,

@@ -93,20 +93,23 @@ pub struct MaterialSpec {
     pub friction_shear_pa: f64,
     /// Contact length L of each blade face with the material without pulling (m), eq. 6.
     pub contact_length_m: f64,
-    /// Fraction of the face contact inside the cut that the nominal pull removes by opening the
-    /// cut (0..5: above 1 the cut is fully open at 1/r of the nominal pull); the faces at the crack
-    /// fronts stay in contact.
-    pub pull_contact_reduction: f64,
+    /// Thickness of the blade behind its edge (m): where the pull opens the cut by less than
+    /// this, the cut's faces rub on the blade (eq. 6's contact, see `sim::material`).
+    pub blade_thickness_m: f64,
     /// Indentation beyond which the whole block deforms (global-deformation defect).
     pub deformation_tolerance_m: f64,
     /// Lateral (y in O) displacement of the cut line at full pull, before the end of separation.
     pub pull_deformation_m: f64,
-    /// The pull (N) at which `pull_contact_reduction` and `pull_deformation_m` are stated;
+    /// The pull (N) at which `pull_deformation_m` is stated;
     /// `None`: at the plan's own |f_p| (see [`MaterialSpec::pull_reference`]).
     pub pull_reference_n: Option<f64>,
     /// Placement error of the real block relative to the plan's X_WO.
     pub placement_error: PlacementError,
 }
+
+/// Blade thickness the simulated contact uses when the plan does not state one (m): a
+/// single-edged industrial razor blade.
+pub const DEFAULT_BLADE_THICKNESS_M: f64 = 0.5e-3;
 
 impl MaterialSpec {
     /// The pull (N) the material's pull effects are stated at: `pull_reference_n`, else the

@@ -210,15 +210,20 @@ pub struct MaterialFile {
     pub friction_shear: Pressure,
     /// Contact length L of each blade face without pulling (eq. 6).
     pub contact_length: Length,
-    /// Fraction of the face contact inside the cut (behind the crack fronts) that the nominal
-    /// pull removes by opening the cut (0..5; above 1 the cut is fully open below the nominal
-    /// pull, at 1/r of it).
-    pub pull_contact_reduction: f64,
+    /// Thickness of the blade behind its edge: the faces of the cut rub on the blade where the
+    /// pull opens the cut by less than this (the friction of eq. 6 follows from that contact)
+    /// [default: 0.5 mm].
+    #[serde(default)]
+    pub blade_thickness: Option<Length>,
+    /// No longer used, and ignored with a warning: the friction inside the cut now follows from
+    /// the opening that the pull and the stiffness give against blade_thickness.
+    #[serde(default)]
+    pub pull_contact_reduction: Option<f64>,
     /// Indentation beyond which the whole block deforms.
     pub deformation_tolerance: Length,
     /// Lateral displacement of the cut line at full pull.
     pub pull_deformation: Length,
-    /// The pull force at which pull_contact_reduction and pull_deformation are stated: a property
+    /// The pull force at which pull_deformation is stated: a property
     /// of the material, so that a plan pulling harder or softer opens the cut and shifts the block
     /// more or less [default: the plan's own pull, |pull.force|, with which a change of the pull
     /// changes nothing in the simulated material].

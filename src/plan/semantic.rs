@@ -394,6 +394,17 @@ fn check_plan(
         }
     }
 
+    if mat.pull_contact_reduction.is_some() {
+        s.warning(
+            "object.material.pull_contact_reduction",
+            "pull_contact_reduction is no longer used and is ignored: the face friction inside \
+             the cut now follows from the opening that the pull and the material's stiffness \
+             give, against the blade's thickness",
+            "remove the line; set object.material.blade_thickness (default 0.5 mm) if the blade \
+             is not 0.5 mm thick",
+        );
+    }
+
     let mut calibration_files: Vec<PathBuf> = Vec::new();
     for rel in [
         &cal.cell,
@@ -433,7 +444,9 @@ fn check_plan(
                 stiffness_n_per_m2: mat.stiffness.0,
                 friction_shear_pa: mat.friction_shear.0,
                 contact_length_m: mat.contact_length.0,
-                pull_contact_reduction: mat.pull_contact_reduction,
+                blade_thickness_m: mat
+                    .blade_thickness
+                    .map_or(super::model::DEFAULT_BLADE_THICKNESS_M, |t| t.0),
                 deformation_tolerance_m: mat.deformation_tolerance.0,
                 pull_deformation_m: mat.pull_deformation.0,
                 pull_reference_n: mat.pull_reference.map(|f| f.0),

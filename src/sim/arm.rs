@@ -124,6 +124,12 @@ impl Puller {
         (self.applied_W.dot(&self.u_nominal_W) / self.nominal_n).max(0.0)
     }
 
+    /// The part of the applied force along the plan's pull direction (N, >= 0): what opens
+    /// the cut (`material`).
+    pub fn pulling_n(&self) -> f64 {
+        self.applied_W.dot(&self.u_nominal_W).max(0.0)
+    }
+
     /// Force the puller applies to the block, in W (N).
     pub fn applied_W(&self) -> Vector3<f64> {
         self.applied_W

@@ -323,7 +323,7 @@ impl Cell for SimCell {
         }
         let v_T = X_MT.rotation.inverse() * ((p_MT - self.p_MT_prev) / self.dt);
         self.p_MT_prev = p_MT;
-        let contact = self.material.step(&X_MT, &v_T, self.pull_ratio);
+        let contact = self.material.step(&X_MT, &v_T, self.puller.pulling_n());
         if self.opts.force_sensor {
             let R_WT = self.cutter_chain.fk(&self.cutter.q()).rotation;
             self.sensor.tick(self.t_s, &contact.wrench_T, &R_WT);

@@ -32,13 +32,20 @@
 //!   (s_hi - front) dz.
 //! - Toughness R(s) is `material.toughness_n_per_m` except in `material.regions` (x in O mapped to
 //!   s through the planned curve; later regions override earlier ones); a row uses R at its front.
-//! - Friction (eq. 6): 2 L tau_f w_c opposing the blade's motion in its plane (x_T, z_T), with
-//!   w_c the edge length whose faces touch material: the engaged rows in full, and the rows where
-//!   the edge lies in the cut already made weighted by 1 - min(1, r |f_p|/|f_p,nominal|): the
-//!   pull opens the cut behind the crack fronts (the "valley" of Section IV) so that the faces
-//!   there lose contact, while at the fronts they stay pressed (r = `pull_contact_reduction`;
-//!   r > 1 opens the cut fully already at 1/r of the nominal pull).
-//!   Below [`V_FRICTION`] the friction is scaled down linearly (regularised Coulomb).
+//! - Friction (eq. 6): 2 tau_f A_c opposing the blade's motion in its plane (x_T, z_T), with A_c
+//!   the area of each blade face that the cut's faces press on. Each face reaches L (the
+//!   material's `contact_length`) back from the edge. Without a pull the faces close on the blade
+//!   everywhere (A_c = L w_c, w_c the edge length touching material: eq. 6 as the paper writes
+//!   it). The pull opens the cut behind the crack front (the "valley" of Section IV) with the
+//!   crack-tip profile delta(r) = delta_inf sqrt(min(r, h) / h), r the distance from the nearest
+//!   uncut material (behind the front in the row, or down to the uncut rows below the edge),
+//!   delta_inf = F_pull / (k h) the opening that the pull F_pull (the puller's force along f_p)
+//!   gives against the stiffness k over the block's height h. Where the opening is less than
+//!   the blade's thickness t the faces still press on the blade, in proportion to the overlap:
+//!   the contact weight is max(0, 1 - delta/t), integrated over the face in closed form
+//!   ([`face_contact`]). So the friction's fall with the pull emerges from t, k and h; no
+//!   parameter states it. Below [`V_FRICTION`] the friction is scaled down linearly
+//!   (regularised Coulomb).
 //! - Global deformation (eq. 2's U, Reyssat 2012): pressing deforms the whole block when the line
 //!   load on the engaged edge exceeds what its bulk holds. The measure is the indentation that
 //!   load would cause at the soft stiffness, delta_g = F_press / (k max(w, min_engaged)), with
@@ -342,14 +349,67 @@ pub struct MaterialParams {
     pub friction_shear: f64,
     /// L of eq. 6 (m).
     pub contact_length: f64,
-    /// Fraction of L the nominal pull removes.
-    pub pull_contact_reduction: f64,
+    /// Blade thickness t behind the edge (m).
+    pub blade_thickness: f64,
     /// Indentation beyond which the block deforms globally (m).
     pub deformation_tolerance: f64,
     /// Blade edge length (m).
     pub blade_length: f64,
     /// Least engaged length the global indentation is averaged over (m).
     pub min_engaged: f64,
+}
+
+/// Length of a blade face (of `length`, from the edge back) that the cut's faces press on, each
+/// point weighted by max(0, 1 - a sqrt(r)), the blade thickness's overlap with the opening
+/// delta(r) = t a sqrt(min(r, h)) (see the module docs): r = min(r_behind + sigma, r_below) at
+/// sigma back from the edge, r_behind the edge's distance behind the row's front (infinite in a
+/// row cut through), r_below its height above the uncut material below (infinite: none), h the
+/// block's height. The closed form of the integral uses G(r) = integral from 0 to r of the
+/// weight = r - 2/3 a r^(3/2) up to min(h, 1/a^2) (at 1/a^2 the opening reaches t), then
+/// constant (opened) or growing at the weight at h (the opening stays below t).
+pub fn face_contact(r_behind: f64, r_below: f64, length: f64, a: f64, h: f64) -> f64 {
+    if length.is_nan() || length <= 0.0 {
+        return 0.0;
+    }
+    if a.is_nan() || a <= 0.0 {
+        return length;
+    }
+    let r_open = 1.0 / (a * a);
+    let knee = r_open.min(h.max(0.0));
+    // Beyond the knee: open (0), or the opening delta_inf < t everywhere past h.
+    let far = if r_open <= h {
+        0.0
+    } else {
+        (1.0 - a * knee.sqrt()).max(0.0)
+    };
+    let weight = |r: f64| {
+        if r >= knee {
+            far
+        } else {
+            (1.0 - a * r.max(0.0).sqrt()).max(0.0)
+        }
+    };
+    let g = |r: f64| {
+        let rc = r.clamp(0.0, knee);
+        let beyond = if far > 0.0 {
+            (r - knee).max(0.0) * far
+        } else {
+            0.0
+        };
+        rc - 2.0 / 3.0 * a * rc * rc.sqrt() + beyond
+    };
+    let r0 = r_behind.max(0.0);
+    let r1 = r0 + length;
+    let below = r_below.max(0.0);
+    if !r0.is_finite() {
+        length * weight(below)
+    } else if below >= r1 {
+        g(r1) - g(r0)
+    } else if below <= r0 {
+        length * weight(below)
+    } else {
+        g(below) - g(r0) + (r1 - below) * weight(below)
+    }
 }
 
 /// The arc-length cell (of `n` cells of `ds` from `s_lo`) holding s, clamped to the grid.
@@ -418,10 +478,7 @@ impl Material {
             stiffness: positive("material.stiffness_n_per_m2", m.stiffness_n_per_m2)?,
             friction_shear: non_negative("material.friction_shear_pa", m.friction_shear_pa)?,
             contact_length: non_negative("material.contact_length_m", m.contact_length_m)?,
-            pull_contact_reduction: non_negative(
-                "material.pull_contact_reduction",
-                m.pull_contact_reduction,
-            )?,
+            blade_thickness: positive("material.blade_thickness_m", m.blade_thickness_m)?,
             deformation_tolerance: positive(
                 "material.deformation_tolerance_m",
                 m.deformation_tolerance_m,
@@ -527,14 +584,9 @@ impl Material {
     /// Advances the contact by one tick.
     ///
     /// `X_MT`: tool pose in M after the tick; `v_T`: linear velocity of T relative to M, in T;
-    /// `pull_ratio`: |f_p applied| / |f_p nominal| (>= 0). Implements the rupture criterion of
+    /// `pull_n`: the puller's force along the plan's f_p (N, >= 0). Implements the rupture criterion of
     /// eqs. 3-5 with xi from eq. 5 and the friction of eq. 6 (see the module docs).
-    pub fn step(
-        &mut self,
-        X_MT: &Isometry3<f64>,
-        v_T: &Vector3<f64>,
-        pull_ratio: f64,
-    ) -> ContactState {
+    pub fn step(&mut self, X_MT: &Isometry3<f64>, v_T: &Vector3<f64>, pull_n: f64) -> ContactState {
         let p = self.params.clone();
         let xi = if v_T.x > V_FEED_MIN && v_T.z.is_finite() {
             (v_T.z.abs() / v_T.x).min(XI_MAX)
@@ -549,7 +601,7 @@ impl Material {
         let h = self.size.z;
         let mut w = 0.0;
         let mut contact = 0.0;
-        let mut in_cut = 0.0;
+        let mut face = 0.0;
         let mut delta_max: f64 = 0.0;
         let mut f_press = 0.0;
         let mut m_y = 0.0;
@@ -557,10 +609,37 @@ impl Material {
         let finite_pose = tip.iter().all(|v| v.is_finite()) && e_M.iter().all(|v| v.is_finite());
         let crosses = finite_pose && e_M.z > 1e-6;
         let lig = self.self_tearing_ligament;
+        // The opening's profile: delta(r) / t = a sqrt(r) (r < h), a = delta_inf / (t sqrt(h)).
+        let a = if pull_n.is_finite() && pull_n > 0.0 && h > 0.0 {
+            pull_n / (p.stiffness * h) / (p.blade_thickness * h.sqrt())
+        } else {
+            0.0
+        };
+        // Where the edge, continued below the tip, meets the rows under it: the highest row
+        // below the edge uncut there bounds the opening from below.
+        let s_tip = if a > 0.0 && crosses {
+            let j_tip = ((tip.z / self.dz - 0.5).round().max(0.0) as usize)
+                .min(self.front.len().saturating_sub(1));
+            let warm = self.last_x.get(j_tip).copied().filter(|x| x.is_finite());
+            self.curve
+                .project(&Vector2::new(tip.x, tip.y), warm.unwrap_or(f64::NAN))
+                .1
+        } else {
+            f64::NAN
+        };
+        let mut z_uncut = f64::NEG_INFINITY;
         for (j, (front, last)) in self.front.iter_mut().zip(&mut self.last_edge).enumerate() {
             let previous = std::mem::replace(last, f64::NAN);
             let z = (j as f64 + 0.5) * self.dz;
             let u = if crosses { (z - tip.z) / e_M.z } else { -1.0 };
+            if u < 0.0 && z < h && a > 0.0 {
+                // Cut between the row's start and its front; uncut ahead of the front and in
+                // the wall before the start.
+                let wall = self.start.get(j).is_some_and(|st| s_tip < *st);
+                if s_tip >= *front || wall {
+                    z_uncut = z;
+                }
+            }
             if !(z < h && u >= 0.0 && u <= p.blade_length) {
                 continue;
             }
@@ -641,9 +720,19 @@ impl Material {
                 w += self.dz;
                 contact += self.dz;
                 delta_max = delta_max.max(delta);
+                // The face ahead of the front presses in full; behind it the cut opens.
+                let L = p.contact_length;
+                let ahead = delta.clamp(0.0, L);
+                face += (ahead + face_contact(0.0, z - z_uncut, L - ahead, a, h)) * self.dz;
+                z_uncut = z;
             } else if s_edge <= *front && s_edge <= s_hi {
                 contact += self.dz;
-                in_cut += self.dz;
+                let behind = if *front < s_hi {
+                    *front - s_edge
+                } else {
+                    f64::INFINITY
+                };
+                face += face_contact(behind, z - z_uncut, p.contact_length, a, h) * self.dz;
             }
             if s_hi - *front <= lig {
                 // So does a ligament at the far face.
@@ -651,13 +740,7 @@ impl Material {
             }
         }
         let f_slice = xi * f_press;
-        let open = if pull_ratio.is_finite() {
-            (p.pull_contact_reduction * pull_ratio.max(0.0)).min(1.0)
-        } else {
-            0.0
-        };
-        let touching = w + in_cut * (1.0 - open);
-        let f_fric_coulomb = 2.0 * p.contact_length * p.friction_shear * touching;
+        let f_fric_coulomb = 2.0 * p.friction_shear * face;
         let v_plane = Vector2::new(v_T.x, v_T.z);
         let speed = if v_plane.iter().all(|v| v.is_finite()) {
             v_plane.norm()
@@ -961,53 +1044,137 @@ pub(crate) mod tests {
         assert!((f_peak - R * depth).abs() < 0.01 * R * depth);
     }
 
-    #[test]
-    fn friction_is_reduced_by_the_pull() {
-        let plan = crate::sim::tests::test_plan();
-        let mat = &plan.object.material;
-        let run = |pull: f64| {
-            let mut m = test_material(&plan);
-            // First cut a 20 mm slot to x = 0.1, then retract and drive through the cut.
-            drive(&mut m, 0.1, 0.020, 0.0, 0.1, 0.01, 0.0, pull);
-            let states = drive(&mut m, 0.1, 0.020, 0.0, 0.05, 0.01, 0.0, pull);
-            states[states.len() / 2].1
-        };
-        let (no_pull, full_pull) = (run(0.0), run(1.0));
-        assert!((no_pull.contact_m - 0.020).abs() < 1.5e-3);
-        let expected = 2.0 * mat.contact_length_m * mat.friction_shear_pa * no_pull.contact_m;
-        assert!((no_pull.f_friction_n - expected).abs() < 1e-9);
-        assert!(
-            (no_pull.wrench_T.x + expected).abs() < 1e-9,
-            "in the cut only friction"
-        );
-        // in the cut only: the pull removes r of the contact (all of it for r >= 1)
-        let expected_pull = expected * (1.0 - mat.pull_contact_reduction.min(1.0));
-        assert!((full_pull.f_friction_n - expected_pull).abs() < 1e-9);
-        assert!(full_pull.f_friction_n < no_pull.f_friction_n);
+    /// The contact weight of the module docs, max(0, 1 - delta(r)/t) with delta(r) =
+    /// delta_inf sqrt(min(r, h)/h), integrated over the face by the midpoint rule.
+    fn face_by_quadrature(r_behind: f64, r_below: f64, length: f64, d_inf: f64, t: f64) -> f64 {
+        let h = 0.1;
+        let n = 200_000;
+        let dsig = length / n as f64;
+        (0..n)
+            .map(|i| {
+                let r = (r_behind + (i as f64 + 0.5) * dsig).min(r_below);
+                let delta = d_inf * (r.min(h) / h).sqrt();
+                (1.0 - delta / t).max(0.0) * dsig
+            })
+            .sum()
     }
 
     #[test]
-    fn the_pull_opens_the_cut_but_not_the_faces_at_the_front() {
-        let mut plan = crate::sim::tests::test_plan();
-        plan.object.material.pull_contact_reduction = 1.25;
+    fn the_face_contact_closed_form_matches_quadrature() {
+        let (t, h): (f64, f64) = (0.5e-3, 0.1);
+        for d_inf in [0.0, 2e-4, 1e-3, 4e-3, 5e-2] {
+            let a = d_inf / (t * h.sqrt());
+            for r_behind in [0.0, 0.002, 0.05, 0.095] {
+                for r_below in [0.0, 5e-4, 0.003, 0.098, 0.2, f64::INFINITY] {
+                    for length in [0.004, 0.010] {
+                        let closed = face_contact(r_behind, r_below, length, a, h);
+                        let quad = face_by_quadrature(r_behind, r_below, length, d_inf, t);
+                        assert!(
+                            (closed - quad).abs() < 1e-8,
+                            "d_inf {d_inf} behind {r_behind} below {r_below} L {length}: \
+                             {closed} vs {quad}"
+                        );
+                    }
+                }
+            }
+        }
+        // A row cut through with nothing uncut below: open at any pull, closed without one.
+        assert_eq!(
+            face_contact(f64::INFINITY, f64::INFINITY, 0.01, 30.0, h),
+            0.0
+        );
+        assert_eq!(
+            face_contact(f64::INFINITY, f64::INFINITY, 0.01, 0.0, h),
+            0.01
+        );
+        // An opening below t everywhere leaves the weight at h (delta_inf = t / 2).
+        let half = face_contact(f64::INFINITY, f64::INFINITY, 0.01, 0.5 / h.sqrt(), h);
+        assert!((half - 0.005).abs() < 1e-15, "{half}");
+    }
+
+    #[test]
+    fn friction_in_the_cut_follows_the_opening_the_pull_gives() {
+        let plan = crate::sim::tests::test_plan();
+        let mat = &plan.object.material;
+        let (k, h, t, L, tau) = (
+            mat.stiffness_n_per_m2,
+            plan.object.size.z,
+            mat.blade_thickness_m,
+            mat.contact_length_m,
+            mat.friction_shear_pa,
+        );
+        let run = |pull: f64| {
+            let mut m = test_material(&plan);
+            // First cut a 20 mm slot to x = 0.1 without pulling, then drive back through it.
+            drive(&mut m, 0.1, 0.020, 0.0, 0.1, 0.01, 0.0, 0.0);
+            let states = drive(&mut m, 0.1, 0.020, 0.0, 0.05, 0.01, 0.0, pull);
+            states[states.len() / 2].1
+        };
+        let mut last = f64::INFINITY;
+        for pull in [0.0, 1.0, 4.0, 8.0, 16.0, 64.0] {
+            let c = run(pull);
+            assert!(
+                c.w_m == 0.0 && (c.contact_m - 0.020).abs() < 1.5e-3,
+                "{c:?}"
+            );
+            // The tip at 80 mm: rows 80..99 in the cut, the uncut row 79 below them (centre
+            // 79.5 mm), so row 79 + i is i mm above it; the front is 75 mm ahead, beyond L.
+            let d_inf = pull / (k * h);
+            let expected: f64 = (1..=20)
+                .map(|i| {
+                    let r = i as f64 * 1e-3;
+                    2.0 * tau * L * (1.0 - d_inf * (r / h).sqrt() / t).max(0.0) * 1e-3
+                })
+                .sum();
+            assert!(
+                (c.f_friction_n - expected).abs() < 1e-9,
+                "pull {pull} N: {} vs {expected}",
+                c.f_friction_n
+            );
+            assert!(
+                (c.wrench_T.x + c.f_friction_n).abs() < 1e-9,
+                "in the cut only friction"
+            );
+            assert!(c.f_friction_n < last || c.f_friction_n == 0.0);
+            last = c.f_friction_n;
+            if pull == 0.0 {
+                // Eq. 6 as the paper writes it: 2 L tau_f w.
+                assert!((c.f_friction_n - 2.0 * L * tau * 0.020).abs() < 1e-9);
+            }
+        }
+        assert_eq!(last, 0.0, "64 N opens the whole slot beyond the blade");
+    }
+
+    #[test]
+    fn the_faces_at_the_front_stay_pressed_where_the_cut_is_barely_open() {
+        let plan = crate::sim::tests::test_plan();
         let mat = plan.object.material.clone();
-        let mut m = test_material(&plan);
-        // Cutting fresh material 20 mm deep at the full pull: the engaged rows rub in full.
-        let states = drive(&mut m, 0.1, 0.020, 0.0, 0.1, 0.01, 0.0, 1.0);
-        let (_, c) = states[states.len() / 2];
-        assert!((c.w_m - 0.020).abs() < 1.5e-3);
-        let engaged = 2.0 * mat.contact_length_m * mat.friction_shear_pa * c.w_m;
-        assert!((c.f_friction_n - engaged).abs() < 1e-9, "{c:?}");
-        // Back through the cut at 80 % of the nominal pull: r = 1.25 opens it fully.
-        let states = drive(&mut m, 0.1, 0.020, 0.0, 0.05, 0.01, 0.0, 0.8);
-        let (_, c) = states[states.len() / 2];
-        assert!(c.w_m == 0.0 && (c.contact_m - 0.020).abs() < 1.5e-3);
-        assert_eq!(c.f_friction_n, 0.0);
-        // At 40 % of it half the contact in the cut remains.
-        let states = drive(&mut m, 0.1, 0.020, 0.0, 0.05, 0.01, 0.0, 0.4);
-        let (_, c) = states[states.len() / 2];
-        let half = 0.5 * 2.0 * mat.contact_length_m * mat.friction_shear_pa * c.contact_m;
-        assert!((c.f_friction_n - half).abs() < 1e-9, "{c:?}");
+        let (k, h, t, L, tau) = (
+            mat.stiffness_n_per_m2,
+            plan.object.size.z,
+            mat.blade_thickness_m,
+            mat.contact_length_m,
+            mat.friction_shear_pa,
+        );
+        for pull in [0.0, 4.0, 16.0, 64.0] {
+            let mut m = test_material(&plan);
+            // Cutting fresh material 20 mm deep: 20 engaged rows, each 1 mm above the uncut
+            // row below it, with the same indentation ahead of its front.
+            let states = drive(&mut m, 0.1, 0.020, 0.0, 0.1, 0.01, 0.0, pull);
+            let (_, c) = states[states.len() / 2];
+            assert!((c.w_m - 0.020).abs() < 1e-9, "{c:?}");
+            let ahead = c.delta_max_m;
+            assert!(ahead > 0.0 && ahead < 1e-3);
+            let behind = face_by_quadrature(0.0, 1e-3, L - ahead, pull / (k * h), t);
+            let expected = 2.0 * tau * 0.020 * (ahead + behind);
+            assert!(
+                (c.f_friction_n - expected).abs() < 1e-7 * (1.0 + expected),
+                "pull {pull} N: {} vs {expected}",
+                c.f_friction_n
+            );
+            // However hard the pull, the face ahead of the front rubs.
+            assert!(c.f_friction_n >= 2.0 * tau * 0.020 * ahead - 1e-12);
+        }
     }
 
     #[test]

@@ -188,7 +188,7 @@ pub(crate) mod tests {
                     stiffness_n_per_m2: 30_000.0,
                     friction_shear_pa: 2000.0,
                     contact_length_m: 0.01,
-                    pull_contact_reduction: 0.8,
+                    blade_thickness_m: 0.5e-3,
                     deformation_tolerance_m: 0.006,
                     pull_deformation_m: 0.004,
                     pull_reference_n: None,

@@ -25,7 +25,6 @@ object:
     stiffness: "20 kPa"          # F = k w delta
     friction_shear: "1.5 kPa"    # tau_f of eq. 6
     contact_length: "10 mm"      # L of eq. 6 without pulling
-    pull_contact_reduction: 1.25   # the pull opens the cut behind the crack fronts (fully at 80 %)
     deformation_tolerance: "10 mm" # line load / stiffness beyond which the whole block deforms
     pull_deformation: "3 mm"
     placement_error: { dx: "2 mm", dy: "2 mm", yaw: "1.5 deg" }
