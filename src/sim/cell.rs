@@ -325,7 +325,8 @@ impl Cell for SimCell {
         self.p_MT_prev = p_MT;
         let contact = self.material.step(&X_MT, &v_T, self.puller.pulling_n());
         if self.opts.force_sensor {
-            let R_WT = self.cutter_chain.fk(&self.cutter.q()).rotation;
+            // X_WT = X_WM X_MT, at the same q as X_MT (no second forward kinematics).
+            let R_WT = self.deformation.X_WM().rotation * X_MT.rotation;
             self.sensor.tick(self.t_s, &contact.wrench_T, &R_WT);
         }
         if self.opts.camera && self.latency_ticks > 0 {

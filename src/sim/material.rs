@@ -78,6 +78,12 @@ pub const PROPAGATION_STIFFNESS_FACTOR: f64 = 20.0;
 /// How far outside the block's footprint an edge point still counts (so that an edge leaving
 /// through an end face tears the last ligament) (m).
 pub const FOOTPRINT_MARGIN_M: f64 = 2.0e-3;
+/// The edge is projected onto the curve at every this many crossed rows (and the last one) and
+/// interpolated linearly between: its footprint is a straight line, so the error is of the order
+/// of the curve's curvature times an eighth of the square of the footprint's run over these rows
+/// (8 dz tan theta: under 12 um at 20 deg on the paper's cubic, curvature up to 11 1/m, 1 um at
+/// 5 deg; against 0.5 mm cells; `edge_nodes_match_the_exact_projection`).
+pub const EDGE_NODE_ROWS: usize = 8;
 /// Largest grid the simulator accepts (cells), so that no plan can exhaust memory.
 pub const MAX_GRID_CELLS: usize = 20_000_000;
 
@@ -412,6 +418,24 @@ pub fn face_contact(r_behind: f64, r_below: f64, length: f64, a: f64, h: f64) ->
     }
 }
 
+/// (s, lateral) of row `j`'s edge point from the projection nodes (`(row, s, lateral)` every
+/// [`EDGE_NODE_ROWS`] rows from `j_lo`, and the last crossed row): exact at a node, linear
+/// between two. NaN when a node is missing.
+fn edge_on_curve(nodes: &[(usize, f64, f64)], j_lo: usize, j: usize) -> (f64, f64) {
+    let k = j.saturating_sub(j_lo) / EDGE_NODE_ROWS;
+    let (Some(a), b) = (nodes.get(k), nodes.get(k + 1)) else {
+        return (f64::NAN, f64::NAN);
+    };
+    match b {
+        _ if a.0 == j => (a.1, a.2),
+        Some(b) if b.0 > a.0 && j <= b.0 => {
+            let t = (j - a.0) as f64 / (b.0 - a.0) as f64;
+            (a.1 + t * (b.1 - a.1), a.2 + t * (b.2 - a.2))
+        }
+        _ => (f64::NAN, f64::NAN),
+    }
+}
+
 /// The arc-length cell (of `n` cells of `ds` from `s_lo`) holding s, clamped to the grid.
 fn cell_of(s: f64, s_lo: f64, ds: f64, n: usize) -> usize {
     let i = (s - s_lo) / ds;
@@ -448,6 +472,9 @@ pub struct Material {
     /// x of each row's projection onto the curve at the previous tick (NaN: none), the warm
     /// start of this tick's (the edge moves microns per tick).
     last_x: Vec<f64>,
+    /// This tick's projection nodes of the edge, (row, s, lateral) (scratch, kept to reuse its
+    /// allocation).
+    nodes: Vec<(usize, f64, f64)>,
     /// Toughness per arc-length cell (N/m).
     toughness: Vec<f64>,
     dev_sum_sq: f64,
@@ -539,6 +566,7 @@ impl Material {
             start: vec![s_lo; n_rows],
             last_edge: vec![f64::NAN; n_rows],
             last_x: vec![f64::NAN; n_rows],
+            nodes: Vec::with_capacity(n_rows / EDGE_NODE_ROWS + 2),
             toughness,
             dev_sum_sq: 0.0,
             dev_count: 0,
@@ -605,7 +633,6 @@ impl Material {
         let mut delta_max: f64 = 0.0;
         let mut f_press = 0.0;
         let mut m_y = 0.0;
-        let mut x_guess = f64::NAN;
         let finite_pose = tip.iter().all(|v| v.is_finite()) && e_M.iter().all(|v| v.is_finite());
         let crosses = finite_pose && e_M.z > 1e-6;
         let lig = self.self_tearing_ligament;
@@ -615,18 +642,41 @@ impl Material {
         } else {
             0.0
         };
+        // The rows the edge crosses, and its projection onto the curve at every
+        // EDGE_NODE_ROWS-th of them and the last (interpolated between).
+        let edge_u = |j: usize| {
+            let z = (j as f64 + 0.5) * self.dz;
+            let u = if crosses { (z - tip.z) / e_M.z } else { -1.0 };
+            (z < h && u >= 0.0 && u <= p.blade_length).then_some(u)
+        };
+        let crossed_rows = (0..self.front.len()).filter(|&j| edge_u(j).is_some());
+        let (j_lo, j_hi) = crossed_rows.fold((usize::MAX, 0), |(lo, hi), j| (lo.min(j), hi.max(j)));
+        self.nodes.clear();
+        if j_lo <= j_hi {
+            let mut x_prev = f64::NAN;
+            let mut j = j_lo;
+            loop {
+                if let Some(u) = edge_u(j) {
+                    let q = tip + e_M * u;
+                    let warm = self.last_x.get(j).copied().filter(|x| x.is_finite());
+                    let (xp, s, lateral) = self
+                        .curve
+                        .project(&Vector2::new(q.x, q.y), warm.unwrap_or(x_prev));
+                    x_prev = xp;
+                    if let Some(slot) = self.last_x.get_mut(j) {
+                        *slot = xp;
+                    }
+                    self.nodes.push((j, s, lateral));
+                }
+                if j >= j_hi {
+                    break;
+                }
+                j = (j + EDGE_NODE_ROWS).min(j_hi);
+            }
+        }
         // Where the edge, continued below the tip, meets the rows under it: the highest row
         // below the edge uncut there bounds the opening from below.
-        let s_tip = if a > 0.0 && crosses {
-            let j_tip = ((tip.z / self.dz - 0.5).round().max(0.0) as usize)
-                .min(self.front.len().saturating_sub(1));
-            let warm = self.last_x.get(j_tip).copied().filter(|x| x.is_finite());
-            self.curve
-                .project(&Vector2::new(tip.x, tip.y), warm.unwrap_or(f64::NAN))
-                .1
-        } else {
-            f64::NAN
-        };
+        let s_tip = self.nodes.first().map_or(f64::NAN, |n| n.1);
         let mut z_uncut = f64::NEG_INFINITY;
         for (j, (front, last)) in self.front.iter_mut().zip(&mut self.last_edge).enumerate() {
             let previous = std::mem::replace(last, f64::NAN);
@@ -648,14 +698,7 @@ impl Material {
             if q.x < -g || q.x > self.size.x + g || q.y < -g || q.y > self.size.y + g {
                 continue;
             }
-            let warm = self.last_x.get(j).copied().filter(|x| x.is_finite());
-            let (xp, s_edge, lateral) = self
-                .curve
-                .project(&Vector2::new(q.x, q.y), warm.unwrap_or(x_guess));
-            x_guess = xp;
-            if let Some(slot) = self.last_x.get_mut(j) {
-                *slot = xp;
-            }
+            let (s_edge, lateral) = edge_on_curve(&self.nodes, j_lo, j);
             if !s_edge.is_finite() {
                 continue;
             }
@@ -1057,6 +1100,44 @@ pub(crate) mod tests {
                 (1.0 - delta / t).max(0.0) * dsig
             })
             .sum()
+    }
+
+    #[test]
+    fn edge_nodes_match_the_exact_projection() {
+        // The paper plan's cubic, a blade tilted 20 deg: every row's interpolated edge point
+        // against its own exact projection.
+        let mut plan = crate::sim::tests::test_plan();
+        plan.curve = CurveSpec {
+            coefficients: vec![0.096523, 0.40077, -5.49, 18.3],
+            x_start_m: 0.0,
+            x_end_m: 0.2,
+        };
+        let mut m = test_material(&plan);
+        for (x, theta) in [(0.03, 20f64), (0.1, -20.0), (0.17, 5.0)] {
+            let X_MT = blade_pose(x, m.curve.y(x) + 0.001, 0.004)
+                * Isometry3::rotation(Vector3::y() * theta.to_radians());
+            m.step(&X_MT, &Vector3::new(0.01, 0.0, 0.0), 0.0);
+            let e_M: Vector3<f64> = -X_MT.rotation.to_rotation_matrix().matrix().column(2);
+            // kappa (8 dz tan theta)^2 / 8 with kappa <= |y''| <= 11 1/m on [0, 0.2].
+            let run = EDGE_NODE_ROWS as f64 * m.dz * theta.to_radians().tan();
+            let bound = 11.0 * run * run / 8.0;
+            let mut checked = 0;
+            for j in 0..m.front.len() {
+                let s = m.last_edge[j];
+                if !s.is_finite() {
+                    continue;
+                }
+                let z = (j as f64 + 0.5) * m.dz;
+                let q = X_MT.translation.vector + e_M * ((z - 0.004) / e_M.z);
+                let (_, s_exact, _) = m.curve.project(&Vector2::new(q.x, q.y), x);
+                assert!(
+                    (s - s_exact).abs() < bound,
+                    "x {x} row {j}: {s} vs {s_exact}, bound {bound}"
+                );
+                checked += 1;
+            }
+            assert!(checked > 80, "{checked} rows");
+        }
     }
 
     #[test]
