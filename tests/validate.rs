@@ -821,3 +821,53 @@ fn a_curve_short_of_the_faces_warns_that_the_block_cannot_separate() {
         );
     }
 }
+
+#[test]
+fn a_plan_with_the_retired_pull_contact_reduction_validates_with_a_warning_on_its_line() {
+    let text = std::fs::read_to_string(root().join("tasks/foam-block.yaml")).expect("plan");
+    let old = text
+        .lines()
+        .map(|l| {
+            if l.trim_start().starts_with("blade_thickness:") {
+                "    pull_contact_reduction: 1.25".to_string()
+            } else {
+                l.replace(
+                    "../calibrations/",
+                    &format!("{}/calibrations/", root().display()),
+                )
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    let line = old
+        .lines()
+        .position(|l| l.contains("pull_contact_reduction"))
+        .expect("the line")
+        + 1;
+    let dir = std::env::temp_dir().join(format!("softcut-retired-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let path = dir.join("old-plan.yaml");
+    std::fs::write(&path, old).expect("write");
+    let (code, json) = validate_json(&[path.to_str().expect("utf-8")]);
+    assert_eq!(code, 0, "{json:#}");
+    assert_eq!(json["valid"], Value::Bool(true));
+    assert_eq!(
+        (json["error_count"].as_u64(), json["warning_count"].as_u64()),
+        (Some(0), Some(1))
+    );
+    let d = &json["diagnostics"][0];
+    assert_eq!(d["severity"], "warning");
+    assert_eq!(d["path"], "object.material.pull_contact_reduction");
+    assert_eq!(d["line"].as_u64(), Some(line as u64), "{d}");
+    assert!(
+        d["message"].as_str().is_some_and(|m| m.contains("ignored")),
+        "{d}"
+    );
+    assert!(
+        d["help"]
+            .as_str()
+            .is_some_and(|m| m.contains("blade_thickness")),
+        "{d}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -25,6 +25,7 @@ object:
     stiffness: "20 kPa"          # F = k w delta
     friction_shear: "1.5 kPa"    # tau_f of eq. 6
     contact_length: "10 mm"      # L of eq. 6 without pulling
+    blade_thickness: "0.5 mm"      # the cut's faces rub on the blade where the pull opens it less
     deformation_tolerance: "10 mm" # line load / stiffness beyond which the whole block deforms
     pull_deformation: "3 mm"
     placement_error: { dx: "2 mm", dy: "2 mm", yaw: "1.5 deg" }
