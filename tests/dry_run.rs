@@ -285,19 +285,17 @@ fn on_the_calibrated_cell_the_cut_deviates_less_than_half_a_millimetre() {
 /// controller sees the dots through the calibrated hand-eye and intrinsics, not the true ones
 /// (the hand-eye alone is 1-2 mm and 0.5 deg off, 2.6 mm at the dots' 300 mm). So the worst case
 /// is bounded by that tolerance, not by Section V's 0.5 mm (which the ideal cell keeps, above).
-#[test]
-fn over_five_seeds_of_model_mismatch_the_paper_plan_separates_without_defects() {
+/// `plan` over seeds 0-4 of model mismatch (seed 1 is the shared `seed_1` run), each run checked
+/// to separate face to face without defects: the table printed and the sorted RMS deviations.
+fn over_five_seeds(plan: &str, label: &str, seed_1: &Run) -> (String, Vec<f64>) {
     let others: Vec<(u64, Run)> = std::thread::scope(|scope| {
         let handles: Vec<_> = [0u64, 2, 3, 4]
             .into_iter()
             .map(|seed| {
                 scope.spawn(move || {
                     let arg = seed.to_string();
-                    let name = format!("seed-{seed}");
-                    (
-                        seed,
-                        dry_run(&name, "tasks/foam-block.yaml", &["--seed", arg.as_str()]),
-                    )
+                    let name = format!("{label}-seed-{seed}");
+                    (seed, dry_run(&name, plan, &["--seed", arg.as_str()]))
                 })
             })
             .collect();
@@ -306,13 +304,14 @@ fn over_five_seeds_of_model_mismatch_the_paper_plan_separates_without_defects() 
             .map(|h| h.join().expect("a seed's run"))
             .collect()
     });
-    let mut runs: Vec<(u64, &Run)> = vec![(1, paper())];
+    let mut runs: Vec<(u64, &Run)> = vec![(1, seed_1)];
     runs.extend(others.iter().map(|(seed, r)| (*seed, r)));
-    let mut table = String::from("seed  passages  deviation RMS  max\n");
+    runs.sort_by_key(|(seed, _)| *seed);
+    let mut table = format!("{label}\nseed  passages  deviation RMS  max\n");
     let mut rms = Vec::new();
     for (seed, r) in &runs {
         let s = &r.summary;
-        let d = format!("seed {seed}: exit {}: {s}", r.code);
+        let d = format!("{label} seed {seed}: exit {}: {s}", r.code);
         assert_eq!(r.code, 0, "{d}");
         assert_eq!(s["separated"], true, "{d}");
         assert_eq!(s["end"], "completed", "{d}");
@@ -333,6 +332,7 @@ fn over_five_seeds_of_model_mismatch_the_paper_plan_separates_without_defects() 
         ));
         rms.push(dev);
     }
+    let by_seed = rms.clone();
     rms.sort_by(f64::total_cmp);
     let (median, worst) = (rms[rms.len() / 2], rms[rms.len() - 1]);
     eprintln!("{table}median {median:.2} mm RMS, worst {worst:.2} mm RMS");
@@ -340,8 +340,21 @@ fn over_five_seeds_of_model_mismatch_the_paper_plan_separates_without_defects() 
         worst <= 2.0,
         "within the hand-eye's tolerance: worst {worst} mm RMS\n{table}"
     );
+    (table, by_seed)
+}
+
+#[test]
+fn over_five_seeds_of_model_mismatch_the_paper_plan_separates_without_defects() {
+    let (table, rms) = over_five_seeds("tasks/foam-block.yaml", "foam-block", paper());
     // the seeds draw different cells: the spread is the mismatch's, not noise
-    assert!(worst - rms[0] > 0.2, "{table}");
+    let spread = rms.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+        - rms.iter().copied().fold(f64::INFINITY, f64::min);
+    assert!(spread > 0.2, "{table}");
+}
+
+#[test]
+fn over_five_seeds_of_model_mismatch_the_wave_slab_separates_without_defects() {
+    over_five_seeds("tasks/wave-slab.yaml", "wave-slab", wave());
 }
 
 #[test]
