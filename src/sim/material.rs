@@ -380,6 +380,10 @@ pub fn face_contact(r_behind: f64, r_below: f64, length: f64, a: f64, h: f64) ->
     if a.is_nan() || a <= 0.0 {
         return length;
     }
+    if a.is_infinite() {
+        // No stiffness to speak of: the cut opens beyond the blade at once.
+        return 0.0;
+    }
     let r_open = 1.0 / (a * a);
     let knee = r_open.min(h.max(0.0));
     // Beyond the knee: open (0), or the opening delta_inf < t everywhere past h.
@@ -1113,8 +1117,16 @@ pub(crate) mod tests {
             x_end_m: 0.2,
         };
         let mut m = test_material(&plan);
-        for (x, theta) in [(0.03, 20f64), (0.1, -20.0), (0.17, 5.0)] {
-            let X_MT = blade_pose(x, m.curve.y(x) + 0.001, 0.004)
+        // Tip heights that put the crossed rows' last one on a node or between two, and a
+        // blade that crosses five rows (one interval) or one (a single node).
+        for (x, theta, z_tip) in [
+            (0.03, 20f64, 0.004),
+            (0.1, -20.0, 0.0125),
+            (0.17, 5.0, 0.004),
+            (0.05, 20.0, 0.0955),
+            (0.12, 5.0, 0.0992),
+        ] {
+            let X_MT = blade_pose(x, m.curve.y(x) + 0.001, z_tip)
                 * Isometry3::rotation(Vector3::y() * theta.to_radians());
             m.step(&X_MT, &Vector3::new(0.01, 0.0, 0.0), 0.0);
             let e_M: Vector3<f64> = -X_MT.rotation.to_rotation_matrix().matrix().column(2);
@@ -1123,12 +1135,19 @@ pub(crate) mod tests {
             let bound = 11.0 * run * run / 8.0;
             let mut checked = 0;
             for j in 0..m.front.len() {
+                let z = (j as f64 + 0.5) * m.dz;
+                let u = (z - z_tip) / e_M.z;
+                let q = X_MT.translation.vector + e_M * u;
+                let g = FOOTPRINT_MARGIN_M;
+                let inside = z < m.size.z
+                    && (0.0..=0.12).contains(&u)
+                    && (-g..=m.size.x + g).contains(&q.x)
+                    && (-g..=m.size.y + g).contains(&q.y);
                 let s = m.last_edge[j];
-                if !s.is_finite() {
+                assert_eq!(s.is_finite(), inside, "x {x} row {j}: {s}");
+                if !inside {
                     continue;
                 }
-                let z = (j as f64 + 0.5) * m.dz;
-                let q = X_MT.translation.vector + e_M * ((z - 0.004) / e_M.z);
                 let (_, s_exact, _) = m.curve.project(&Vector2::new(q.x, q.y), x);
                 assert!(
                     (s - s_exact).abs() < bound,
@@ -1136,7 +1155,7 @@ pub(crate) mod tests {
                 );
                 checked += 1;
             }
-            assert!(checked > 80, "{checked} rows");
+            assert!(checked >= 1, "{checked} rows");
         }
     }
 
@@ -1173,17 +1192,22 @@ pub(crate) mod tests {
         assert!((half - 0.005).abs() < 1e-15, "{half}");
     }
 
-    #[test]
-    fn friction_in_the_cut_follows_the_opening_the_pull_gives() {
-        let plan = crate::sim::tests::test_plan();
+    /// (k, h, t, L, tau_f) of a plan's material and block: the constants of the contact law.
+    fn contact_constants(plan: &Plan) -> (f64, f64, f64, f64, f64) {
         let mat = &plan.object.material;
-        let (k, h, t, L, tau) = (
+        (
             mat.stiffness_n_per_m2,
             plan.object.size.z,
             mat.blade_thickness_m,
             mat.contact_length_m,
             mat.friction_shear_pa,
-        );
+        )
+    }
+
+    #[test]
+    fn friction_in_the_cut_follows_the_opening_the_pull_gives() {
+        let plan = crate::sim::tests::test_plan();
+        let (k, h, t, L, tau) = contact_constants(&plan);
         let run = |pull: f64| {
             let mut m = test_material(&plan);
             // First cut a 20 mm slot to x = 0.1 without pulling, then drive back through it.
@@ -1229,14 +1253,7 @@ pub(crate) mod tests {
     #[test]
     fn the_faces_at_the_front_stay_pressed_where_the_cut_is_barely_open() {
         let plan = crate::sim::tests::test_plan();
-        let mat = plan.object.material.clone();
-        let (k, h, t, L, tau) = (
-            mat.stiffness_n_per_m2,
-            plan.object.size.z,
-            mat.blade_thickness_m,
-            mat.contact_length_m,
-            mat.friction_shear_pa,
-        );
+        let (k, h, t, L, tau) = contact_constants(&plan);
         for pull in [0.0, 4.0, 16.0, 64.0] {
             let mut m = test_material(&plan);
             // Cutting fresh material 20 mm deep: 20 engaged rows, each 1 mm above the uncut
