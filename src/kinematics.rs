@@ -10,7 +10,8 @@
 #![allow(non_snake_case)]
 
 use nalgebra::{
-    Isometry3, Matrix6, Rotation3, SMatrix, SVector, Translation3, UnitQuaternion, Vector3, Vector6,
+    Isometry3, Matrix3, Matrix6, Rotation3, SMatrix, SVector, Translation3, UnitQuaternion,
+    Vector3, Vector6,
 };
 
 use crate::plan::model::{Calibration, RobotModel, DOF};
@@ -39,10 +40,12 @@ pub enum KinematicsError {
 }
 
 /// One joint with its constant part precomputed: `T_j = A_j * RotZ(theta_offset + q) TransZ(r)`
-/// with `A_j = RotX(alpha) TransX(d)`.
+/// with `A_j = RotX(alpha) TransX(d)`, kept as `cos alpha`, `sin alpha` and `d`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct JointFrame {
-    A: Isometry3<f64>,
+    cos_alpha: f64,
+    sin_alpha: f64,
+    d: f64,
     theta_offset: f64,
     r: f64,
 }
@@ -50,27 +53,92 @@ struct JointFrame {
 impl Default for JointFrame {
     fn default() -> Self {
         JointFrame {
-            A: Isometry3::identity(),
+            cos_alpha: 1.0,
+            sin_alpha: 0.0,
+            d: 0.0,
             theta_offset: 0.0,
             r: 0.0,
         }
     }
 }
 
+/// A frame in the world as a rotation matrix and an origin, the form the chain is composed in
+/// (a joint costs one sincos and 30 multiplications this way, half the quaternions' count).
+#[derive(Debug, Clone, Copy)]
+struct Frame {
+    R: Matrix3<f64>,
+    p: Vector3<f64>,
+}
+
+impl Frame {
+    fn of(X: &Isometry3<f64>) -> Frame {
+        Frame {
+            R: *X.rotation.to_rotation_matrix().matrix(),
+            p: X.translation.vector,
+        }
+    }
+
+    /// `self * X`.
+    fn then(&self, X: &Frame) -> Frame {
+        Frame {
+            R: self.R * X.R,
+            p: self.p + self.R * X.p,
+        }
+    }
+
+    /// `self * T_j(q)`: RotX(alpha) TransX(d) RotZ(theta) TransZ(r), column by column.
+    #[inline]
+    fn joint(&mut self, j: &JointFrame, q: f64) {
+        // RotX leaves x unchanged, so TransX(d) moves along the current x axis.
+        let x = self.R.column(0).into_owned();
+        self.p += x * j.d;
+        let (ca, sa) = (j.cos_alpha, j.sin_alpha);
+        let y = self.R.column(1) * ca + self.R.column(2) * sa;
+        let z = self.R.column(2) * ca - self.R.column(1) * sa;
+        let (s, c) = (j.theta_offset + q).sin_cos();
+        self.R.set_column(0, &(x * c + y * s));
+        self.R.set_column(1, &(y * c - x * s));
+        self.R.set_column(2, &z);
+        // RotZ leaves z unchanged, so TransZ(r) moves along the new z axis.
+        self.p += z * j.r;
+    }
+
+    fn isometry(&self) -> Isometry3<f64> {
+        let R = Rotation3::from_matrix_unchecked(self.R);
+        let q = UnitQuaternion::from_rotation_matrix(&R);
+        Isometry3::from_parts(
+            Translation3::from(self.p),
+            UnitQuaternion::new_normalize(q.into_inner()),
+        )
+    }
+}
+
 /// A serial chain of `N` revolute joints placed in the world, with a tool fixed to its flange.
 ///
 /// Implements the geometric model and the kinematic Jacobian of eq. (1).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct Chain<const N: usize> {
     /// `X_WB * X_B0`: frame 0 of the MDH chain in the world.
     X_W0: Isometry3<f64>,
+    /// `X_W0` as a matrix frame.
+    F_W0: Frame,
     joints: [JointFrame; N],
     /// Last joint frame to flange.
     X_NF: Isometry3<f64>,
     /// Flange to tool point.
     X_FT: Isometry3<f64>,
-    /// `X_NF * X_FT`.
-    X_NT: Isometry3<f64>,
+    /// `X_NF` and `X_NT = X_NF * X_FT` as matrix frames.
+    F_NF: Frame,
+    F_NT: Frame,
+}
+
+impl<const N: usize> PartialEq for Chain<N> {
+    fn eq(&self, other: &Self) -> bool {
+        self.X_W0 == other.X_W0
+            && self.joints == other.joints
+            && self.X_NF == other.X_NF
+            && self.X_FT == other.X_FT
+    }
 }
 
 fn iso_finite(X: &Isometry3<f64>) -> bool {
@@ -146,21 +214,25 @@ impl<const N: usize> Chain<N> {
                     what: "MDH parameters",
                 });
             }
-            let rot_x = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), j.alpha);
-            // RotX(alpha) TransX(d): the translation (d, 0, 0) is applied in the rotated frame, but
-            // RotX leaves the x axis unchanged, so it is (d, 0, 0) in frame j-1 too.
+            let (sin_alpha, cos_alpha) = j.alpha.sin_cos();
             *slot = JointFrame {
-                A: Isometry3::from_parts(Translation3::new(j.d, 0.0, 0.0), rot_x),
+                cos_alpha,
+                sin_alpha,
+                d: j.d,
                 theta_offset: j.theta_offset,
                 r: j.r,
             };
         }
+        let X_W0 = X_WB * robot.X_B0;
+        let X_NT = robot.X_NF * X_FT;
         Ok(Chain {
-            X_W0: X_WB * robot.X_B0,
+            X_W0,
+            F_W0: Frame::of(&X_W0),
             joints,
             X_NF: robot.X_NF,
             X_FT,
-            X_NT: robot.X_NF * X_FT,
+            F_NF: Frame::of(&robot.X_NF),
+            F_NT: Frame::of(&X_NT),
         })
     }
 
@@ -169,34 +241,37 @@ impl<const N: usize> Chain<N> {
         self.X_FT
     }
 
-    /// `T_{j-1,j}(q_j) = A_j RotZ(theta_offset + q_j) TransZ(r_j)`.
+    /// Last joint frame N in the world, `X_WN = X_W0 T_1(q_1) ... T_N(q_N)`, with
+    /// `T_{j-1,j}(q_j) = RotX(alpha_j) TransX(d_j) RotZ(theta_offset_j + q_j) TransZ(r_j)`.
     #[inline]
-    fn joint_transform(j: &JointFrame, q: f64) -> Isometry3<f64> {
-        // RotZ(theta) TransZ(r): RotZ leaves z unchanged, so the translation is (0, 0, r).
-        let rz = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), j.theta_offset + q);
-        j.A * Isometry3::from_parts(Translation3::new(0.0, 0.0, j.r), rz)
-    }
-
-    /// Pose of the last joint frame N in the world, `X_WN`.
-    #[inline]
-    fn last_frame(&self, q: &SVector<f64, N>) -> Isometry3<f64> {
-        let mut X = self.X_W0;
+    fn last_frame(&self, q: &SVector<f64, N>) -> Frame {
+        let mut F = self.F_W0;
         for (j, qj) in self.joints.iter().zip(q.iter()) {
-            X *= Self::joint_transform(j, *qj);
+            F.joint(j, *qj);
         }
-        X
+        F
     }
 
     /// Geometric model of eq. (1): the tool pose in the world, `X_WT(q)`.
     ///
     /// A non-finite `q` gives a non-finite pose; use [`Chain::try_fk_jacobian`] on external data.
     pub fn fk(&self, q: &SVector<f64, N>) -> Isometry3<f64> {
-        self.last_frame(q) * self.X_NT
+        self.last_frame(q).then(&self.F_NT).isometry()
     }
 
     /// Flange pose in the world, `X_WF(q)` (camera and force sensor are fixed to F).
     pub fn flange(&self, q: &SVector<f64, N>) -> Isometry3<f64> {
-        self.last_frame(q) * self.X_NF
+        self.last_frame(q).then(&self.F_NF).isometry()
+    }
+
+    /// The tool and the flange in the world at one q, `(X_WT(q), X_WF(q))`, from one pass down
+    /// the chain.
+    pub fn tool_and_flange(&self, q: &SVector<f64, N>) -> (Isometry3<f64>, Isometry3<f64>) {
+        let F_WN = self.last_frame(q);
+        (
+            F_WN.then(&self.F_NT).isometry(),
+            F_WN.then(&self.F_NF).isometry(),
+        )
     }
 
     /// Geometric and kinematic models of eq. (1): `X_WT(q)` and the geometric Jacobian `J_W` of the
@@ -205,18 +280,33 @@ impl<const N: usize> Chain<N> {
     /// Column j is `(z_j x (p_T - p_j), z_j)` with `z_j`, `p_j` the axis and origin of joint frame j
     /// in W (revolute joints).
     pub fn fk_jacobian(&self, q: &SVector<f64, N>) -> (Isometry3<f64>, SMatrix<f64, 6, N>) {
+        let (_, X_WT, J) = self.pass_jacobian(q);
+        (X_WT, J)
+    }
+
+    /// [`Chain::fk_jacobian`] and the flange pose `X_WF(q)` from the same pass down the chain.
+    pub fn fk_jacobian_flange(
+        &self,
+        q: &SVector<f64, N>,
+    ) -> (Isometry3<f64>, SMatrix<f64, 6, N>, Isometry3<f64>) {
+        let (F_WN, X_WT, J) = self.pass_jacobian(q);
+        (X_WT, J, F_WN.then(&self.F_NF).isometry())
+    }
+
+    /// One pass down the chain: the last joint frame, `X_WT` and `J_W`.
+    fn pass_jacobian(&self, q: &SVector<f64, N>) -> (Frame, Isometry3<f64>, SMatrix<f64, 6, N>) {
         let mut axes = [Vector3::zeros(); N];
         let mut origins = [Vector3::zeros(); N];
-        let mut X = self.X_W0;
+        let mut F = self.F_W0;
         for (k, (j, qj)) in self.joints.iter().zip(q.iter()).enumerate() {
-            X *= Self::joint_transform(j, *qj);
+            F.joint(j, *qj);
             if let (Some(a), Some(o)) = (axes.get_mut(k), origins.get_mut(k)) {
-                *a = X.rotation * Vector3::z();
-                *o = X.translation.vector;
+                *a = F.R.column(2).into_owned();
+                *o = F.p;
             }
         }
-        let X_WT = X * self.X_NT;
-        let p_T = X_WT.translation.vector;
+        let F_WT = F.then(&self.F_NT);
+        let p_T = F_WT.p;
         let mut J = SMatrix::<f64, 6, N>::zeros();
         for (k, (z, p)) in axes.iter().zip(origins.iter()).enumerate() {
             let v = z.cross(&(p_T - p));
@@ -228,7 +318,7 @@ impl<const N: usize> Chain<N> {
             col[4] = z.y;
             col[5] = z.z;
         }
-        (X_WT, J)
+        (F, F_WT.isometry(), J)
     }
 
     /// [`Chain::fk_jacobian`] with the input and the outputs checked for finiteness.
@@ -391,6 +481,55 @@ mod tests {
             ((p.x * p.x + p.y * p.y).sqrt() - 0.468).abs() < 1e-12,
             "{p}"
         );
+    }
+
+    /// `RotX(alpha) TransX(d) RotZ(theta) TransZ(r)` as a 4x4 product, written out by hand.
+    fn mdh_homogeneous(alpha: f64, d: f64, theta: f64, r: f64) -> nalgebra::Matrix4<f64> {
+        let (sa, ca) = alpha.sin_cos();
+        let (st, ct) = theta.sin_cos();
+        #[rustfmt::skip]
+        let T = nalgebra::Matrix4::new(
+            ct,       -st,       0.0,  d,
+            ca * st,  ca * ct,  -sa,  -sa * r,
+            sa * st,  sa * ct,   ca,   ca * r,
+            0.0,      0.0,       0.0,  1.0,
+        );
+        T
+    }
+
+    #[test]
+    fn the_chain_is_the_product_of_the_mdh_matrices() {
+        // A table with non-zero d and theta offsets (the LWR's are 0), so every term is exercised.
+        let mut robot = lwr4();
+        for (k, j) in robot.joints.iter_mut().enumerate() {
+            j.d = 0.01 * (k as f64) - 0.02;
+            j.theta_offset = 0.3 * (k as f64) - 0.9;
+        }
+        let X_WB = some_base();
+        let X_FT = some_tool();
+        let chain = Chain::<7>::new(&robot, X_WB, X_FT).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for _ in 0..50 {
+            let q = random_q(&mut rng);
+            let mut T = (X_WB * robot.X_B0).to_homogeneous();
+            for (j, qj) in robot.joints.iter().zip(q.iter()) {
+                T *= mdh_homogeneous(j.alpha, j.d, j.theta_offset + qj, j.r);
+            }
+            let T_WF = T * robot.X_NF.to_homogeneous();
+            let T_WT = T_WF * X_FT.to_homogeneous();
+            assert!((chain.flange(&q).to_homogeneous() - T_WF).norm() < 1e-12);
+            assert!((chain.fk(&q).to_homogeneous() - T_WT).norm() < 1e-12);
+            // The shared passes give the same poses.
+            let (X_WT, X_WF) = chain.tool_and_flange(&q);
+            assert!((X_WT.to_homogeneous() - T_WT).norm() < 1e-12);
+            assert!((X_WF.to_homogeneous() - T_WF).norm() < 1e-12);
+            let (X_WT2, J, X_WF2) = chain.fk_jacobian_flange(&q);
+            assert!((X_WT2.to_homogeneous() - T_WT).norm() < 1e-12);
+            assert!((X_WF2.to_homogeneous() - T_WF).norm() < 1e-12);
+            assert_eq!(J, chain.fk_jacobian(&q).1);
+            // Unit quaternions out of the matrix form.
+            assert!((X_WT.rotation.norm() - 1.0).abs() < 1e-15);
+        }
     }
 
     #[test]

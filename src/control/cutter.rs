@@ -333,6 +333,11 @@ impl CutterController {
         self.chain.flange(q) * self.X_FC
     }
 
+    /// The calibrated hand-eye, the camera C in the flange F: `X_FC`.
+    pub fn hand_eye(&self) -> Isometry3<f64> {
+        self.X_FC
+    }
+
     /// Begin (or restart) the plan from the measured joints `q0` at time `t_s`: the approach starts
     /// from the tool pose there. Called by the first tick when the caller did not.
     pub fn start(&mut self, t_s: f64, q0: &Joints) -> Vec<Event> {
@@ -566,8 +571,9 @@ impl CutterController {
         let mut fresh = false;
         if let (true, Some(obs)) = (cutting && self.options.vision, &input.vision) {
             let q_exp = self.joints_at(obs.t_s).unwrap_or(q);
-            let X_OC = self.X_OW * self.chain.flange(&q_exp) * self.X_FC;
-            let x_exp = self.tool_in_object(&q_exp).translation.x;
+            let (X_WT_exp, X_WF_exp) = self.chain.tool_and_flange(&q_exp);
+            let X_OC = self.X_OW * X_WF_exp * self.X_FC;
+            let x_exp = (self.X_OW * X_WT_exp).translation.x;
             let s_tool = self.machine.curve().arc_length(x_exp);
             match self.vision.correction(
                 self.machine.curve(),

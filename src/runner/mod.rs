@@ -742,10 +742,14 @@ impl<'a> Drive<'a> {
                 ));
                 break;
             }
-            let X_WT = cutter_chain.fk(&m.cutter.q);
-            let X_WG = puller_chain.fk(&m.puller.q);
-            let X_WC = controller.camera_in_world(&m.cutter.q);
-            rec.tick(plan, &m, &out.cutter, &out.terms, &X_WT, &X_WG, &X_WC);
+            rec.tick(plan, &m, &out.cutter, &out.terms, || {
+                let (X_WT, X_WF) = cutter_chain.tool_and_flange(&m.cutter.q);
+                recording::Poses {
+                    X_WT,
+                    X_WG: puller_chain.fk(&m.puller.q),
+                    X_WC: X_WF * controller.hand_eye(),
+                }
+            });
             if let Some(f) = &out.finished {
                 rec.log(t, fox::LogLevel::Info, &f.reason);
                 break;

@@ -12,6 +12,16 @@ use crate::control::{ControlTerms, Event, EventKind, SafetyEvent};
 use crate::plan::model::Plan;
 use crate::record::{self, fox, frames, Record, Recorder, Topic};
 
+/// The arms' poses a recorded tick draws, computed only when the tick records them.
+pub struct Poses {
+    /// The cutter's tool in W.
+    pub X_WT: Isometry3<f64>,
+    /// The puller's hooks in W.
+    pub X_WG: Isometry3<f64>,
+    /// The camera in W.
+    pub X_WC: Isometry3<f64>,
+}
+
 /// Controller terms, joints and wrench (Hz).
 pub const TERMS_RATE_HZ: f64 = 100.0;
 /// Frame transforms, tool poses and the tool path samples (Hz).
@@ -114,9 +124,7 @@ impl RunRecorder {
         m: &Measurements,
         cmd: &CutterCommand,
         terms: &ControlTerms,
-        X_WT: &Isometry3<f64>,
-        X_WG: &Isometry3<f64>,
-        X_WC: &Isometry3<f64>,
+        poses: impl FnOnce() -> Poses,
     ) {
         let t = m.t_s;
         if self.rec.is_none() {
@@ -171,6 +179,8 @@ impl RunRecorder {
             }
         }
         if due(t, TF_RATE_HZ, &mut self.next_tf) {
+            let Poses { X_WT, X_WG, X_WC } = poses();
+            let (X_WT, X_WG, X_WC) = (&X_WT, &X_WG, &X_WC);
             let X_WO = plan.object.X_WO;
             let X_OT = X_WO.inverse() * X_WT;
             self.send(

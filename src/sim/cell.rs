@@ -316,7 +316,9 @@ impl Cell for SimCell {
         self.pull_ratio = self.puller.step(puller, &X_WG);
         self.deformation
             .update(self.pull_ratio, self.material.separated_fraction(), self.dt);
-        let X_MT = self.X_MT();
+        // The real tool and flange from one pass down the real chain.
+        let (X_WT, X_WF) = self.cutter_chain.tool_and_flange(&self.cutter.q());
+        let X_MT = self.deformation.X_WM().inverse() * X_WT;
         let p_MT = X_MT.translation.vector;
         if !p_MT.iter().all(|v| v.is_finite()) {
             return Err(command_error("tool pose became non-finite".into()));
@@ -325,13 +327,12 @@ impl Cell for SimCell {
         self.p_MT_prev = p_MT;
         let contact = self.material.step(&X_MT, &v_T, self.puller.pulling_n());
         if self.opts.force_sensor {
-            // X_WT = X_WM X_MT, at the same q as X_MT (no second forward kinematics).
-            let R_WT = self.deformation.X_WM().rotation * X_MT.rotation;
-            self.sensor.tick(self.t_s, &contact.wrench_T, &R_WT);
+            self.sensor
+                .tick(self.t_s, &contact.wrench_T, &X_WT.rotation);
         }
         if self.opts.camera && self.latency_ticks > 0 {
             self.past_views
-                .push_back((self.camera_pose_W(), self.deformation.X_WM()));
+                .push_back((X_WF * self.X_FC, self.deformation.X_WM()));
             while self.past_views.len() > self.latency_ticks + 1 {
                 self.past_views.pop_front();
             }
