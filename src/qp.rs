@@ -329,6 +329,115 @@ pub struct VelocityQp {
     p_values: Vec<f64>,
     q_lin: Vec<f64>,
     b: Vec<f64>,
+    /// The eigenvectors of the last tick's `J_n J_n^T`, to start this tick's from.
+    eigen: WarmJacobi,
+}
+
+/// Eigenvalues of a symmetric 6x6 matrix by cyclic Jacobi rotations (Golub and Van Loan,
+/// Matrix Computations, sec. 8.5), started from the eigenvectors found at the previous call.
+///
+/// `J_n J_n^T` changes little from one tick to the next, so `V^T G V` with the last `V` is
+/// nearly diagonal and one or two sweeps finish it, where a cold decomposition takes six or
+/// more. A sweep skips an off-diagonal entry below `JACOBI_TOL sqrt(|g_pp g_qq|)` (which keeps
+/// small eigenvalues to their relative accuracy); the decomposition is done when a sweep
+/// rotates nothing. Deterministic: the same sequence of matrices gives the same values.
+#[derive(Debug, Clone)]
+struct WarmJacobi {
+    V: Matrix6<f64>,
+    calls: u32,
+}
+
+/// Off-diagonal entries below this times `sqrt(|g_pp g_qq|)` count as zero.
+const JACOBI_TOL: f64 = 1e-14;
+/// Sweeps before giving up (the caller then decomposes from scratch).
+const JACOBI_MAX_SWEEPS: usize = 30;
+/// Calls between restarts from the identity, so that round-off never accumulates in `V`.
+const JACOBI_RESTART: u32 = 1024;
+
+impl WarmJacobi {
+    fn new() -> WarmJacobi {
+        WarmJacobi {
+            V: Matrix6::identity(),
+            calls: 0,
+        }
+    }
+
+    /// The eigenvalues of the symmetric `G` (unordered), or None when `G` is not finite or the
+    /// rotations did not converge (V is reset then).
+    fn eigenvalues(&mut self, G: &Matrix6<f64>) -> Option<Vector6<f64>> {
+        self.calls = self.calls.wrapping_add(1);
+        if self.calls.is_multiple_of(JACOBI_RESTART) {
+            self.V = Matrix6::identity();
+        }
+        if !G.iter().all(|v| v.is_finite()) {
+            self.V = Matrix6::identity();
+            return None;
+        }
+        let Bm: Matrix6<f64> = self.V.transpose() * G * self.V;
+        // Row-major arrays: b[p][q]; v[p] is column p of V.
+        let mut b = [[0.0; 6]; 6];
+        let mut v = [[0.0; 6]; 6];
+        for p in 0..6 {
+            for q in 0..6 {
+                // Symmetrised: V^T G V is symmetric only up to round-off.
+                b[p][q] = 0.5 * (Bm[(p, q)] + Bm[(q, p)]);
+                v[p][q] = self.V[(q, p)];
+            }
+        }
+        for _ in 0..JACOBI_MAX_SWEEPS {
+            let mut rotated = false;
+            for p in 0..5 {
+                for q in (p + 1)..6 {
+                    let (bpp, bqq, bpq) = (b[p][p], b[q][q], b[p][q]);
+                    // Negligible: below the relative size of the diagonal, or so small against
+                    // the gap between the two diagonal entries that it moves neither by more
+                    // than JACOBI_TOL of itself (the shift is bpq^2 / gap).
+                    let gap = (bqq - bpp).abs();
+                    let small = bpp.abs().min(bqq.abs());
+                    if bpq == 0.0
+                        || bpq.abs() <= JACOBI_TOL * (bpp * bqq).abs().sqrt()
+                        || bpq * bpq <= JACOBI_TOL * small * gap
+                    {
+                        continue;
+                    }
+                    rotated = true;
+                    let theta = (bqq - bpp) / (2.0 * bpq);
+                    let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+                    let c = 1.0 / (t * t + 1.0).sqrt();
+                    let s = t * c;
+                    #[allow(clippy::needless_range_loop)] // b[k][.] and b[.][k] both change
+                    for k in 0..6 {
+                        if k != p && k != q {
+                            let (bkp, bkq) = (b[k][p], b[k][q]);
+                            let (np, nq) = (c * bkp - s * bkq, s * bkp + c * bkq);
+                            b[k][p] = np;
+                            b[p][k] = np;
+                            b[k][q] = nq;
+                            b[q][k] = nq;
+                        }
+                    }
+                    let (vp, vq) = (v[p], v[q]);
+                    for k in 0..6 {
+                        v[p][k] = c * vp[k] - s * vq[k];
+                        v[q][k] = s * vp[k] + c * vq[k];
+                    }
+                    b[p][p] = bpp - t * bpq;
+                    b[q][q] = bqq + t * bpq;
+                    b[p][q] = 0.0;
+                    b[q][p] = 0.0;
+                }
+            }
+            if !rotated {
+                if !v.iter().flatten().all(|x| x.is_finite()) {
+                    break;
+                }
+                self.V = Matrix6::from_fn(|r, col| v[col][r]);
+                return Some(Vector6::from_fn(|k, _| b[k][k]));
+            }
+        }
+        self.V = Matrix6::identity();
+        None
+    }
 }
 
 impl std::fmt::Debug for VelocityQp {
@@ -427,6 +536,7 @@ impl VelocityQp {
             p_values,
             q_lin,
             b,
+            eigen: WarmJacobi::new(),
         })
     }
 
@@ -452,14 +562,17 @@ impl VelocityQp {
     }
 
     /// Condition number of `diag(1/L,1/L,1/L,1,1,1) J` from the eigenvalues of `J_n J_n^T`.
-    fn condition_number(&self, J: &Jac) -> f64 {
+    fn condition_number(&mut self, J: &Jac) -> f64 {
         let mut Jn = *J;
         let inv_L = 1.0 / self.settings.characteristic_length_m;
         for mut row in Jn.row_iter_mut().take(3) {
             row *= inv_L;
         }
         let G: Matrix6<f64> = Jn * Jn.transpose();
-        let eig = G.symmetric_eigenvalues();
+        let eig = self
+            .eigen
+            .eigenvalues(&G)
+            .unwrap_or_else(|| G.symmetric_eigenvalues());
         let max = eig.max();
         let min = eig.min();
         if !(max.is_finite() && min.is_finite()) || max <= 0.0 {
@@ -845,6 +958,60 @@ mod tests {
             x = Joints::from_fn(|i, _| (x[i] - g[i] / L).clamp(lo[i], hi[i]));
         }
         x
+    }
+
+    /// The eigenvalues sorted, for comparison.
+    fn sorted(v: Vector6<f64>) -> Vec<f64> {
+        let mut v: Vec<f64> = v.iter().copied().collect();
+        v.sort_by(f64::total_cmp);
+        v
+    }
+
+    #[test]
+    fn warm_jacobi_finds_the_eigenvalues_of_a_moving_arm_and_of_random_matrices() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut jacobi = WarmJacobi::new();
+        // Random symmetric PSD matrices, one cold start each (also ill-conditioned ones: a
+        // column scaled by 1e-6 gives eigenvalues 12 orders of magnitude apart).
+        for k in 0..200 {
+            let mut A = Matrix6::from_fn(|_, _| rng.random_range(-1.0..1.0));
+            if k % 3 == 0 {
+                A.column_mut(k % 6).scale_mut(1e-6);
+            }
+            let G = A * A.transpose();
+            let mut cold = WarmJacobi::new();
+            let got = sorted(cold.eigenvalues(&G).expect("converges"));
+            let want = sorted(G.symmetric_eigenvalues());
+            for (g, w) in got.iter().zip(&want) {
+                // Relative to each eigenvalue, and to the largest for round-off (which neither
+                // method resolves below about 1e-15 of it).
+                assert!(
+                    (g - w).abs() <= 1e-10 * w.abs() + 1e-14 * want[5],
+                    "{got:?} {want:?}"
+                );
+            }
+        }
+        // An arm moving along a path: each call starts from the last eigenvectors.
+        let chain = Chain::<7>::new(&lwr4(), Isometry3::identity(), Isometry3::identity()).unwrap();
+        let q0 = posture();
+        for i in 0..3000 {
+            let q = q0 + Joints::repeat(1e-3 * i as f64);
+            let (_, J) = chain.fk_jacobian(&q);
+            let G: Matrix6<f64> = J * J.transpose();
+            let got = sorted(jacobi.eigenvalues(&G).expect("converges"));
+            let want = sorted(G.symmetric_eigenvalues());
+            for (g, w) in got.iter().zip(&want) {
+                assert!(
+                    (g - w).abs() <= 1e-11 * w.abs() + 1e-14 * want[5],
+                    "tick {i}: {got:?} {want:?}"
+                );
+            }
+        }
+        // Not finite: None, and the next call starts afresh.
+        let mut bad = Matrix6::identity();
+        bad[(2, 3)] = f64::NAN;
+        assert!(jacobi.eigenvalues(&bad).is_none());
+        assert_eq!(jacobi.V, Matrix6::identity());
     }
 
     #[test]
