@@ -688,9 +688,12 @@ impl Material {
             let u = if crosses { (z - tip.z) / e_M.z } else { -1.0 };
             if u < 0.0 && z < h && a > 0.0 {
                 // Cut between the row's start and its front; uncut ahead of the front and in
-                // the wall before the start.
-                let wall = self.start.get(j).is_some_and(|st| s_tip < *st);
-                if s_tip >= *front || wall {
+                // the wall before the start. A tip beyond a face of the block (in the run-in or
+                // the run-out) has no material under it: the rows are read half a cell inside
+                // the face instead, under the part of the edge that is in the block.
+                let s_ref = s_tip.clamp(s_lo, s_hi - 0.5 * self.ds);
+                let wall = self.start.get(j).is_some_and(|st| s_ref < *st);
+                if s_ref >= *front || wall {
                     z_uncut = z;
                 }
             }
@@ -1273,6 +1276,67 @@ pub(crate) mod tests {
             // However hard the pull, the face ahead of the front rubs.
             assert!(c.f_friction_n >= 2.0 * tau * 0.020 * ahead - 1e-12);
         }
+    }
+
+    #[test]
+    fn a_tip_outside_the_block_reads_the_rows_below_where_the_edge_is_in_it() {
+        let plan = crate::sim::tests::test_plan();
+        let (k, h, t, L, tau) = contact_constants(&plan);
+        let pull = 2.0;
+        let mut m = test_material(&plan);
+        // A slot 20 mm deep from face to face (x = 0 to 0.2), cut without pulling.
+        drive(&mut m, 0.1, 0.020, -0.01, 0.21, 0.01, 0.0, 0.0);
+        assert!(
+            m.front.iter().skip(80).all(|f| *f >= m.s_hi),
+            "{:?}",
+            &m.front[78..]
+        );
+        // The edge tilted 30 deg with its top leading, its tip 10 mm deep and 2.1 mm before the
+        // near face: rows 94 to 99 are in the block, in the slot; rows 80 to 89 below the tip
+        // are cut through, and row 79 (centre 79.5 mm) is the uncut material under them all.
+        let phi = 30f64.to_radians();
+        let (x_tip, z_tip) = (-0.0021, h - 0.010);
+        let x_T = Vector3::new(phi.cos(), 0.0, -phi.sin());
+        let y_T = Vector3::new(0.0, -1.0, 0.0);
+        let z_T = Vector3::new(-phi.sin(), 0.0, -phi.cos());
+        let R = nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_columns(&[
+            x_T, y_T, z_T,
+        ]));
+        let X_MT = Isometry3::from_parts(
+            Translation3::new(x_tip, 0.1, z_tip),
+            UnitQuaternion::from_rotation_matrix(&R),
+        );
+        let c = m.step(&X_MT, &Vector3::new(0.01, 0.0, 0.0), pull);
+        let d_inf = pull / (k * h);
+        let rows: Vec<usize> = (90..100)
+            .filter(|&j| x_tip + ((j as f64 + 0.5) * 1e-3 - z_tip) * phi.tan() > 0.0)
+            .collect();
+        assert_eq!(rows, vec![94, 95, 96, 97, 98, 99]);
+        let expected: f64 = rows
+            .iter()
+            .map(|&j| {
+                let r = (j - 79) as f64 * 1e-3;
+                2.0 * tau * L * (1.0 - d_inf * (r / h).sqrt() / t).max(0.0) * 1e-3
+            })
+            .sum();
+        // Read at the tip (before the face), the cut rows 80 to 89 counted as uncut and the
+        // faces held 10 mm nearer: the reading this replaced.
+        let at_the_tip: f64 = rows
+            .iter()
+            .map(|&j| {
+                let r = (j - 89) as f64 * 1e-3;
+                2.0 * tau * L * (1.0 - d_inf * (r / h).sqrt() / t).max(0.0) * 1e-3
+            })
+            .sum();
+        assert!(
+            expected > 0.0 && at_the_tip > 1.2 * expected,
+            "{expected} {at_the_tip}"
+        );
+        assert!(
+            (c.f_friction_n - expected).abs() < 1e-9,
+            "{} vs {expected}",
+            c.f_friction_n
+        );
     }
 
     #[test]
