@@ -285,8 +285,12 @@ fn on_the_calibrated_cell_the_cut_deviates_less_than_half_a_millimetre() {
 /// controller sees the dots through the calibrated hand-eye and intrinsics, not the true ones
 /// (the hand-eye alone is 1-2 mm and 0.5 deg off, 2.6 mm at the dots' 300 mm). So the worst case
 /// is bounded by that tolerance, not by Section V's 0.5 mm (which the ideal cell keeps, above).
-/// `plan` over seeds 0-4 of model mismatch (seed 1 is the shared `seed_1` run), each run checked
-/// to separate face to face without defects: the table printed and the sorted RMS deviations.
+/// `plan` over seeds 0-4 of model mismatch (seed 1 is the shared `seed_1` run, with images),
+/// each run checked to separate face to face without defects: the table printed and the RMS
+/// deviations by seed. Seeds 0, 2, 3 and 4 see the camera through the fast vision model (the
+/// dots projected with the detector's measured noise and latency, as `softcut tune` does), a
+/// quarter of an image run's CPU; `tests/tune.rs` holds that model to the image pipeline's
+/// summary within stated bounds on the paper's plan.
 fn over_five_seeds(plan: &str, label: &str, seed_1: &Run) -> (String, Vec<f64>) {
     let others: Vec<(u64, Run)> = std::thread::scope(|scope| {
         let handles: Vec<_> = [0u64, 2, 3, 4]
@@ -295,7 +299,8 @@ fn over_five_seeds(plan: &str, label: &str, seed_1: &Run) -> (String, Vec<f64>) 
                 scope.spawn(move || {
                     let arg = seed.to_string();
                     let name = format!("{label}-seed-{seed}");
-                    (seed, dry_run(&name, plan, &["--seed", arg.as_str()]))
+                    let args = ["--seed", arg.as_str(), "--vision-model", "projected"];
+                    (seed, dry_run(&name, plan, &args))
                 })
             })
             .collect();
@@ -320,6 +325,8 @@ fn over_five_seeds(plan: &str, label: &str, seed_1: &Run) -> (String, Vec<f64>) 
         assert_eq!(s["limit_violations"], 0, "{d}");
         assert_eq!(s["blade_in_material_at_end"], false, "{d}");
         assert_eq!(f(s, "seed"), *seed as f64, "{d}");
+        let model = if *seed == 1 { "images" } else { "projected" };
+        assert_eq!(s["vision_model"], model, "{d}");
         assert!(
             !s["model_mismatch"].as_array().is_none_or(|m| m.is_empty()),
             "{d}"

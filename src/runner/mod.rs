@@ -365,6 +365,7 @@ pub fn dry_run(
     )?;
     let mut summary = run.summary(opts, wall0.elapsed().as_secs_f64());
     summary.model_mismatch = world.drawn;
+    summary.vision_model = Some(opts.vision_model);
     summary.uncut_area_mm2 = Some(sim.uncut_area_mm2());
     // The cell (and its producer) first, then the camera thread, which ends once no producer is
     // left: no rendering is still running inside OpenCV when the process exits.
@@ -432,6 +433,7 @@ impl LoopEnd {
             final_tool_z_m: self.blade.z_m,
             blade_in_material_at_end: self.blade.in_material,
             model_mismatch: Vec::new(),
+            vision_model: None,
             uncut_area_mm2: None,
             end: finish_kind.map(|k| match k {
                 FinishKind::Completed => "completed",

@@ -83,6 +83,9 @@ pub struct Summary {
     /// quantity with its value, unit and tolerance; empty for the ideal cell (`--no-mismatch`)
     /// and for a real cell.
     pub model_mismatch: Vec<crate::sim::MismatchEntry>,
+    /// How the dry run's camera was simulated: "images" (every frame rendered and detected) or
+    /// "projected" (`--vision-model projected`, the fast model); null for a real cell.
+    pub vision_model: Option<super::VisionModel>,
     /// The area of the face-to-face cut surface the run left uncut (mm^2), measured in the
     /// simulated material; 0 for a separated block, null for a real cell.
     pub uncut_area_mm2: Option<f64>,
