@@ -75,6 +75,9 @@ fn calibration() -> CameraCalibration {
     }
 }
 
+/// The recordings' wall-clock start: 2026-12-17T10:00:00Z and 250 ms, in ns.
+const EPOCH: u64 = 1_797_501_600_250_000_000;
+
 fn meta() -> RecordMeta {
     RecordMeta {
         softcut_version: "0.1.0".into(),
@@ -82,6 +85,7 @@ fn meta() -> RecordMeta {
         plan_sha256: "ab".repeat(32),
         seed: Some(42),
         command_line: vec!["softcut".into(), "dry-run".into(), "plans/test.yaml".into()],
+        start_unix_ns: EPOCH,
     }
 }
 
@@ -389,6 +393,8 @@ fn full_run_reads_back_with_every_channel_schema_count_attachment_and_metadata()
     assert_eq!(run["plan_sha256"], "ab".repeat(32));
     assert_eq!(run["seed"], "42");
     assert_eq!(run["softcut_version"], "0.1.0");
+    assert_eq!(run["start_unix_ns"], EPOCH.to_string());
+    assert_eq!(run["start_time"], "2026-12-17T10:00:00Z");
     let cl: Vec<String> = serde_json::from_str(&run["command_line"]).expect("json");
     assert_eq!(cl, ["softcut", "dry-run", "plans/test.yaml"]);
     let s: Value = serde_json::from_str(&md["softcut.summary"]["json"]).expect("json");
@@ -396,7 +402,8 @@ fn full_run_reads_back_with_every_channel_schema_count_attachment_and_metadata()
     assert_eq!(md["softcut.summary"]["separated"], "true");
     assert_eq!(md["softcut.drops"]["total"], "0");
 
-    // Every message: counts per topic, schema validity, log_time = publish_time = t_s in ns.
+    // Every message: counts per topic, schema validity, log_time = publish_time = the start
+    // plus t_s, in ns.
     let (counts, msgs, errored) = read_counts(&bytes);
     assert!(!errored);
     for topic in Topic::ALL {
@@ -416,7 +423,7 @@ fn full_run_reads_back_with_every_channel_schema_count_attachment_and_metadata()
         assert_eq!(m.log_time, m.publish_time);
         if m.channel.topic == "/control/terms" {
             let t_s = v["t_s"].as_f64().expect("t_s");
-            assert_eq!(m.log_time, (t_s * 1e9).round() as u64);
+            assert_eq!(m.log_time, EPOCH + (t_s * 1e9).round() as u64);
         }
         if let Some(ts) = v.get("timestamp") {
             let ns = ts["sec"].as_u64().expect("sec") * 1_000_000_000
@@ -973,7 +980,7 @@ fn a_chunk_left_open_is_closed_after_the_flush_interval() {
     let bytes = std::fs::read(&path).expect("read");
     let (counts, msgs, _) = read_counts(&bytes);
     assert_eq!(counts.get("/events"), Some(&1));
-    assert_eq!(msgs[0].log_time, 500_000_000);
+    assert_eq!(msgs[0].log_time, EPOCH + 500_000_000);
     drop(rec);
 }
 

@@ -17,8 +17,10 @@
 //! Messages are JSON (`message_encoding = "json"`) with JSON Schemas (`schema_encoding =
 //! "jsonschema"`): the official Foxglove schemas for the Foxglove types (embedded copies in
 //! `src/record/schemas/`), and small schemas of softcut's own for joints, wrench, controller terms,
-//! the planned curve and the drop counts. Times: `log_time = publish_time = t_s` in nanoseconds since
-//! the start of the run (simulated time in dry runs).
+//! the planned curve and the drop counts. Times: `log_time = publish_time = start + t_s` in
+//! nanoseconds since the Unix epoch, with `t_s` the run's time (simulated time in dry runs) and
+//! `start` the wall-clock time the run started ([`RecordMeta::start_unix_ns`], metadata
+//! `softcut.run` `start_unix_ns` and `start_time`); the messages' `timestamp` fields likewise.
 
 pub mod fox;
 pub mod run_dir;
@@ -203,6 +205,10 @@ pub struct RecordMeta {
     pub plan_sha256: String,
     pub seed: Option<u64>,
     pub command_line: Vec<String>,
+    /// The wall-clock time the run's t = 0 is stamped at, in ns since the Unix epoch: every
+    /// log time, publish time and message `timestamp` is this plus the run's time (so Foxglove
+    /// shows when the run was made, not 1970). 0 stamps times since the start.
+    pub start_unix_ns: u64,
 }
 
 /// A file stored whole in the recording (the plan, the calibration files it used).
@@ -480,8 +486,8 @@ impl Recorder {
         w.flush().map_err(fail)?;
         for a in &attachments {
             w.attach(&mcap::Attachment {
-                log_time: 0,
-                create_time: 0,
+                log_time: meta.start_unix_ns,
+                create_time: meta.start_unix_ns,
                 name: a.name.clone(),
                 media_type: a.media_type.clone(),
                 data: std::borrow::Cow::Borrowed(&a.data),
@@ -496,6 +502,7 @@ impl Recorder {
         w.flush().map_err(fail)?;
 
         let (tx, rx) = sync_channel(queue_capacity);
+        let epoch_ns = meta.start_unix_ns;
         let thread_shared = Arc::clone(&shared);
         let thread_path = path.to_path_buf();
         let handle = std::thread::Builder::new()
@@ -506,7 +513,7 @@ impl Recorder {
                     shared: Arc::clone(&thread_shared),
                     path: thread_path.clone(),
                 };
-                writer_loop(w, channels, rx, thread_shared, thread_path)
+                writer_loop(w, channels, rx, thread_shared, thread_path, epoch_ns)
             })
             .map_err(|source| RecordError::Create {
                 path: path.to_path_buf(),
@@ -656,7 +663,43 @@ fn run_metadata(meta: &RecordMeta) -> BTreeMap<String, String> {
         "command_line".into(),
         serde_json::to_string(&meta.command_line).unwrap_or_default(),
     );
+    // Where the run's t = 0 sits on the wall clock: message times minus this are the run's.
+    m.insert("start_unix_ns".into(), meta.start_unix_ns.to_string());
+    m.insert(
+        "start_time".into(),
+        run_dir::utc_rfc3339(meta.start_unix_ns / 1_000_000_000),
+    );
     m
+}
+
+/// Adds `epoch_ns` to every `{sec, nsec}` object held under a `timestamp` key, at any depth (the
+/// Foxglove messages nest them: a FrameTransforms' transforms, a SceneUpdate's entities).
+fn stamp(v: &mut Value, epoch_ns: u64) {
+    match v {
+        Value::Object(map) => {
+            for (k, child) in map.iter_mut() {
+                if k == "timestamp" {
+                    if let (Some(sec), Some(nsec)) = (
+                        child.get("sec").and_then(Value::as_u64),
+                        child.get("nsec").and_then(Value::as_u64),
+                    ) {
+                        let ns = sec
+                            .saturating_mul(1_000_000_000)
+                            .saturating_add(nsec)
+                            .saturating_add(epoch_ns);
+                        *child = serde_json::json!({
+                            "sec": ns / 1_000_000_000,
+                            "nsec": ns % 1_000_000_000,
+                        });
+                        continue;
+                    }
+                }
+                stamp(child, epoch_ns);
+            }
+        }
+        Value::Array(items) => items.iter_mut().for_each(|c| stamp(c, epoch_ns)),
+        _ => {}
+    }
 }
 
 /// Metadata map of the run summary: `json` holds the whole document, the top-level scalars are
@@ -685,13 +728,22 @@ struct WriterState {
     channels: [u16; TOPIC_COUNT],
     sequence: u32,
     messages: u64,
+    /// The latest message time, since the run's start (ns).
     last_ns: u64,
     path: PathBuf,
+    /// [`RecordMeta::start_unix_ns`].
+    epoch_ns: u64,
 }
 
 impl WriterState {
-    fn write(&mut self, topic: Topic, log_time: u64, payload: &Value) -> Result<(), RecordError> {
-        let data = serde_json::to_vec(payload).map_err(|e| mcap_err(&self.path, e))?;
+    /// Writes `payload` at `t_ns` since the run's start: log time, publish time and the
+    /// payload's timestamps stamped with the run's wall-clock start.
+    fn write(&mut self, topic: Topic, t_ns: u64, mut payload: Value) -> Result<(), RecordError> {
+        if self.epoch_ns > 0 {
+            stamp(&mut payload, self.epoch_ns);
+        }
+        let log_time = t_ns.saturating_add(self.epoch_ns);
+        let data = serde_json::to_vec(&payload).map_err(|e| mcap_err(&self.path, e))?;
         let channel_id = self.channels.get(topic.index()).copied().unwrap_or(0);
         self.sequence = self.sequence.wrapping_add(1);
         self.w
@@ -706,7 +758,7 @@ impl WriterState {
             )
             .map_err(|e| mcap_err(&self.path, e))?;
         self.messages += 1;
-        self.last_ns = self.last_ns.max(log_time);
+        self.last_ns = self.last_ns.max(t_ns);
         Ok(())
     }
 
@@ -725,7 +777,7 @@ impl WriterState {
             "by_topic": Value::Object(by_topic.clone()),
             "invalid_time": drops.invalid_time,
         });
-        self.write(Topic::Drops, self.last_ns, &drops_msg)?;
+        self.write(Topic::Drops, self.last_ns, drops_msg)?;
         let mut dm = BTreeMap::new();
         dm.insert("total".to_string(), drops.total().to_string());
         dm.insert("invalid_time".to_string(), drops.invalid_time.to_string());
@@ -759,6 +811,7 @@ fn writer_loop(
     rx: Receiver<Msg>,
     shared: Arc<Shared>,
     path: PathBuf,
+    epoch_ns: u64,
 ) -> Result<WriterOutcome, RecordError> {
     let mut st = WriterState {
         w,
@@ -767,6 +820,7 @@ fn writer_loop(
         messages: 0,
         last_ns: 0,
         path,
+        epoch_ns,
     };
     let mut last_flush = Instant::now();
     let mut dirty = false;
@@ -793,7 +847,7 @@ fn writer_loop(
         match msg {
             Msg::Record(r) => {
                 let ns = t_ns(r.t_s).unwrap_or(0);
-                st.write(r.topic, ns, &r.payload).map_err(stop)?;
+                st.write(r.topic, ns, r.payload).map_err(stop)?;
                 dirty = true;
                 if shared.flush_requested.swap(false, Ordering::AcqRel) {
                     st.w.flush().map_err(|e| stop(mcap_err(&st.path, e)))?;
@@ -932,6 +986,88 @@ mod tests {
             }
             assert!(Instant::now() < give_up, "the write error never surfaced");
             std::thread::yield_now();
+        }
+    }
+
+    #[test]
+    fn every_time_is_stamped_with_the_runs_wall_clock_start() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("run.mcap");
+        // 2026-12-17T09:20:00Z and 123 ms.
+        let epoch: u64 = 1_797_499_200_123_000_000;
+        let rec = Recorder::create(
+            &path,
+            RecordMeta {
+                start_unix_ns: epoch,
+                ..meta()
+            },
+            vec![Attachment {
+                name: "plan.yaml".into(),
+                media_type: "application/yaml".into(),
+                data: b"a: 1".to_vec(),
+            }],
+            100,
+        )
+        .expect("create");
+        let tool = nalgebra::Isometry3::translation(0.1, 0.2, 0.3);
+        rec.send(Record {
+            topic: Topic::Tf,
+            t_s: 1.25,
+            payload: fox::frame_transforms(1.25, &[("world", "tool", &tool)]),
+        });
+        rec.send(Record {
+            topic: Topic::ControlTerms,
+            t_s: 2.0,
+            payload: serde_json::json!({"t_s": 2.0, "timestamp": fox::time(2.0), "nested": [{"timestamp": "not a time"}]}),
+        });
+        rec.finish(&serde_json::json!({})).expect("finish");
+        let bytes = std::fs::read(&path).expect("read");
+        let mut seen = 0;
+        for m in mcap::MessageStream::new(&bytes).expect("mcap") {
+            let m = m.expect("message");
+            assert_eq!(m.log_time, m.publish_time);
+            assert!(m.log_time >= epoch, "{}", m.log_time);
+            let v: Value = serde_json::from_slice(&m.data).expect("JSON");
+            let ns = |ts: &Value| {
+                ts["sec"].as_u64().expect("sec") * 1_000_000_000
+                    + ts["nsec"].as_u64().expect("nsec")
+            };
+            match m.channel.topic.as_str() {
+                "/tf" => {
+                    assert_eq!(m.log_time, epoch + 1_250_000_000);
+                    assert_eq!(ns(&v["transforms"][0]["timestamp"]), m.log_time);
+                    seen += 1;
+                }
+                "/control/terms" => {
+                    assert_eq!(m.log_time, epoch + 2_000_000_000);
+                    assert_eq!(ns(&v["timestamp"]), m.log_time);
+                    // The run's own time and what is not a {sec, nsec} stay as they were.
+                    assert_eq!(v["t_s"], 2.0);
+                    assert_eq!(v["nested"][0]["timestamp"], "not a time");
+                    seen += 1;
+                }
+                "/softcut/drops" => {
+                    assert_eq!(m.log_time, epoch + 2_000_000_000);
+                    assert_eq!(ns(&v["timestamp"]), m.log_time);
+                    seen += 1;
+                }
+                other => panic!("unexpected topic {other}"),
+            }
+        }
+        assert_eq!(seen, 3);
+        let summary = mcap::Summary::read(&bytes)
+            .expect("summary")
+            .expect("present");
+        let run = summary
+            .metadata_indexes
+            .iter()
+            .find(|i| i.name == "softcut.run")
+            .expect("softcut.run");
+        let meta = mcap::read::metadata(&bytes, run).expect("metadata");
+        assert_eq!(meta.metadata["start_unix_ns"], epoch.to_string());
+        assert_eq!(meta.metadata["start_time"], "2026-12-17T09:20:00Z");
+        for a in &summary.attachment_indexes {
+            assert_eq!((a.log_time, a.create_time), (epoch, epoch));
         }
     }
 

@@ -533,6 +533,12 @@ impl<'a> Drive<'a> {
                     plan_sha256: plan_ref.sha256.clone(),
                     seed: Some(opts.seed),
                     command_line: opts.command_line.clone(),
+                    // The wall clock, read once at the edge: the recording's times are stamped
+                    // from it (the controller and the simulator never see it).
+                    start_unix_ns: std::time::SystemTime::now()
+                        .duration_since(std::time::UNIX_EPOCH)
+                        .map(|d| u64::try_from(d.as_nanos()).unwrap_or(0))
+                        .unwrap_or(0),
                 },
                 attachments,
                 RECORD_QUEUE,

@@ -145,15 +145,36 @@ pub fn read_mcap(path: &Path) -> (BTreeMap<String, (String, usize)>, mcap::Summa
     (by_topic, summary)
 }
 
-/// The JSON messages of one topic, in log-time order, with their log time (s).
+/// The recording's wall-clock start (ns since the Unix epoch), from its `softcut.run` metadata.
+pub fn start_unix_ns(bytes: &[u8]) -> u64 {
+    let summary = mcap::Summary::read(bytes)
+        .expect("summary section")
+        .expect("the file was finished");
+    let idx = summary
+        .metadata_indexes
+        .iter()
+        .find(|m| m.name == "softcut.run")
+        .expect("softcut.run metadata");
+    let meta = mcap::read::metadata(bytes, idx).expect("metadata");
+    meta.metadata["start_unix_ns"]
+        .parse()
+        .expect("start_unix_ns is a number")
+}
+
+/// The JSON messages of one topic, in log-time order, with their time since the run's start (s).
 pub fn topic_messages(path: &Path, topic: &str) -> Vec<(f64, Value)> {
     let bytes = std::fs::read(path).expect("run.mcap");
+    let start = start_unix_ns(&bytes);
     let mut out = Vec::new();
     for m in mcap::MessageStream::new(&bytes).expect("mcap") {
         let m = m.expect("message");
         if m.channel.topic == topic {
             let v: Value = serde_json::from_slice(&m.data).expect("JSON message");
-            out.push((m.log_time as f64 * 1e-9, v));
+            let t_ns = m
+                .log_time
+                .checked_sub(start)
+                .expect("no message before the start");
+            out.push((t_ns as f64 * 1e-9, v));
         }
     }
     out.sort_by(|a, b| a.0.total_cmp(&b.0));
