@@ -139,4 +139,9 @@ pub trait Cell {
     fn tool_truth(&self) -> Option<Isometry3<f64>> {
         None
     }
+    /// Where the real block is, X_WM (placed off its calibration and deformed by the pull), for
+    /// a simulated cell (the same channel of truth); the cutting curve lies on it in M.
+    fn block_truth(&self) -> Option<Isometry3<f64>> {
+        None
+    }
 }

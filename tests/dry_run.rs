@@ -499,6 +499,7 @@ fn the_recording_holds_every_channel_the_plan_and_the_summary() {
         ("/camera/annotations", "foxglove.ImageAnnotations"),
         ("/camera/calibration", "foxglove.CameraCalibration"),
         ("/plan/curve", "softcut.Curve"),
+        ("/truth/cut_line", "softcut.Curve"),
     ];
     for (topic, schema) in expect {
         let (s, n) = topics
@@ -540,6 +541,82 @@ fn the_recording_holds_every_channel_the_plan_and_the_summary() {
     assert!(meta.contains(&"softcut.run".to_string()), "{meta:?}");
 }
 
+/// `(x, y, z)` of a softcut.Curve message's points.
+fn curve_points(v: &Value) -> Vec<[f64; 3]> {
+    v["points_O"]
+        .as_array()
+        .expect("points_O")
+        .iter()
+        .map(|p| {
+            let c = |k: usize| p[k].as_f64().expect("coordinate");
+            [c(0), c(1), c(2)]
+        })
+        .collect()
+}
+
+#[test]
+fn the_true_cut_line_is_the_planned_curve_where_the_simulated_block_lies() {
+    // On the ideal cell the block lies where the plan's placement_error puts it (2 mm, 2 mm,
+    // 1.5 deg about the centre of its 200 x 200 mm top: the error vision corrects), and the pull
+    // shifts the pulled half along its y by d: pull_deformation (3 mm at the plan's 8 N) times
+    // (1 - separated fraction^2). So each true line is the planned point p moved to
+    // RotZ(yaw) (p + (0, d, 0) - c) + c + (dx, dy).
+    let (dx, dy, yaw) = (2e-3, 2e-3, 1.5f64.to_radians());
+    let c = [0.1, 0.1];
+    let placed = |p: &[f64; 3], d: f64| {
+        let (x, y) = (p[0] - c[0], p[1] + d - c[1]);
+        [
+            yaw.cos() * x - yaw.sin() * y + c[0] + dx,
+            yaw.sin() * x + yaw.cos() * y + c[1] + dy,
+            p[2],
+        ]
+    };
+    let r = paper_ideal();
+    let mcap = r.dir.join("run.mcap");
+    let planned = curve_points(&topic_messages(&mcap, "/plan/curve")[0].1);
+    let lines = topic_messages(&mcap, "/truth/cut_line");
+    // Once a second of the run.
+    let sim = f(&r.summary, "sim_time_s");
+    assert!(
+        (lines.len() as f64 - sim).abs() <= 2.0,
+        "{} lines for {sim} s",
+        lines.len()
+    );
+    let mut d_max: f64 = 0.0;
+    for (t, v) in &lines {
+        let line = curve_points(v);
+        assert_eq!(line.len(), planned.len());
+        // d from the first point (its y after undoing the placement), then every point.
+        let q = line[0];
+        let (x, y) = (q[0] - dx - c[0], q[1] - dy - c[1]);
+        let d = -yaw.sin() * x + yaw.cos() * y + c[1] - planned[0][1];
+        for (a, b) in line.iter().zip(&planned) {
+            let e = placed(b, d);
+            let err = (0..3).map(|k| (a[k] - e[k]).abs()).fold(0.0, f64::max);
+            assert!(err < 1e-9, "t {t}: {a:?} vs {e:?}");
+        }
+        assert!((-1e-9..=3.0e-3 * 1.001).contains(&d), "t {t}: d {d}");
+        if *t < 1e-9 {
+            assert!(d.abs() < 1e-12, "no pull at t = 0: {d}");
+        }
+        d_max = d_max.max(d);
+    }
+    assert!(
+        d_max > 2.0e-3,
+        "the pull shifts the line by up to 3 mm: {d_max}"
+    );
+    // The model mismatch (seed 1) is the cell's, not the block's: the line at t = 0 (before the
+    // pull) lies exactly where the ideal cell's does.
+    let ideal_0 = curve_points(&lines[0].1);
+    let seed_1 = topic_messages(&paper().dir.join("run.mcap"), "/truth/cut_line");
+    let off = curve_points(&seed_1[0].1)
+        .iter()
+        .zip(&ideal_0)
+        .map(|(a, b)| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt())
+        .fold(0.0, f64::max);
+    assert!(off < 1e-12, "the placement is the plan's: {off} m");
+}
+
 #[test]
 fn the_report_draws_the_run() {
     let r = paper();
@@ -558,6 +635,11 @@ fn the_report_draws_the_run() {
         assert!(svg.contains("<polyline"), "{fig} has data series");
         assert!(svg.trim_end().ends_with("</svg>"), "{fig}");
     }
+    let fig5 = std::fs::read_to_string(out.join("fig5-xy.svg")).expect("fig5");
+    assert!(
+        fig5.contains("true cut line, most displaced ("),
+        "Fig. 5 draws the true line"
+    );
     let html = std::fs::read_to_string(out.join("index.html")).expect("index.html");
     assert!(
         html.contains("fig5-xy.svg") && html.contains("separated"),

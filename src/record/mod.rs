@@ -69,7 +69,7 @@ pub mod frames {
 }
 
 /// Number of [`Topic`]s.
-pub const TOPIC_COUNT: usize = 14;
+pub const TOPIC_COUNT: usize = 15;
 
 /// A channel of a recording: its fixed topic name, schema name and JSON Schema.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -100,6 +100,9 @@ pub enum Topic {
     CameraCalibration,
     /// `/plan/curve`: softcut.Curve, written once at the start.
     PlanCurve,
+    /// `/truth/cut_line`: softcut.Curve, the planned curve on the real block (placed and
+    /// deformed) in the calibrated O, once a second; simulated cells only.
+    TruthCutLine,
     /// `/softcut/drops`: softcut.Drops, written once by `finish`.
     Drops,
 }
@@ -120,6 +123,7 @@ impl Topic {
         Topic::CameraAnnotations,
         Topic::CameraCalibration,
         Topic::PlanCurve,
+        Topic::TruthCutLine,
         Topic::Drops,
     ];
 
@@ -144,6 +148,7 @@ impl Topic {
             Topic::CameraAnnotations => "/camera/annotations",
             Topic::CameraCalibration => "/camera/calibration",
             Topic::PlanCurve => "/plan/curve",
+            Topic::TruthCutLine => "/truth/cut_line",
             Topic::Drops => "/softcut/drops",
         }
     }
@@ -166,7 +171,7 @@ impl Topic {
             Topic::CameraImage => "foxglove.CompressedImage",
             Topic::CameraAnnotations => "foxglove.ImageAnnotations",
             Topic::CameraCalibration => "foxglove.CameraCalibration",
-            Topic::PlanCurve => "softcut.Curve",
+            Topic::PlanCurve | Topic::TruthCutLine => "softcut.Curve",
             Topic::Drops => "softcut.Drops",
         }
     }
@@ -186,7 +191,7 @@ impl Topic {
             Topic::CameraImage => include_str!("schemas/CompressedImage.json"),
             Topic::CameraAnnotations => include_str!("schemas/ImageAnnotations.json"),
             Topic::CameraCalibration => include_str!("schemas/CameraCalibration.json"),
-            Topic::PlanCurve => include_str!("schemas/softcut.Curve.json"),
+            Topic::PlanCurve | Topic::TruthCutLine => include_str!("schemas/softcut.Curve.json"),
             Topic::Drops => include_str!("schemas/softcut.Drops.json"),
         }
     }

@@ -74,6 +74,12 @@ fn phase_in_material(phase: Option<&str>) -> bool {
 #[derive(Debug, Clone, Default)]
 pub struct RunData {
     pub curve_O: Vec<[f64; 3]>,
+    /// The true cut line: the curve on the simulated block as it really lay (placed and
+    /// deformed), in O (`/truth/cut_line`, once a second), the recorded one farthest from the
+    /// planned curve; empty for a real cell.
+    pub true_line_O: Vec<[f64; 3]>,
+    /// How far that line lies from the planned curve at most, point by point (m).
+    pub true_line_offset_m: f64,
     pub curve_length_m: Option<f64>,
     pub terms: Vec<TermSample>,
     /// Distinct vision-extracted cut points in O (m), in recording order.
@@ -293,7 +299,7 @@ pub fn read_run(path: &Path) -> Result<RunData, ReportError> {
 /// `/control/terms`.
 fn take_message(run: &mut RunData, topic: &str, data: &[u8], last_vision: &mut Vec<[f64; 3]>) {
     *run.counts.entry(topic.to_string()).or_insert(0) += 1;
-    if topic != "/control/terms" && topic != "/plan/curve" {
+    if topic != "/control/terms" && topic != "/plan/curve" && topic != "/truth/cut_line" {
         return;
     }
     let v: Value = match serde_json::from_slice(data) {
@@ -306,6 +312,21 @@ fn take_message(run: &mut RunData, topic: &str, data: &[u8], last_vision: &mut V
     if topic == "/plan/curve" {
         run.curve_O = points3(v.get("points_O"));
         run.curve_length_m = v.get("length_m").and_then(num);
+        return;
+    }
+    if topic == "/truth/cut_line" {
+        // Sampled at the planned curve's points: the largest pointwise distance is the line's
+        // displacement. Keep the most displaced (the pull shifts it less as the cut separates).
+        let line = points3(v.get("points_O"));
+        let offset = line
+            .iter()
+            .zip(&run.curve_O)
+            .map(|(a, b)| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt())
+            .fold(0.0, f64::max);
+        if run.true_line_O.is_empty() || offset > run.true_line_offset_m {
+            run.true_line_O = line;
+            run.true_line_offset_m = offset;
+        }
         return;
     }
     let (Some(t_s), Some(passage)) = (
@@ -366,6 +387,25 @@ pub fn fig5_svg(run: &RunData) -> String {
         width: 2.5,
         in_legend: true,
     }];
+    if !run.true_line_O.is_empty() {
+        // The line the blade had to follow: the curve on the simulated block where it really
+        // lay (placed off its calibration, shifted by the pull). The tool paths' gap to the
+        // planned curve is the vision controller's correction towards it.
+        series.push(Series {
+            name: format!(
+                "true cut line, most displaced ({:.1} mm off the plan)",
+                run.true_line_offset_m * MM
+            ),
+            points: decimate(&run.true_line_O, MAX_POINTS)
+                .iter()
+                .map(|p| [p[0] * MM, p[1] * MM])
+                .collect(),
+            color: "#CC79A7".into(),
+            style: Style::Dashed,
+            width: 2.0,
+            in_legend: true,
+        });
+    }
     let mut vision: Vec<[f64; 2]> = run
         .vision_O
         .iter()
@@ -634,7 +674,7 @@ pub fn index_html(run: &RunData, source: &Path) -> String {
         list(&propagation)
     );
     for (file, caption) in [
-        ("fig5-xy.svg", "Fig. 5: planned curve, vision-extracted curve and the tool path of each passage (colour: passage number), in the object's x-y plane."),
+        ("fig5-xy.svg", "Fig. 5: planned curve, vision-extracted curve, the true cut line on a simulated block (dashed) and the tool path of each passage (colour: passage number), in the object's x-y plane."),
         ("fig6-initial.svg", "Fig. 6: initial cut: force f_x (negative: the material resists) and tool z against progress along the curve."),
         ("fig7-propagation.svg", "Fig. 7: propagation: force f_x (negative: the material resists) and tool z against progress along the curve."),
     ] {

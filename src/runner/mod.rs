@@ -756,6 +756,9 @@ impl<'a> Drive<'a> {
                     X_WT,
                     X_WG: puller_chain.fk(&m.puller.q),
                     X_WC: X_WF * controller.hand_eye(),
+                    X_OM: cell
+                        .block_truth()
+                        .map(|X_WM| plan.object.X_WO.inverse() * X_WM),
                 }
             });
             if let Some(f) = &out.finished {

@@ -20,6 +20,8 @@ pub struct Poses {
     pub X_WG: Isometry3<f64>,
     /// The camera in W.
     pub X_WC: Isometry3<f64>,
+    /// The real block M in the calibrated object frame O, when the cell knows it (simulated).
+    pub X_OM: Option<Isometry3<f64>>,
 }
 
 /// Controller terms, joints and wrench (Hz).
@@ -50,6 +52,10 @@ pub struct RunRecorder {
     paths: Vec<Vec<[f64; 3]>>,
     vision_curve: Vec<[f64; 3]>,
     planned: Vec<[f64; 3]>,
+    /// The curve's arc length (m), for the curve messages.
+    length_m: f64,
+    /// The planned curve on the real block, in O, as last recorded (simulated cells).
+    true_line: Vec<[f64; 3]>,
 }
 
 fn xyz(v: &nalgebra::Vector3<f64>) -> [f64; 3] {
@@ -76,6 +82,8 @@ impl RunRecorder {
             paths: Vec::new(),
             vision_curve: Vec::new(),
             planned: planned_curve_O,
+            length_m: 0.0,
+            true_line: Vec::new(),
         }
     }
 
@@ -86,6 +94,7 @@ impl RunRecorder {
 
     /// What is written once, at the start: the planned curve and the camera calibration.
     pub fn start(&mut self, plan: &Plan, length_m: f64) {
+        self.length_m = length_m;
         let lines: Vec<fox::SceneLine<'_>> =
             vec![("planned_curve", &self.planned, [0.2, 0.4, 1.0, 1.0], 2.0)];
         self.send(
@@ -178,9 +187,28 @@ impl RunRecorder {
                     .extend_from_slice(&terms.vision.cut_points_O);
             }
         }
-        if due(t, TF_RATE_HZ, &mut self.next_tf) {
-            let Poses { X_WT, X_WG, X_WC } = poses();
-            let (X_WT, X_WG, X_WC) = (&X_WT, &X_WG, &X_WC);
+        let tf_due = due(t, TF_RATE_HZ, &mut self.next_tf);
+        let scene_due = due(t, SCENE_RATE_HZ, &mut self.next_scene);
+        let poses = (tf_due || scene_due).then(poses);
+        if let Some(Poses {
+            X_OM: Some(X_OM), ..
+        }) = &poses
+        {
+            if scene_due {
+                self.true_line = self
+                    .planned
+                    .iter()
+                    .map(|p| xyz(&(X_OM * nalgebra::Point3::new(p[0], p[1], p[2])).coords))
+                    .collect();
+                self.send(
+                    Topic::TruthCutLine,
+                    t,
+                    fox::curve(&self.true_line, self.length_m),
+                );
+            }
+        }
+        if let (true, Some(p)) = (tf_due, &poses) {
+            let (X_WT, X_WG, X_WC) = (&p.X_WT, &p.X_WG, &p.X_WC);
             let X_WO = plan.object.X_WO;
             let X_OT = X_WO.inverse() * X_WT;
             self.send(
@@ -227,7 +255,7 @@ impl RunRecorder {
                 path.push(xyz(&X_OT.translation.vector));
             }
         }
-        if due(t, SCENE_RATE_HZ, &mut self.next_scene) {
+        if scene_due {
             self.send_scene(t, terms.passage);
         }
     }
@@ -243,6 +271,9 @@ impl RunRecorder {
         let vision: Vec<[f64; 3]> = self.vision_curve.iter().step_by(step).copied().collect();
         if vision.len() >= 2 {
             lines.push(("vision_curve", &vision, [0.1, 0.9, 0.2, 1.0], 2.0));
+        }
+        if self.true_line.len() >= 2 {
+            lines.push(("true_cut_line", &self.true_line, [0.8, 0.2, 0.8, 1.0], 1.5));
         }
         if !lines.is_empty() {
             self.send(Topic::Scene, t, fox::scene_lines(t, frames::OBJECT, &lines));

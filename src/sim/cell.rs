@@ -369,6 +369,10 @@ impl Cell for SimCell {
     fn tool_truth(&self) -> Option<Isometry3<f64>> {
         Some(self.X_MT())
     }
+
+    fn block_truth(&self) -> Option<Isometry3<f64>> {
+        Some(self.deformation.X_WM())
+    }
 }
 
 #[cfg(test)]
