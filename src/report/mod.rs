@@ -316,14 +316,22 @@ fn take_message(run: &mut RunData, topic: &str, data: &[u8], last_vision: &mut V
     }
     if topic == "/truth/cut_line" {
         // Sampled at the planned curve's points: the largest pointwise distance is the line's
-        // displacement. Keep the most displaced (the pull shifts it less as the cut separates).
+        // displacement. Keep the most displaced (the pull shifts it less as the cut separates);
+        // without the planned curve (dropped, or not read yet) there is nothing to measure
+        // against, and the latest line is kept with an unknown offset.
         let line = points3(v.get("points_O"));
+        if run.curve_O.len() != line.len() {
+            run.true_line_O = line;
+            run.true_line_offset_m = f64::NAN;
+            return;
+        }
         let offset = line
             .iter()
             .zip(&run.curve_O)
             .map(|(a, b)| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt())
             .fold(0.0, f64::max);
-        if run.true_line_O.is_empty() || offset > run.true_line_offset_m {
+        let farther = run.true_line_offset_m.is_nan() || offset > run.true_line_offset_m;
+        if run.true_line_O.is_empty() || farther {
             run.true_line_O = line;
             run.true_line_offset_m = offset;
         }
@@ -392,10 +400,14 @@ pub fn fig5_svg(run: &RunData) -> String {
         // lay (placed off its calibration, shifted by the pull). The tool paths' gap to the
         // planned curve is the vision controller's correction towards it.
         series.push(Series {
-            name: format!(
-                "true cut line, most displaced ({:.1} mm off the plan)",
-                run.true_line_offset_m * MM
-            ),
+            name: if run.true_line_offset_m.is_finite() {
+                format!(
+                    "true cut line, most displaced ({:.1} mm off the plan)",
+                    run.true_line_offset_m * MM
+                )
+            } else {
+                "true cut line (last recorded)".into()
+            },
             points: decimate(&run.true_line_O, MAX_POINTS)
                 .iter()
                 .map(|p| [p[0] * MM, p[1] * MM])
@@ -814,6 +826,28 @@ pub fn write(run: &Path, out_dir: &Path) -> Result<ReportFiles, ReportError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_true_line_kept_is_the_most_displaced_and_needs_the_planned_curve_to_say_so() {
+        let curve = |dy: f64| serde_json::json!({"points_O": [[0.0, 0.1 + dy, 0.1], [0.2, 0.1 + dy, 0.1]], "length_m": 0.2});
+        let bytes = |v: serde_json::Value| serde_json::to_vec(&v).unwrap();
+        let mut last = Vec::new();
+        // A line before the planned curve: kept, its offset unknown.
+        let mut run = RunData::default();
+        take_message(&mut run, "/truth/cut_line", &bytes(curve(0.002)), &mut last);
+        assert!(run.true_line_offset_m.is_nan());
+        assert!(fig5_svg(&run).contains("true cut line (last recorded)"));
+        // Then the planned curve and lines 1, 3 and 2 mm off: the 3 mm one is kept.
+        take_message(&mut run, "/plan/curve", &bytes(curve(0.0)), &mut last);
+        for dy in [0.001, 0.003, 0.002] {
+            take_message(&mut run, "/truth/cut_line", &bytes(curve(dy)), &mut last);
+        }
+        assert!((run.true_line_offset_m - 0.003).abs() < 1e-12);
+        assert!((run.true_line_O[0][1] - 0.103).abs() < 1e-12);
+        assert!(fig5_svg(&run).contains("true cut line, most displaced (3.0 mm off the plan)"));
+        // A real cell's recording has none: no such series.
+        assert!(!fig5_svg(&RunData::default()).contains("true cut line"));
+    }
 
     fn sample(passage: u64, f: Option<f64>) -> TermSample {
         TermSample {

@@ -681,6 +681,15 @@ impl Material {
         // Where the edge, continued below the tip, meets the rows under it: the highest row
         // below the edge uncut there bounds the opening from below.
         let s_tip = self.nodes.first().map_or(f64::NAN, |n| n.1);
+        // Where the rows below are read: at the tip, or half a cell inside the face a tip beyond
+        // it has passed (NaN stays NaN: no row reads as uncut).
+        let s_ref = if s_tip.is_nan() {
+            s_tip
+        } else if s_tip >= s_hi {
+            (s_hi - 0.5 * self.ds).max(s_lo)
+        } else {
+            s_tip.max(s_lo)
+        };
         let mut z_uncut = f64::NEG_INFINITY;
         for (j, (front, last)) in self.front.iter_mut().zip(&mut self.last_edge).enumerate() {
             let previous = std::mem::replace(last, f64::NAN);
@@ -691,7 +700,6 @@ impl Material {
                 // the wall before the start. A tip beyond a face of the block (in the run-in or
                 // the run-out) has no material under it: the rows are read half a cell inside
                 // the face instead, under the part of the edge that is in the block.
-                let s_ref = s_tip.clamp(s_lo, s_hi - 0.5 * self.ds);
                 let wall = self.start.get(j).is_some_and(|st| s_ref < *st);
                 if s_ref >= *front || wall {
                     z_uncut = z;
