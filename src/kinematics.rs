@@ -284,15 +284,6 @@ impl<const N: usize> Chain<N> {
         (X_WT, J)
     }
 
-    /// [`Chain::fk_jacobian`] and the flange pose `X_WF(q)` from the same pass down the chain.
-    pub fn fk_jacobian_flange(
-        &self,
-        q: &SVector<f64, N>,
-    ) -> (Isometry3<f64>, SMatrix<f64, 6, N>, Isometry3<f64>) {
-        let (F_WN, X_WT, J) = self.pass_jacobian(q);
-        (X_WT, J, F_WN.then(&self.F_NF).isometry())
-    }
-
     /// One pass down the chain: the last joint frame, `X_WT` and `J_W`.
     fn pass_jacobian(&self, q: &SVector<f64, N>) -> (Frame, Isometry3<f64>, SMatrix<f64, 6, N>) {
         let mut axes = [Vector3::zeros(); N];
@@ -523,10 +514,8 @@ mod tests {
             let (X_WT, X_WF) = chain.tool_and_flange(&q);
             assert!((X_WT.to_homogeneous() - T_WT).norm() < 1e-12);
             assert!((X_WF.to_homogeneous() - T_WF).norm() < 1e-12);
-            let (X_WT2, J, X_WF2) = chain.fk_jacobian_flange(&q);
+            let (X_WT2, _) = chain.fk_jacobian(&q);
             assert!((X_WT2.to_homogeneous() - T_WT).norm() < 1e-12);
-            assert!((X_WF2.to_homogeneous() - T_WF).norm() < 1e-12);
-            assert_eq!(J, chain.fk_jacobian(&q).1);
             // Unit quaternions out of the matrix form.
             assert!((X_WT.rotation.norm() - 1.0).abs() < 1e-15);
         }

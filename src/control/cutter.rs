@@ -328,11 +328,6 @@ impl CutterController {
         self.X_OW * self.chain.fk(q)
     }
 
-    /// Camera pose in W at q (the calibrated hand-eye X_FC).
-    pub fn camera_in_world(&self, q: &Joints) -> Isometry3<f64> {
-        self.chain.flange(q) * self.X_FC
-    }
-
     /// The calibrated hand-eye, the camera C in the flange F: `X_FC`.
     pub fn hand_eye(&self) -> Isometry3<f64> {
         self.X_FC
