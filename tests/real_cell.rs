@@ -322,6 +322,32 @@ fn f32s(v: &[f64]) -> Vec<f32> {
 }
 
 #[test]
+fn connect_keeps_starting_the_sensor_while_a_krc_is_still_starting() {
+    // The cutter's KRC cycles at 80 ms: its handshake (about 15 cycles, 1.2 s) outlasts the
+    // sensor's budget of 10 requests 50 ms apart, and the sensor answers only its 13th request.
+    // The connect restarts the sensor until both KRCs are ready and then succeeds (it used to
+    // give up after 0.5 s and name the cutter's KRC, still in monitor mode).
+    let r = rig(
+        KrcScript {
+            period: Some(Duration::from_millis(80)),
+            ..cutter_script()
+        },
+        puller_script(),
+        SensorScript {
+            ignore_first_requests: 12,
+            ..SensorScript::default()
+        },
+    );
+    let stats = r.cell.stats();
+    assert!(stats.netft.start_requests >= 13, "{stats:?}");
+    assert!(stats.netft.records > 0, "{stats:?}");
+    drop(r.cell);
+    r.cutter.finish();
+    r.puller.finish();
+    r.sensor.finish();
+}
+
+#[test]
 fn connect_measure_command_byte_checked_on_the_peers() {
     let mut r = rig(
         cutter_script(),

@@ -981,7 +981,18 @@ impl RealCell {
                 Err(CellError::Io { device, source }) => {
                     return Err(ConnectError::Io { device, source })
                 }
-                Err(_) => break, // the start failed: reported below
+                // The start failed. While a KRC is still starting, the sensor gets a fresh
+                // budget of requests (a cell that comes up slowly, e.g. a loaded machine, is
+                // not a silent sensor); once both KRCs are ready it is reported below.
+                Err(_) => {
+                    let krcs_ready =
+                        cell.cutter.session.is_ready() && lock(&cell.puller).arm.session.is_ready();
+                    if krcs_ready {
+                        break;
+                    }
+                    let start = cell.netft.session.start(now);
+                    cell.netft.send(&start)?;
+                }
                 Ok(()) => {}
             }
             if cell.cutter.session.is_ready() && cell.netft.healthy().is_ok() {
