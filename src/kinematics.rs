@@ -252,6 +252,19 @@ impl<const N: usize> Chain<N> {
         F
     }
 
+    /// Each joint's transform `T_{j-1,j}(q_j)` (frame j in frame j-1), for the recording's link
+    /// frames: `X_WN = X_W0 T_1 ... T_N` composes them.
+    pub fn joint_transforms(&self, q: &SVector<f64, N>) -> [Isometry3<f64>; N] {
+        std::array::from_fn(|j| {
+            let mut F = Frame {
+                R: Matrix3::identity(),
+                p: Vector3::zeros(),
+            };
+            F.joint(&self.joints[j], q[j]);
+            F.isometry()
+        })
+    }
+
     /// Geometric model of eq. (1): the tool pose in the world, `X_WT(q)`.
     ///
     /// A non-finite `q` gives a non-finite pose; use [`Chain::try_fk_jacobian`] on external data.
@@ -503,8 +516,11 @@ mod tests {
         for _ in 0..50 {
             let q = random_q(&mut rng);
             let mut T = (X_WB * robot.X_B0).to_homogeneous();
-            for (j, qj) in robot.joints.iter().zip(q.iter()) {
-                T *= mdh_homogeneous(j.alpha, j.d, j.theta_offset + qj, j.r);
+            let each = chain.joint_transforms(&q);
+            for (k, (j, qj)) in robot.joints.iter().zip(q.iter()).enumerate() {
+                let T_j = mdh_homogeneous(j.alpha, j.d, j.theta_offset + qj, j.r);
+                assert!((each[k].to_homogeneous() - T_j).norm() < 1e-12, "joint {k}");
+                T *= T_j;
             }
             let T_WF = T * robot.X_NF.to_homogeneous();
             let T_WT = T_WF * X_FT.to_homogeneous();

@@ -23,4 +23,5 @@ pub mod sim_cell;
 pub mod trajectory;
 pub mod tune;
 pub mod units;
+pub mod urdf;
 pub mod vision;

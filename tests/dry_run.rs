@@ -532,6 +532,7 @@ fn the_recording_holds_every_channel_the_plan_and_the_summary() {
         names.iter().any(|n| n.ends_with("camera.yaml")),
         "{names:?}"
     );
+    assert!(names.iter().any(|n| n == "cell.urdf"), "{names:?}");
     let meta: Vec<String> = summary
         .metadata_indexes
         .iter()
@@ -816,5 +817,109 @@ fn separated_exactly_when_no_area_is_left_uncut() {
         );
         // At most the whole surface: the block's length (face to face along the curve) x height.
         assert!((0.0..=300.5 * 100.0).contains(&uncut), "{name}: {uncut}");
+    }
+}
+
+/// A `/tf` transform as an isometry.
+fn tf_isometry(t: &Value) -> nalgebra::Isometry3<f64> {
+    let g = |o: &str, k: &str| t[o][k].as_f64().expect("a number");
+    nalgebra::Isometry3::from_parts(
+        nalgebra::Translation3::new(
+            g("translation", "x"),
+            g("translation", "y"),
+            g("translation", "z"),
+        ),
+        nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            g("rotation", "w"),
+            g("rotation", "x"),
+            g("rotation", "y"),
+            g("rotation", "z"),
+        )),
+    )
+}
+
+/// A fixed joint's origin in a URDF, as an isometry.
+fn urdf_fixed(doc: &roxmltree::Document, child: &str) -> nalgebra::Isometry3<f64> {
+    let joint = doc
+        .descendants()
+        .find(|n| n.has_tag_name("joint") && n.attribute("name") == Some(&format!("{child}_fixed")))
+        .unwrap_or_else(|| panic!("no fixed joint to {child}"));
+    let o = joint
+        .children()
+        .find(|c| c.has_tag_name("origin"))
+        .expect("origin");
+    let v = |a: &str| -> Vec<f64> {
+        o.attribute(a)
+            .expect(a)
+            .split_whitespace()
+            .map(|x| x.parse().expect("number"))
+            .collect()
+    };
+    let (p, r) = (v("xyz"), v("rpy"));
+    nalgebra::Isometry3::from_parts(
+        nalgebra::Translation3::new(p[0], p[1], p[2]),
+        nalgebra::UnitQuaternion::from_euler_angles(r[0], r[1], r[2]),
+    )
+}
+
+#[test]
+#[allow(non_snake_case)]
+fn the_arms_link_frames_compose_to_the_tool_and_the_run_carries_the_cells_urdf() {
+    let r = paper();
+    // The run directory's URDF is the one `softcut urdf` prints for the plan.
+    let urdf = std::fs::read_to_string(r.dir.join("cell.urdf")).expect("cell.urdf");
+    let out = Command::new(env!("CARGO_BIN_EXE_softcut"))
+        .args(["urdf", "tasks/foam-block.yaml"])
+        .current_dir(root())
+        .output()
+        .expect("softcut urdf");
+    assert_eq!(out.status.code(), Some(0));
+    assert_eq!(String::from_utf8_lossy(&out.stdout), urdf);
+    let doc = roxmltree::Document::parse(&urdf).expect("XML");
+    let tf = topic_messages(&r.dir.join("run.mcap"), "/tf");
+    assert!(tf.len() > 100, "{} /tf messages", tf.len());
+    for (t, m) in [&tf[0], &tf[tf.len() / 2], &tf[tf.len() - 1]] {
+        let mut parent_of = std::collections::BTreeMap::new();
+        for x in m["transforms"].as_array().expect("transforms") {
+            let child = x["child_frame_id"].as_str().expect("child").to_string();
+            let parent = x["parent_frame_id"].as_str().expect("parent").to_string();
+            assert!(
+                parent_of
+                    .insert(child.clone(), (parent, tf_isometry(x)))
+                    .is_none(),
+                "{child} published twice at {t} s"
+            );
+        }
+        // 7 named frames (world has no parent) + 2 x (link 0..7, flange)
+        assert_eq!(parent_of.len(), 6 + 2 * 9, "{:?}", parent_of.keys());
+        let in_world = |frame: &str| {
+            let mut X = nalgebra::Isometry3::identity();
+            let mut f = frame.to_string();
+            let mut hops = 0;
+            while f != "world" {
+                let (p, X_pf) = &parent_of[&f];
+                X = X_pf * X;
+                f = p.clone();
+                hops += 1;
+            }
+            (X, hops)
+        };
+        let close = |a: &nalgebra::Isometry3<f64>, b: &nalgebra::Isometry3<f64>| {
+            (a.to_homogeneous() - b.to_homogeneous()).norm()
+        };
+        for (arm, tool, tool_link) in [
+            ("cutter", "cutter_tool", "cutter_blade_point"),
+            ("puller", "puller_tool", "puller_hooks"),
+        ] {
+            let (X_WF, hops) = in_world(&format!("{arm}_flange"));
+            assert_eq!(hops, 10, "flange, links 7-0, base");
+            let (X_WT, _) = in_world(tool);
+            let d = close(&(X_WF * urdf_fixed(&doc, tool_link)), &X_WT);
+            assert!(d < 1e-9, "{arm} at {t} s: {d}");
+        }
+        let (X_WF, _) = in_world("cutter_flange");
+        let (X_WC, _) = in_world("camera");
+        let d = close(&(X_WF * urdf_fixed(&doc, "cutter_camera_body")), &X_WC);
+        assert!(d < 1e-9, "camera at {t} s: {d}");
     }
 }

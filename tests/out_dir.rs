@@ -189,7 +189,7 @@ fn a_directory_holding_a_run_is_refused_without_force_and_cleared_with_it() {
     assert_eq!(b.status.code(), Some(2), "{err}");
     assert!(
         err.contains(&format!(
-            "{} holds another run (run.mcap, summary.json, report/)",
+            "{} holds another run (run.mcap, summary.json, cell.urdf, report/)",
             dir.display()
         )),
         "{err}"

@@ -97,6 +97,11 @@ pub const COMPLETIONS_EXAMPLES: &str = "\
   softcut completions zsh > ~/.zfunc/_softcut
   softcut completions fish > ~/.config/fish/completions/softcut.fish";
 
+pub const URDF_EXAMPLES: &str = "\
+  softcut urdf tasks/foam-block.yaml > cell.urdf
+  (a dry run writes the same file beside its recording: runs/<id>/cell.urdf)
+  Foxglove: 3D panel > Custom layers > URDF > File path (or URL) of cell.urdf";
+
 pub const MAN_EXAMPLES: &str = "\
   softcut man > softcut.1 && man ./softcut.1
   softcut man --out /usr/local/share/man/man1   softcut.1 and softcut-<subcommand>.1";
@@ -154,7 +159,7 @@ pub fn man(args: &ManArgs) -> u8 {
     }
 }
 
-fn write_stdout(bytes: &[u8]) -> u8 {
+pub(crate) fn write_stdout(bytes: &[u8]) -> u8 {
     let mut out = std::io::stdout().lock();
     match out.write_all(bytes).and_then(|()| out.flush()) {
         Ok(()) => exit::OK,

@@ -18,6 +18,7 @@ pub mod run;
 pub mod schema;
 pub mod sim_cell;
 pub mod tune;
+pub mod urdf;
 pub mod validate;
 
 /// Exit codes of the command-line contract.
@@ -109,6 +110,8 @@ pub enum Command {
     /// Serve the simulated cell behind the real protocols on loopback, for `softcut run`.
     #[command(name = "sim-cell")]
     SimCell(sim_cell::SimCellArgs),
+    /// Print the cell's two arms as a URDF (from the calibrations' MDH tables), for Foxglove.
+    Urdf(urdf::UrdfArgs),
     /// Print a shell completion script (bash, zsh, fish, elvish, powershell).
     Completions(help::CompletionsArgs),
     /// Print the man page (roff) of softcut and its subcommands.
@@ -161,6 +164,7 @@ pub fn main() -> ExitCode {
         Command::Bench(args) => bench::run(args),
         Command::Run(args) => run::run(args),
         Command::SimCell(args) => sim_cell::run(args),
+        Command::Urdf(args) => urdf::run(args),
         Command::Completions(args) => help::completions(args),
         Command::Man(args) => help::man(args),
     });

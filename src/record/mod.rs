@@ -56,7 +56,23 @@ pub mod frames {
     pub const PULLER_TOOL: &str = "puller_tool";
     /// C, the camera (OpenCV axes).
     pub const CAMERA: &str = "camera";
-    /// Every frame above.
+    /// The cutter's name, the prefix of its link frames.
+    pub const CUTTER: &str = "cutter";
+    /// The puller's name, the prefix of its link frames.
+    pub const PULLER: &str = "puller";
+
+    /// Link frame j of an arm (`cutter_link3`): 0 is the MDH frame 0 on its base, j the frame of
+    /// joint j (`/tf` publishes each in the one before, and link 0 in `{arm}_base`).
+    pub fn link(arm: &str, j: usize) -> String {
+        format!("{arm}_link{j}")
+    }
+
+    /// An arm's flange frame F (`cutter_flange`), in its last link frame.
+    pub fn flange(arm: &str) -> String {
+        format!("{arm}_flange")
+    }
+
+    /// Every frame above but the link frames.
     pub const ALL: [&str; 7] = [
         WORLD,
         OBJECT,

@@ -23,10 +23,14 @@ use serde::{Deserialize, Serialize};
 /// Name of the lock file inside a run directory.
 pub const LOCK_FILE: &str = ".softcut.lock";
 
+/// The cell's URDF a recorded run writes beside run.mcap (`crate::urdf`).
+pub const CELL_URDF: &str = "cell.urdf";
+
 /// What a run writes into its directory; a directory holding any of them holds a run.
-pub const RUN_FILES: [&str; 7] = [
+pub const RUN_FILES: [&str; 8] = [
     "run.mcap",
     "summary.json",
+    CELL_URDF,
     "report",
     "tune.json",
     "tuned.yaml",

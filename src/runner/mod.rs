@@ -30,6 +30,7 @@ use crate::ik;
 use crate::kinematics::Chain;
 use crate::plan::model::{Plan, DOF};
 use crate::qp::{JointLimits, QpSettings, VelocityQp};
+use crate::record::run_dir::CELL_URDF;
 use crate::record::{fox, Attachment, RecordMeta, Recorder};
 use crate::sim::{SimCell, SimOptions, World};
 use crate::trajectory::{desired_frame, Curve};
@@ -509,6 +510,7 @@ impl<'a> Drive<'a> {
                 None => crate::plan::sha256_file(plan_path).unwrap_or_default(),
             },
         };
+        let urdf = crate::urdf::cell_urdf(cal);
         let attachments = opts
             .sources
             .iter()
@@ -522,8 +524,17 @@ impl<'a> Drive<'a> {
                 .into(),
                 data: f.bytes.clone(),
             })
+            .chain(std::iter::once(Attachment {
+                name: CELL_URDF.into(),
+                media_type: "application/xml".into(),
+                data: urdf.clone().into_bytes(),
+            }))
             .collect();
         let (mcap_path, rec) = if opts.record {
+            // The arms for Foxglove's 3D panel, beside the recording (and attached to it).
+            std::fs::write(opts.out_dir.join(CELL_URDF), &urdf).map_err(|e| {
+                RunError::Record(format!("{}: {e}", opts.out_dir.join(CELL_URDF).display()))
+            })?;
             let mcap_path = opts.out_dir.join("run.mcap");
             let recorder = Recorder::create(
                 &mcap_path,
@@ -759,6 +770,8 @@ impl<'a> Drive<'a> {
                     X_OM: cell
                         .block_truth()
                         .map(|X_WM| plan.object.X_WO.inverse() * X_WM),
+                    cutter_joints: cutter_chain.joint_transforms(&m.cutter.q),
+                    puller_joints: puller_chain.joint_transforms(&m.puller.q),
                 }
             });
             if let Some(f) = &out.finished {

@@ -9,7 +9,7 @@ use serde_json::Value;
 
 use crate::cell::{CutterCommand, Measurements};
 use crate::control::{ControlTerms, Event, EventKind, SafetyEvent};
-use crate::plan::model::Plan;
+use crate::plan::model::{Plan, RobotModel, DOF};
 use crate::record::{self, fox, frames, Record, Recorder, Topic};
 
 /// The arms' poses a recorded tick draws, computed only when the tick records them.
@@ -22,6 +22,27 @@ pub struct Poses {
     pub X_WC: Isometry3<f64>,
     /// The real block M in the calibrated object frame O, when the cell knows it (simulated).
     pub X_OM: Option<Isometry3<f64>>,
+    /// Each cutter joint's transform `T_{j-1,j}(q_j)` (the link frames on `/tf`).
+    pub cutter_joints: [Isometry3<f64>; DOF],
+    /// Each puller joint's transform.
+    pub puller_joints: [Isometry3<f64>; DOF],
+}
+
+/// An arm's link frames as `/tf` transforms: base -> link 0 (`X_B0`), link j-1 -> link j (`T_j`),
+/// link N -> flange (`X_NF`), the tree of the URDF `softcut urdf` writes.
+fn link_frames(
+    arm: &str,
+    base: &str,
+    robot: &RobotModel,
+    joints: &[Isometry3<f64>; DOF],
+) -> Vec<(String, String, Isometry3<f64>)> {
+    let mut out = Vec::with_capacity(DOF + 2);
+    out.push((base.to_string(), frames::link(arm, 0), robot.X_B0));
+    for (j, T_j) in joints.iter().enumerate() {
+        out.push((frames::link(arm, j), frames::link(arm, j + 1), *T_j));
+    }
+    out.push((frames::link(arm, DOF), frames::flange(arm), robot.X_NF));
+    out
 }
 
 /// Controller terms, joints and wrench (Hz).
@@ -211,29 +232,31 @@ impl RunRecorder {
             let (X_WT, X_WG, X_WC) = (&p.X_WT, &p.X_WG, &p.X_WC);
             let X_WO = plan.object.X_WO;
             let X_OT = X_WO.inverse() * X_WT;
-            self.send(
-                Topic::Tf,
-                t,
-                fox::frame_transforms(
-                    t,
-                    &[
-                        (frames::WORLD, frames::OBJECT, &X_WO),
-                        (
-                            frames::WORLD,
-                            frames::CUTTER_BASE,
-                            &plan.calibration.cell.X_WB_cutter,
-                        ),
-                        (
-                            frames::WORLD,
-                            frames::PULLER_BASE,
-                            &plan.calibration.cell.X_WB_puller,
-                        ),
-                        (frames::WORLD, frames::CUTTER_TOOL, X_WT),
-                        (frames::WORLD, frames::PULLER_TOOL, X_WG),
-                        (frames::WORLD, frames::CAMERA, X_WC),
-                    ],
-                ),
-            );
+            let cal = &plan.calibration;
+            let links: Vec<_> = link_frames(
+                frames::CUTTER,
+                frames::CUTTER_BASE,
+                &cal.cutter,
+                &p.cutter_joints,
+            )
+            .into_iter()
+            .chain(link_frames(
+                frames::PULLER,
+                frames::PULLER_BASE,
+                &cal.puller,
+                &p.puller_joints,
+            ))
+            .collect();
+            let mut transforms = vec![
+                (frames::WORLD, frames::OBJECT, &X_WO),
+                (frames::WORLD, frames::CUTTER_BASE, &cal.cell.X_WB_cutter),
+                (frames::WORLD, frames::PULLER_BASE, &cal.cell.X_WB_puller),
+                (frames::WORLD, frames::CUTTER_TOOL, X_WT),
+                (frames::WORLD, frames::PULLER_TOOL, X_WG),
+                (frames::WORLD, frames::CAMERA, X_WC),
+            ];
+            transforms.extend(links.iter().map(|(a, b, X)| (a.as_str(), b.as_str(), X)));
+            self.send(Topic::Tf, t, fox::frame_transforms(t, &transforms));
             self.send(
                 Topic::ToolPose,
                 t,
