@@ -45,6 +45,7 @@ fn bench_dry_run(c: &mut Criterion) {
         lock: None,
         vision_model: Default::default(),
         record: true,
+        live: None,
     };
     let stop = AtomicBool::new(false);
     let mut group = c.benchmark_group("dry_run");

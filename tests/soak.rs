@@ -312,6 +312,7 @@ fn in_process_dry_runs_alone() {
             lock: None,
             vision_model: Default::default(),
             record: true,
+            live: None,
         };
         let summary = runner::dry_run(&plan, Path::new(&plan_path), &opts, &stop, &mut |_| {})
             .expect("dry run");

@@ -391,6 +391,7 @@ fn dry_run_both(
                     lock: None,
                     vision_model: Default::default(),
                     record: true,
+                    live: None,
                 };
                 let stop = &stop;
                 s.spawn(move || runner::dry_run(&loaded.plan, path, &opts, stop, &mut |_| {}))

@@ -47,6 +47,11 @@ pub struct DryRunArgs {
     /// README states).
     #[arg(long, value_enum, default_value_t = VisionModelArg::Images)]
     pub vision_model: VisionModelArg,
+    /// Serve the run live over the Foxglove WebSocket protocol while it records (Foxglove:
+    /// Open connection > Foxglove WebSocket > ws://ADDR). ADDR is host:port, default
+    /// 127.0.0.1:8765; port 0 picks a free one. The address is printed on stderr.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = super::DEFAULT_LIVE_ADDR)]
+    pub live: Option<String>,
     /// Inject a fault, e.g. `wrench-dropout@5s`, `force-spike@8s:80N`, `camera-dropout@3s`,
     /// `joint-freeze@4s`, `stop@10s` (operator stop). Repeatable.
     #[arg(long = "fault", value_name = "SPEC")]
@@ -102,6 +107,11 @@ pub fn run(args: &DryRunArgs) -> u8 {
         // Installed before the directory is locked, so a signal never leaves the lock behind.
         let _ = ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst));
     }
+    // Before the run directory: a bad --live leaves nothing behind.
+    let live = match super::open_live(args.live.as_deref()) {
+        Ok(l) => l,
+        Err(code) => return code,
+    };
     let command_line: Vec<String> = std::env::args().collect();
     // Held until this function returns: the lock goes only after summary.json is written.
     let dir = match super::open_run_dir(
@@ -128,9 +138,12 @@ pub fn run(args: &DryRunArgs) -> u8 {
         lock: input.lock,
         vision_model: args.vision_model.into(),
         record: true,
+        live: live.clone(),
     };
     let mut progress = super::progress::Reporter::stderr();
     let result = runner::dry_run(&plan, &plan_path, &opts, &stop, &mut |p| progress.update(p));
     progress.finish();
-    super::finish_run(result, &dir, &out, args.format)
+    let code = super::finish_run(result, &dir, &out, args.format);
+    super::close_live(live);
+    code
 }

@@ -73,7 +73,8 @@ pub const DRY_RUN_EXAMPLES: &str = "\
   softcut dry-run tasks/foam-block.yaml --no-force      see what the force controller buys
   softcut dry-run tasks/foam-block.yaml --fault force-spike@8s:40N --fault stop@20s
   softcut -q dry-run tasks/foam-block.yaml --format json | jq .separated
-  softcut dry-run cut.lock --seed 3                     rehearse exactly the locked plan";
+  softcut dry-run cut.lock --seed 3                     rehearse exactly the locked plan
+  softcut dry-run tasks/foam-block.yaml --live          watch in Foxglove: ws://127.0.0.1:8765";
 
 pub const TUNE_EXAMPLES: &str = "\
   softcut tune tasks/foam-block.yaml --vary pull.force[1]=4N..16N --out runs/tune

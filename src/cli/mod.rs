@@ -429,6 +429,60 @@ pub(crate) fn plan_ref_of(
     }
 }
 
+/// `--live` without an address: Foxglove's default.
+pub(crate) const DEFAULT_LIVE_ADDR: &str = "127.0.0.1:8765";
+
+/// `--live ADDR`: the server bound before anything moves (exit 2 for an address that is not
+/// host:port or cannot be listened on), its address printed on stderr.
+pub(crate) fn open_live(
+    addr: Option<&str>,
+) -> Result<Option<std::sync::Arc<crate::record::live::LiveServer>>, u8> {
+    use std::net::ToSocketAddrs;
+    let Some(addr) = addr else {
+        return Ok(None);
+    };
+    let resolved = addr.to_socket_addrs().ok().and_then(|mut a| a.next());
+    let Some(socket) = resolved else {
+        eprintln!("error: --live {addr}: not host:port (e.g. 127.0.0.1:8765); nothing moved");
+        if Path::new(addr).exists() {
+            eprintln!("  = help: --live takes an optional address: put the plan before it, or write --live=ADDR");
+        }
+        return Err(exit::USAGE);
+    };
+    let session = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos().to_string())
+        .unwrap_or_default();
+    match crate::record::live::LiveServer::bind(socket, &session) {
+        Ok(server) => {
+            eprintln!(
+                "live: ws://{} (Foxglove: Open connection > Foxglove WebSocket)",
+                server.local_addr()
+            );
+            Ok(Some(std::sync::Arc::new(server)))
+        }
+        Err(e) => {
+            eprintln!("error: --live {addr}: cannot listen there: {e}; nothing moved");
+            Err(exit::USAGE)
+        }
+    }
+}
+
+/// Ends `--live`: the clients get what is queued for them, then the connections close.
+pub(crate) fn close_live(live: Option<std::sync::Arc<crate::record::live::LiveServer>>) {
+    if let Some(l) = live {
+        l.shutdown();
+        let dropped = l.dropped();
+        let served = l.clients_served();
+        let mut line = format!("live: closed ({served} client(s) served");
+        if dropped > 0 {
+            line.push_str(&format!(", {dropped} message(s) dropped for slow clients"));
+        }
+        line.push(')');
+        eprintln!("{line}");
+    }
+}
+
 /// The end of a run on any cell, the same for `dry-run` and `run`: summary.json written whole
 /// or not at all, the summary printed (text or JSON), and the outcome as the contract's exit code
 /// (a recording or summary that could not be written: 2).

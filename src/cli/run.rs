@@ -67,6 +67,11 @@ pub struct RunArgs {
     /// Summary format on stdout.
     #[arg(long, value_enum, default_value_t = Format::Text)]
     pub format: Format,
+    /// Serve the run live over the Foxglove WebSocket protocol while it records (Foxglove:
+    /// Open connection > Foxglove WebSocket > ws://ADDR). ADDR is host:port, default
+    /// 127.0.0.1:8765; port 0 picks a free one. The address is printed on stderr.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = super::DEFAULT_LIVE_ADDR)]
+    pub live: Option<String>,
 }
 
 /// Asks on the terminal; true only for `yes`.
@@ -150,6 +155,11 @@ pub fn run(args: &RunArgs) -> u8 {
         let stop = stop.clone();
         let _ = ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst));
     }
+    // Before the run directory: a bad --live leaves nothing behind.
+    let live = match super::open_live(args.live.as_deref()) {
+        Ok(l) => l,
+        Err(code) => return code,
+    };
     let command_line: Vec<String> = std::env::args().collect();
     let dir = match super::open_run_dir(
         args.out.as_deref(),
@@ -175,6 +185,7 @@ pub fn run(args: &RunArgs) -> u8 {
         lock: input.lock,
         vision_model: Default::default(),
         record: true,
+        live: live.clone(),
     };
     let grasp = Arc::new(AtomicBool::new(args.confirm));
     let reader_started = AtomicBool::new(false);
@@ -208,7 +219,9 @@ pub fn run(args: &RunArgs) -> u8 {
         &mut progress,
     );
     reporter.finish();
-    super::finish_run(result, &dir, &out, args.format)
+    let code = super::finish_run(result, &dir, &out, args.format);
+    super::close_live(live);
+    code
 }
 
 /// The camera the run watches: the connection file's `camera`, else the camera calibration's.

@@ -494,6 +494,7 @@ fn rehearse(
         lock: None,
         vision_model: model,
         record: false,
+        live: None,
     };
     runner::dry_run(plan, plan_path, &opts, stop, &mut |_| {})
         .map(|s| SeedResult::of(&s))

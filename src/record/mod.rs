@@ -23,6 +23,7 @@
 //! `softcut.run` `start_unix_ns` and `start_time`); the messages' `timestamp` fields likewise.
 
 pub mod fox;
+pub mod live;
 pub mod run_dir;
 
 use std::collections::BTreeMap;
@@ -307,6 +308,8 @@ struct Shared {
     flush_requested: AtomicBool,
     /// Set once, by the first failed write: the file and the OS error.
     failure: OnceLock<String>,
+    /// Where the writer also serves each message it writes (`--live`).
+    live: OnceLock<Arc<live::LiveServer>>,
 }
 
 impl Shared {
@@ -316,6 +319,7 @@ impl Shared {
             invalid_time: AtomicU64::new(0),
             flush_requested: AtomicBool::new(false),
             failure: OnceLock::new(),
+            live: OnceLock::new(),
         }
     }
 
@@ -548,6 +552,12 @@ impl Recorder {
         })
     }
 
+    /// Serves every message written from now on to `live`'s clients too, with the bytes and
+    /// the log time written to the file (the first server given stays).
+    pub fn serve_live(&self, live: Arc<live::LiveServer>) {
+        let _ = self.shared.live.set(live);
+    }
+
     /// Queues a message for the writer. Never blocks: when the queue is full (or the writer has
     /// stopped, or the recording has failed) the message is dropped and counted for its topic; a
     /// time that is not finite and non-negative is dropped and counted as `invalid_time`.
@@ -754,6 +764,7 @@ struct WriterState {
     path: PathBuf,
     /// [`RecordMeta::start_unix_ns`].
     epoch_ns: u64,
+    shared: Arc<Shared>,
 }
 
 impl WriterState {
@@ -778,6 +789,9 @@ impl WriterState {
                 &data,
             )
             .map_err(|e| mcap_err(&self.path, e))?;
+        if let Some(live) = self.shared.live.get() {
+            live.publish(topic, log_time, &data);
+        }
         self.messages += 1;
         self.last_ns = self.last_ns.max(t_ns);
         Ok(())
@@ -842,6 +856,7 @@ fn writer_loop(
         last_ns: 0,
         path,
         epoch_ns,
+        shared: Arc::clone(&shared),
     };
     let mut last_flush = Instant::now();
     let mut dirty = false;

@@ -13,6 +13,7 @@ pub mod summary;
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Instant;
 
 use nalgebra::Vector6;
@@ -66,6 +67,8 @@ pub struct RunOptions {
     /// The plan lock the run was given (`softcut dry-run cut.lock`), verified: summary.json's
     /// `lock`. Its bytes are among `sources`.
     pub lock: Option<PlanRef>,
+    /// Where the recording is also served live (`--live`): every message written to run.mcap.
+    pub live: Option<Arc<crate::record::live::LiveServer>>,
 }
 
 /// How the dry run's camera is simulated.
@@ -555,6 +558,9 @@ impl<'a> Drive<'a> {
                 RECORD_QUEUE,
             )
             .map_err(|e| RunError::Record(e.to_string()))?;
+            if let Some(live) = &opts.live {
+                recorder.serve_live(Arc::clone(live));
+            }
             let planned =
                 recording::planned_curve_points(controller.curve(), plan.object.size.z, 200);
             let mut rec = RunRecorder::new(recorder, planned);
