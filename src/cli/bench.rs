@@ -235,7 +235,7 @@ impl<'a> ClosedLoop<'a> {
             wrench: Some(WrenchSample {
                 t_s: t,
                 wrench_S: self.bias_S
-                    + crate::hw::netft::tool_weight_S(
+                    + crate::tool_weight::tool_weight_S(
                         &self.tool,
                         &(self.chain.fk(&self.cutter.q).rotation * self.X_TS.rotation),
                     )

@@ -1704,12 +1704,12 @@ mod tests {
         let R_TS = (plan.calibration.cell.X_FT_cutter.inverse()
             * plan.calibration.force_sensor.X_FS)
             .rotation;
-        let tool = crate::hw::netft::ToolMass {
+        let tool = crate::tool_weight::ToolMass {
             mass_kg: 0.3,
             c_S: Vector3::new(0.0, 0.0, 0.08),
         };
         let R_WS = c.chain.fk(q).rotation * R_TS;
-        let mut w = crate::hw::netft::tool_weight_S(&tool, &R_WS) + bias_true;
+        let mut w = crate::tool_weight::tool_weight_S(&tool, &R_WS) + bias_true;
         for v in w.iter_mut() {
             *v += sigma * rng.sample::<f64, _>(rand_distr::StandardNormal);
         }

@@ -12,8 +12,8 @@
 use nalgebra::{Isometry3, UnitQuaternion, Vector3, Vector6};
 
 use crate::cell::WrenchSample;
-use crate::hw::netft::{tool_weight_S, Tare, ToolMass};
 use crate::plan::model::{ForceControlSpec, ForceSensorCalibration};
+use crate::tool_weight::{tool_weight_S, Tare, ToolMass};
 
 /// Wrench transform: the wrench `w_S` (force, moment about S's origin, in S) expressed in T and
 /// taken about T's origin, given X_TS: f_T = R_TS f_S, m_T = R_TS m_S + p_TS x f_T.
@@ -196,7 +196,7 @@ struct TareRun {
 ///
 /// The sensor reads the environment's wrench on the tool plus the tool's weight plus its bias:
 /// `w_S = w_env_S + G_S(R_WS) + b_S`, with `G_S` the weight of the calibrated mass at its centre
-/// of mass (`hw::netft::tool_weight_S`) at the sensor's measured orientation R_WS = R_WT R_TS.
+/// of mass (`tool_weight::tool_weight_S`) at the sensor's measured orientation R_WS = R_WT R_TS.
 /// The force path removes both (`w_env_S = w_S - b_S - G_S(R_WS)`); `b_S` is the calibration's
 /// bias until [`ForceController::tare_step`] replaces it with a tare taken at rest above the
 /// block.
@@ -479,7 +479,7 @@ mod tests {
     #[test]
     fn tool_weight_in_the_cutting_frame_matches_the_closed_form() {
         let m = 0.3;
-        let g = crate::hw::netft::STANDARD_GRAVITY;
+        let g = crate::tool_weight::STANDARD_GRAVITY;
         let X_FT = Isometry3::translation(0.0, 0.0, 0.15);
         let c = ForceController::new(&spec(1e9), &sensor(m, 0.0), &X_FT, 1e-3);
         let X_TS = X_FT.inverse() * sensor(m, 0.0).X_FS;

@@ -28,9 +28,9 @@ use nalgebra::{Isometry3, UnitQuaternion, Vector3, Vector6};
 use serde::Serialize;
 
 use crate::cell::{CutterCommand, JointState, Joints, PullerCommand, WrenchSample};
-use crate::hw::netft::{tool_weight_S, ToolMass};
 use crate::kinematics::Chain;
 use crate::plan::model::{Plan, DOF};
+use crate::tool_weight::{tool_weight_S, ToolMass};
 
 /// Relative tolerance on a limit (round-off of the QP's own clamping).
 const REL_TOL: f64 = 1e-9;
@@ -280,7 +280,7 @@ pub struct Supervisor {
     max_force: f64,
     bias_force: Vector3<f64>,
     /// The tool below the sensor and the sensor's orientation in T: the force limit applies to
-    /// the contact, the tool's weight removed at the measured pose (`hw::netft::tool_weight_S`).
+    /// the contact, the tool's weight removed at the measured pose (`tool_weight::tool_weight_S`).
     tool: ToolMass,
     R_TS: UnitQuaternion<f64>,
     box_min: Vector3<f64>,

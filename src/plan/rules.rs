@@ -583,7 +583,7 @@ pub(crate) fn tool_weight_within_range(
     com_m: &[f64; 3],
     range: (f64, f64),
 ) {
-    let g = crate::hw::netft::STANDARD_GRAVITY;
+    let g = crate::tool_weight::STANDARD_GRAVITY;
     let weight = mass_kg * g;
     let lever = Vector3::from(*com_m).norm();
     for (path, v, r, unit, what) in [

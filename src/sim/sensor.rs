@@ -5,7 +5,7 @@
 //! the sensor origin in S (`X_TS = X_FT^-1 X_FS`): f_S = R_ST f_T, m_S = R_ST (m_T - p_TS x f_T).
 //! The tool's weight is added: gravity (0, 0, -g) in W on the calibrated tool mass at its centre
 //! of mass, rotated into S at the sensor's orientation R_WS = R_WT R_TS, with its moment about S's
-//! origin (`hw::netft::tool_weight_S`). The calibration bias (in S) is added, then independent
+//! origin (`tool_weight::tool_weight_S`). The calibration bias (in S) is added, then independent
 //! Gaussian noise of `noise_n` (N) on the
 //! forces and `noise_n * torque_noise_lever_m` (N m) on the torques, from a ChaCha8 RNG seeded by
 //! the run's seed. The sensor samples at `rate_hz` and holds its last sample in between.
@@ -18,8 +18,8 @@ use rand_distr::StandardNormal;
 
 use super::{invalid, non_negative, positive, SimError};
 use crate::cell::WrenchSample;
-use crate::hw::netft::{tool_weight_S, ToolMass};
 use crate::plan::model::ForceSensorCalibration;
+use crate::tool_weight::{tool_weight_S, ToolMass};
 
 /// The force sensor.
 #[derive(Debug, Clone)]
@@ -220,7 +220,7 @@ mod tests {
     /// the contact and the bias on top.
     #[test]
     fn the_tool_weighs_on_the_sensor_at_its_orientation() {
-        let g = crate::hw::netft::STANDARD_GRAVITY;
+        let g = crate::tool_weight::STANDARD_GRAVITY;
         let mut c = cal(0.0, 1000.0);
         c.tool_mass_kg = 0.3;
         c.tool_com_S = Vector3::new(0.0, 0.0, 0.08);

@@ -1,7 +1,8 @@
 //! ATI Net F/T over RDT (notes/netft-rdt.md): the request and record datagrams byte-exact,
 //! counts to SI, the client session ([`NetFtSession`]: start with resends, gaps, status faults,
-//! timeout, tare), the tool's weight in the sensor frame ([`tool_weight_S`]) and a sans-IO sensor
-//! model for tests and `sim-cell` ([`SensorModel`]).
+//! timeout, tare) and a sans-IO sensor model for tests and `sim-cell` ([`SensorModel`]). The
+//! tool's weight in the sensor frame and the tare's arithmetic are `crate::tool_weight`'s
+//! (re-exported here): the controller and the simulator use them without depending on `hw`.
 //!
 //! Everything on the wire is big-endian (network order, note line 1). Wrench order is softcut's and
 //! the sensor's alike: (Fx, Fy, Fz, Tx, Ty, Tz) — unlike FRI's (Fx, Fy, Fz, Tz, Ty, Tx).
@@ -13,7 +14,11 @@ mod session;
 pub use sensor::SensorModel;
 pub use session::{Event, NetFtConfig, NetFtSession, NetFtStats, Phase, Poll, Received, Sample};
 
-use nalgebra::{UnitQuaternion, Vector3, Vector6};
+use nalgebra::Vector6;
+
+pub use crate::tool_weight::{
+    environment_wrench_S, tool_weight_S, Tare, ToolMass, STANDARD_GRAVITY,
+};
 
 use super::wire::{be_u16, be_u32, put_be_u16, put_be_u32};
 
@@ -25,8 +30,6 @@ pub const REQUEST_SIZE: usize = 8;
 pub const RECORD_SIZE: usize = 36;
 /// The request header word (note: "u16 0x1234 (header)").
 pub const REQUEST_HEADER: u16 = 0x1234;
-/// Standard gravity (m/s^2), W's z axis up.
-pub const STANDARD_GRAVITY: f64 = 9.80665;
 
 /// Byte offsets (note "Request" and "Response record").
 pub mod layout {
@@ -264,89 +267,6 @@ impl Calibration {
             *ci = (w[i] * per).round() as i32;
         }
         c
-    }
-}
-
-/// The tool below the sensor: its mass and centre of mass in S.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ToolMass {
-    pub mass_kg: f64,
-    /// Centre of mass in the sensor frame S (m).
-    pub c_S: Vector3<f64>,
-}
-
-/// The wrench the tool's weight exerts on the sensor, in S about S's origin, with S oriented by
-/// R_WS in W (z up, gravity (0, 0, -g)): f_S = m R_WS^T g_W, m_S = c_S x f_S.
-///
-/// The sensor reads environment + weight + bias, so the environment's wrench on the tool is
-/// `wrench_S - bias - tool_weight_S(tool, R_WS)` ([`environment_wrench_S`]).
-pub fn tool_weight_S(tool: &ToolMass, R_WS: &UnitQuaternion<f64>) -> Vector6<f64> {
-    let g_W = Vector3::new(0.0, 0.0, -STANDARD_GRAVITY);
-    let f_S = R_WS.inverse() * (g_W * tool.mass_kg);
-    let m_S = tool.c_S.cross(&f_S);
-    Vector6::new(f_S.x, f_S.y, f_S.z, m_S.x, m_S.y, m_S.z)
-}
-
-/// wrench_S - bias_S - the tool's weight at R_WS: the environment's wrench on the tool, in S.
-pub fn environment_wrench_S(
-    wrench_S: &Vector6<f64>,
-    bias_S: &Vector6<f64>,
-    tool: &ToolMass,
-    R_WS: &UnitQuaternion<f64>,
-) -> Vector6<f64> {
-    wrench_S - bias_S - tool_weight_S(tool, R_WS)
-}
-
-/// Tare: the average of N records taken at rest at a known pose.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Tare {
-    n: usize,
-    count: usize,
-    sum: Vector6<f64>,
-}
-
-impl Tare {
-    /// Averages `n` samples (at least 1).
-    pub fn new(n: usize) -> Self {
-        Self {
-            n: n.max(1),
-            count: 0,
-            sum: Vector6::zeros(),
-        }
-    }
-
-    /// Adds a sample (non-finite ones are ignored); true once `n` were added.
-    pub fn push(&mut self, wrench_S: &Vector6<f64>) -> bool {
-        if self.count < self.n && wrench_S.iter().all(|v| v.is_finite()) {
-            self.sum += wrench_S;
-            self.count += 1;
-        }
-        self.is_done()
-    }
-
-    pub fn is_done(&self) -> bool {
-        self.count >= self.n
-    }
-
-    pub fn count(&self) -> usize {
-        self.count
-    }
-
-    /// The mean, once done.
-    pub fn mean(&self) -> Option<Vector6<f64>> {
-        self.is_done().then(|| self.sum / self.count as f64)
-    }
-
-    /// The bias, once done: the mean minus the tool's weight at the tare pose R_WS0 (when the
-    /// tool is given), so that `environment_wrench_S(w, bias, tool, R_WS)` is zero at rest at
-    /// any pose. Without a tool, the mean (the weight then stays in the bias, valid only at
-    /// R_WS0).
-    pub fn bias(&self, tool: Option<(&ToolMass, &UnitQuaternion<f64>)>) -> Option<Vector6<f64>> {
-        let mean = self.mean()?;
-        Some(match tool {
-            Some((t, R_WS0)) => mean - tool_weight_S(t, R_WS0),
-            None => mean,
-        })
     }
 }
 

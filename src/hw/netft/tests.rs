@@ -1,10 +1,8 @@
-//! RDT codec, gravity and session tests. Expected bytes are written out by hand from
+//! RDT codec and session tests. Expected bytes are written out by hand from
 //! notes/netft-rdt.md (big-endian), independently of the encoder.
 #![allow(non_snake_case)]
 
 use super::*;
-use nalgebra::Vector3;
-use std::f64::consts::{FRAC_PI_2, PI};
 
 #[test]
 fn requests_byte_by_byte() {
@@ -88,81 +86,6 @@ fn counts_to_si_use_force_and_torque_scales() {
     assert_eq!(cal.to_counts(&Vector6::repeat(1e300))[0], i32::MAX);
     assert!(Calibration::new(0.0, 1.0).is_err());
     assert!(Calibration::new(1.0, f64::NAN).is_err());
-}
-
-const M: f64 = 0.5;
-const MG: f64 = 0.5 * 9.80665; // 4.903325 N
-
-fn tool() -> ToolMass {
-    ToolMass {
-        mass_kg: M,
-        c_S: Vector3::new(0.01, 0.0, 0.05),
-    }
-}
-
-#[test]
-fn tool_weight_by_hand_at_several_orientations() {
-    let axis = |a: Vector3<f64>, ang: f64| UnitQuaternion::from_scaled_axis(a * ang);
-    let cases = [
-        // S aligned with W: f = (0, 0, -mg); m = c x f = (0, 0.01 mg, 0).
-        (
-            UnitQuaternion::identity(),
-            [0.0, 0.0, -MG, 0.0, 0.01 * MG, 0.0],
-        ),
-        // Upside down (pi about x): f = (0, 0, mg); m = (0, -0.01 mg, 0).
-        (axis(Vector3::x(), PI), [0.0, 0.0, MG, 0.0, -0.01 * MG, 0.0]),
-        // +90 deg about y: x_S points down, z_S along x_W: f = (mg, 0, 0); m = (0, 0.05 mg, 0).
-        (
-            axis(Vector3::y(), FRAC_PI_2),
-            [MG, 0.0, 0.0, 0.0, 0.05 * MG, 0.0],
-        ),
-        // +90 deg about x: y_S points up: f = (0, -mg, 0); m = (0.05 mg, 0, -0.01 mg).
-        (
-            axis(Vector3::x(), FRAC_PI_2),
-            [0.0, -MG, 0.0, 0.05 * MG, 0.0, -0.01 * MG],
-        ),
-        // About the vertical: as aligned.
-        (
-            axis(Vector3::z(), 1.1),
-            [0.0, 0.0, -MG, 0.0, 0.01 * MG, 0.0],
-        ),
-    ];
-    for (k, (R_WS, want)) in cases.iter().enumerate() {
-        let w = tool_weight_S(&tool(), R_WS);
-        assert!(
-            (w - Vector6::from_row_slice(want)).norm() < 1e-12,
-            "case {k}: {w}"
-        );
-        // The force always has magnitude mg.
-        assert!((w.fixed_rows::<3>(0).norm() - MG).abs() < 1e-12);
-    }
-}
-
-#[test]
-fn tare_then_environment_wrench_at_another_pose() {
-    let bias_true = Vector6::new(0.3, -0.2, 1.1, 0.01, -0.02, 0.005);
-    let R0 = UnitQuaternion::identity();
-    let mut tare = Tare::new(100);
-    for k in 0..100 {
-        let noise = if k % 2 == 0 { 0.01 } else { -0.01 };
-        let raw = tool_weight_S(&tool(), &R0) + bias_true + Vector6::repeat(noise);
-        let done = tare.push(&raw);
-        assert_eq!(done, k == 99);
-    }
-    // Past N, samples are ignored (the bias below would show it).
-    assert!(tare.push(&Vector6::repeat(100.0)));
-    assert_eq!(tare.count(), 100);
-    let bias = tare.bias(Some((&tool(), &R0))).unwrap();
-    assert!((bias - bias_true).norm() < 1e-12);
-    // Without the tool the bias keeps the weight at R0.
-    let b0 = tare.bias(None).unwrap();
-    assert!((b0 - bias_true - tool_weight_S(&tool(), &R0)).norm() < 1e-12);
-    let R = UnitQuaternion::from_euler_angles(0.4, 1.2, -0.3);
-    let env = Vector6::new(-2.0, 0.5, 3.0, 0.1, 0.0, -0.05);
-    let raw = env + tool_weight_S(&tool(), &R) + bias_true;
-    assert!((environment_wrench_S(&raw, &bias, &tool(), &R) - env).norm() < 1e-12);
-    assert_eq!(Tare::new(0).count(), 0);
-    assert!(Tare::new(3).mean().is_none());
 }
 
 fn cal() -> Calibration {
