@@ -139,14 +139,29 @@ fn a_live_dry_run_serves_exactly_what_it_records() {
                 assert!(subscribed.contains_key(&sub), "subscription {sub}");
                 frames.push((sub, ts, b[13..].to_vec()));
             }
-            Ok(Message::Close(_)) => closed = true,
+            Ok(Message::Close(_)) => {
+                // Answer the close (tungstenite queued the reply).
+                let _ = ws.flush();
+                closed = true;
+            }
             Ok(Message::Text(t)) => panic!("unexpected text {t}"),
             Ok(_) => {}
             Err(tungstenite::Error::ConnectionClosed) => closed = true,
             Err(e) => panic!("read: {e}"),
         }
     }
-    let status = child.wait().expect("wait");
+    // A hang guard: softcut must end once the run has (the server's drain is bounded).
+    let deadline = std::time::Instant::now() + Duration::from_secs(300);
+    let status = loop {
+        if let Some(s) = child.try_wait().expect("wait") {
+            break s;
+        }
+        if std::time::Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("softcut did not exit after the live run ended");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
     reader.join().expect("stderr reader");
     lines.extend(rx.try_iter());
     assert_eq!(status.code(), Some(0), "{}", lines.join("\n"));

@@ -13,11 +13,11 @@
 use std::collections::BTreeMap;
 use std::io;
 use std::net::{SocketAddr, TcpListener, TcpStream};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TryRecvError, TrySendError};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use serde_json::{json, Value};
 use tungstenite::handshake::server::{ErrorResponse, Request, Response};
@@ -35,12 +35,18 @@ pub const OP_MESSAGE_DATA: u8 = 0x01;
 pub const MAX_CLIENTS: usize = 8;
 /// Messages queued per client before newer ones are dropped.
 const CLIENT_QUEUE: usize = 4096;
+/// Bytes queued per client before newer messages are dropped.
+const MAX_QUEUED_BYTES: usize = 16 << 20;
 /// Largest message or frame a client may send (a subscribe is a few hundred bytes).
 const MAX_CLIENT_MESSAGE: usize = 64 * 1024;
-/// Largest backlog of frames written to a client's socket but not yet taken by it.
+/// Bound of tungstenite's write buffer (frames written but not yet flushed to the socket).
 const MAX_WRITE_BUFFER: usize = 64 << 20;
-/// How long a client may take over its WebSocket handshake.
+/// How long a client may take to receive what was queued for it when the run ends.
+pub const DRAIN_TIMEOUT: Duration = Duration::from_secs(3);
+/// How long a client may take over its WebSocket handshake (in all).
 const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(5);
+/// The handshake's read polls (a quitting server is noticed within one).
+const HANDSHAKE_POLL: Duration = Duration::from_millis(50);
 /// How long one write to a client may block before the client is dropped.
 const WRITE_TIMEOUT: Duration = Duration::from_secs(2);
 /// The client thread's wait for a client message between forwarding rounds.
@@ -95,14 +101,29 @@ pub fn advertise() -> Value {
 
 #[derive(Clone)]
 struct Item {
+    /// Order of publication, from 1: what a client has consumed is known by it.
+    seq: u64,
     channel: u32,
     log_time_ns: u64,
     data: Arc<[u8]>,
 }
 
+/// One client's end of the stream: its queue, and the bytes queued in it.
+struct Client {
+    tx: SyncSender<Item>,
+    queued_bytes: Arc<AtomicUsize>,
+}
+
+/// The clients and the publication counter, under one lock: a client registers between two
+/// publications, so it knows which ones its queue holds.
+struct Clients {
+    list: Vec<Client>,
+    next_seq: u64,
+}
+
 struct Inner {
-    clients: Mutex<Vec<SyncSender<Item>>>,
-    /// Per channel: its first and its latest message.
+    clients: Mutex<Clients>,
+    /// Per channel: its first and its latest message. Locked after `clients` when both are.
     latched: Mutex<Vec<(Option<Item>, Option<Item>)>>,
     threads: Mutex<Vec<JoinHandle<()>>>,
     quit: AtomicBool,
@@ -138,7 +159,10 @@ impl LiveServer {
         listener.set_nonblocking(true)?;
         let addr = listener.local_addr()?;
         let inner = Arc::new(Inner {
-            clients: Mutex::new(Vec::new()),
+            clients: Mutex::new(Clients {
+                list: Vec::new(),
+                next_seq: 1,
+            }),
             latched: Mutex::new(vec![(None, None); TOPIC_COUNT]),
             threads: Mutex::new(Vec::new()),
             quit: AtomicBool::new(false),
@@ -175,11 +199,14 @@ impl LiveServer {
     /// One recorded message, as written to run.mcap (`log_time_ns` since the Unix epoch).
     /// Never blocks on a client.
     pub fn publish(&self, topic: Topic, log_time_ns: u64, data: &[u8]) {
+        let mut clients = lock(&self.inner.clients);
         let item = Item {
+            seq: clients.next_seq,
             channel: channel_id(topic),
             log_time_ns,
             data: Arc::from(data),
         };
+        clients.next_seq += 1;
         if let Some(slot) = lock(&self.inner.latched).get_mut(topic.index()) {
             if slot.0.is_none() {
                 slot.0 = Some(item.clone());
@@ -187,26 +214,36 @@ impl LiveServer {
                 slot.1 = Some(item.clone());
             }
         }
-        let mut clients = lock(&self.inner.clients);
-        clients.retain(|tx| match tx.try_send(item.clone()) {
-            Ok(()) => true,
-            Err(TrySendError::Full(_)) => {
+        let bytes = item.data.len();
+        clients.list.retain(|c| {
+            if c.queued_bytes.load(Ordering::Acquire) + bytes > MAX_QUEUED_BYTES {
                 self.inner.dropped.fetch_add(1, Ordering::Relaxed);
-                true
+                return true;
             }
-            Err(TrySendError::Disconnected(_)) => false,
+            match c.tx.try_send(item.clone()) {
+                Ok(()) => {
+                    c.queued_bytes.fetch_add(bytes, Ordering::AcqRel);
+                    true
+                }
+                Err(TrySendError::Full(_)) => {
+                    self.inner.dropped.fetch_add(1, Ordering::Relaxed);
+                    true
+                }
+                Err(TrySendError::Disconnected(_)) => false,
+            }
         });
     }
 
-    /// Stops accepting, lets every client take what is queued for it, closes the connections
-    /// and joins the threads (each ends within its write timeout). Idempotent.
+    /// Stops accepting, lets every client take what is queued for it (for at most
+    /// [`DRAIN_TIMEOUT`]), closes the connections and joins the threads. Idempotent.
     pub fn shutdown(&self) {
         self.inner.quit.store(true, Ordering::SeqCst);
         if let Some(h) = lock(&self.accept).take() {
             let _ = h.join();
         }
-        // Dropping the senders tells each client thread that the stream has ended.
-        lock(&self.inner.clients).clear();
+        // Dropping the senders tells each client thread that the stream has ended; a client
+        // still in its handshake sees `quit` and never registers.
+        lock(&self.inner.clients).list.clear();
         let threads: Vec<_> = lock(&self.inner.threads).drain(..).collect();
         for h in threads {
             let _ = h.join();
@@ -268,6 +305,64 @@ fn choose_subprotocol(req: &Request, mut resp: Response) -> Result<Response, Err
     Ok(resp)
 }
 
+/// A client's socket with an overall deadline: past it, a read times out and a write fails, so
+/// neither a slow handshake nor a client that takes its last frames at a trickle holds a
+/// thread (the per-call socket timeouts restart with every byte).
+struct Deadlined {
+    stream: TcpStream,
+    deadline: Option<Instant>,
+    /// During the handshake a read waits in short polls and gives up once the server quits.
+    handshake: Option<Arc<Inner>>,
+}
+
+impl Deadlined {
+    fn left(&self) -> Option<Duration> {
+        self.deadline
+            .map(|d| d.saturating_duration_since(Instant::now()))
+    }
+}
+
+impl io::Read for Deadlined {
+    fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        loop {
+            if let Some(left) = self.left() {
+                if left.is_zero() {
+                    return Err(io::ErrorKind::TimedOut.into());
+                }
+                let poll = self.stream.read_timeout()?.unwrap_or(left).min(left);
+                self.stream.set_read_timeout(Some(poll))?;
+            }
+            match self.stream.read(buf) {
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
+                    ) =>
+                {
+                    match &self.handshake {
+                        Some(inner) if !inner.quit.load(Ordering::SeqCst) => continue,
+                        _ => return Err(e),
+                    }
+                }
+                r => return r,
+            }
+        }
+    }
+}
+
+impl io::Write for Deadlined {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        if self.left().is_some_and(|l| l.is_zero()) {
+            return Err(io::ErrorKind::BrokenPipe.into());
+        }
+        self.stream.write(buf)
+    }
+
+    fn flush(&mut self) -> io::Result<()> {
+        self.stream.flush()
+    }
+}
+
 fn text(v: &Value) -> Message {
     Message::Text(v.to_string().into())
 }
@@ -275,7 +370,7 @@ fn text(v: &Value) -> Message {
 fn serve(stream: TcpStream, inner: &Arc<Inner>) {
     let setup = stream
         .set_nonblocking(false)
-        .and_then(|()| stream.set_read_timeout(Some(HANDSHAKE_TIMEOUT)))
+        .and_then(|()| stream.set_read_timeout(Some(HANDSHAKE_POLL)))
         .and_then(|()| stream.set_write_timeout(Some(WRITE_TIMEOUT)))
         .and_then(|()| stream.set_nodelay(true));
     if setup.is_err() {
@@ -285,22 +380,40 @@ fn serve(stream: TcpStream, inner: &Arc<Inner>) {
         .max_message_size(Some(MAX_CLIENT_MESSAGE))
         .max_frame_size(Some(MAX_CLIENT_MESSAGE))
         .max_write_buffer_size(MAX_WRITE_BUFFER);
-    let Ok(mut ws) = tungstenite::accept_hdr_with_config(stream, choose_subprotocol, Some(config))
+    let socket = Deadlined {
+        stream,
+        deadline: Some(Instant::now() + HANDSHAKE_TIMEOUT),
+        handshake: Some(Arc::clone(inner)),
+    };
+    let Ok(mut ws) = tungstenite::accept_hdr_with_config(socket, choose_subprotocol, Some(config))
     else {
         return;
     };
-    if ws.get_ref().set_read_timeout(Some(POLL)).is_err() {
+    ws.get_mut().deadline = None;
+    ws.get_mut().handshake = None;
+    if ws.get_ref().stream.set_read_timeout(Some(POLL)).is_err() {
         return;
     }
-    // Registered before the advertisement: nothing published after it is missed.
     let (tx, rx) = sync_channel(CLIENT_QUEUE);
-    lock(&inner.clients).push(tx);
+    let queued_bytes = Arc::new(AtomicUsize::new(0));
+    // Registered before the advertisement: every publication from `first_queued` on is queued.
+    let first_queued = {
+        let mut clients = lock(&inner.clients);
+        if inner.quit.load(Ordering::SeqCst) {
+            return;
+        }
+        clients.list.push(Client {
+            tx,
+            queued_bytes: Arc::clone(&queued_bytes),
+        });
+        clients.next_seq
+    };
     inner.served.fetch_add(1, Ordering::Relaxed);
     if ws.send(text(&server_info(&inner.session))).is_err() || ws.send(text(&advertise())).is_err()
     {
         return;
     }
-    client_loop(&mut ws, &rx, inner);
+    client_loop(&mut ws, &rx, &queued_bytes, first_queued, inner);
 }
 
 /// A read or write that timed out (nothing arrived, or the socket is full for now): not a
@@ -310,24 +423,40 @@ fn only_timed_out(e: &tungstenite::Error) -> bool {
         if matches!(e.kind(), io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut))
 }
 
-/// Subscriptions of one client: channel id -> (subscription id, the log time up to which the
-/// channel was replayed on subscribing: queued messages up to it are not sent again).
-type Subscriptions = BTreeMap<u32, (u32, Option<u64>)>;
+/// Subscriptions of one client: channel id -> subscription id.
+type Subscriptions = BTreeMap<u32, u32>;
 
-fn client_loop(ws: &mut WebSocket<TcpStream>, rx: &Receiver<Item>, inner: &Arc<Inner>) {
+fn client_loop(
+    ws: &mut WebSocket<Deadlined>,
+    rx: &Receiver<Item>,
+    queued_bytes: &AtomicUsize,
+    first_queued: u64,
+    inner: &Arc<Inner>,
+) {
     let mut subs = Subscriptions::new();
+    // The last publication this client has taken from its queue (sent, or not subscribed).
+    let mut consumed = first_queued.saturating_sub(1);
     loop {
+        if inner.quit.load(Ordering::SeqCst) && ws.get_ref().deadline.is_none() {
+            ws.get_mut().deadline = Some(Instant::now() + DRAIN_TIMEOUT);
+        }
+        if ws.get_ref().left().is_some_and(|l| l.is_zero()) {
+            return;
+        }
         match ws.read() {
             Ok(Message::Text(t)) => {
-                let replay = handle_op(t.as_str(), &mut subs, inner);
-                for (sub, item) in replay {
+                for (sub, item) in handle_op(t.as_str(), &mut subs, consumed, inner) {
                     let frame = message_data(sub, item.log_time_ns, &item.data);
                     if ws.write(Message::Binary(frame.into())).is_err() {
                         return;
                     }
                 }
             }
-            Ok(Message::Close(_)) => return,
+            Ok(Message::Close(_)) => {
+                // tungstenite queued the reply: send it.
+                let _ = ws.flush();
+                return;
+            }
             Ok(_) => {}
             Err(e) if only_timed_out(&e) => {}
             Err(_) => return,
@@ -336,10 +465,9 @@ fn client_loop(ws: &mut WebSocket<TcpStream>, rx: &Receiver<Item>, inner: &Arc<I
         for _ in 0..ROUND {
             match rx.try_recv() {
                 Ok(item) => {
-                    let sub = subs.get(&item.channel);
-                    if let Some((sub, _)) =
-                        sub.filter(|(_, upto)| upto.is_none_or(|u| item.log_time_ns > u))
-                    {
+                    queued_bytes.fetch_sub(item.data.len(), Ordering::AcqRel);
+                    consumed = item.seq;
+                    if let Some(sub) = subs.get(&item.channel) {
                         let frame = message_data(*sub, item.log_time_ns, &item.data);
                         if ws.write(Message::Binary(frame.into())).is_err() {
                             return;
@@ -347,6 +475,7 @@ fn client_loop(ws: &mut WebSocket<TcpStream>, rx: &Receiver<Item>, inner: &Arc<I
                     }
                 }
                 Err(TryRecvError::Empty) => break,
+                // The run has ended (shutdown dropped the sender) and everything queued was taken.
                 Err(TryRecvError::Disconnected) => {
                     ended = true;
                     break;
@@ -359,16 +488,34 @@ fn client_loop(ws: &mut WebSocket<TcpStream>, rx: &Receiver<Item>, inner: &Arc<I
             Err(_) => return,
         }
         if ended {
-            let _ = ws.close(None);
-            let _ = ws.flush();
+            close(ws);
             return;
         }
     }
 }
 
+/// Sends Close and waits (within the drain deadline) for the client's, so that the last frames
+/// are not lost to a reset.
+fn close(ws: &mut WebSocket<Deadlined>) {
+    if ws.get_ref().deadline.is_none() {
+        ws.get_mut().deadline = Some(Instant::now() + DRAIN_TIMEOUT);
+    }
+    if ws.close(None).is_err() {
+        return;
+    }
+    loop {
+        match ws.read() {
+            Ok(_) => {}
+            Err(e) if only_timed_out(&e) && ws.get_ref().left().is_none_or(|l| !l.is_zero()) => {}
+            Err(_) => return,
+        }
+    }
+}
+
 /// A client's JSON message: subscribe (answered with each new channel's first and latest
-/// messages, to replay) or unsubscribe; anything else is ignored.
-fn handle_op(t: &str, subs: &mut Subscriptions, inner: &Inner) -> Vec<(u32, Item)> {
+/// messages among those this client missed, that is published up to `consumed`) or
+/// unsubscribe; anything else is ignored.
+fn handle_op(t: &str, subs: &mut Subscriptions, consumed: u64, inner: &Inner) -> Vec<(u32, Item)> {
     let mut replay = Vec::new();
     let Ok(v) = serde_json::from_str::<Value>(t) else {
         return replay;
@@ -387,24 +534,25 @@ fn handle_op(t: &str, subs: &mut Subscriptions, inner: &Inner) -> Vec<(u32, Item
                 };
                 let known = Topic::ALL.iter().any(|t| channel_id(*t) == ch);
                 // One subscription per channel, and no id used twice.
-                if !known || subs.contains_key(&ch) || subs.values().any(|v| v.0 == id) {
+                if !known || subs.contains_key(&ch) || subs.values().any(|v| *v == id) {
                     continue;
                 }
-                let mut upto: Option<u64> = None;
+                subs.insert(ch, id);
+                // Later publications are still in the queue and now reach the subscription.
                 let latched = lock(&inner.latched);
                 if let Some((first, last)) = latched.get(ch as usize - 1) {
                     for item in [first, last].into_iter().flatten() {
-                        upto = Some(upto.map_or(item.log_time_ns, |u| u.max(item.log_time_ns)));
-                        replay.push((id, item.clone()));
+                        if item.seq <= consumed {
+                            replay.push((id, item.clone()));
+                        }
                     }
                 }
-                subs.insert(ch, (id, upto));
             }
         }
         Some("unsubscribe") => {
             let list = v.get("subscriptionIds").and_then(Value::as_array);
             for id in list.into_iter().flatten().filter_map(Value::as_u64) {
-                subs.retain(|_, s| u64::from(s.0) != id);
+                subs.retain(|_, s| u64::from(*s) != id);
             }
         }
         _ => {}
@@ -426,6 +574,133 @@ mod tests {
                 b'}'
             ]
         );
+    }
+
+    type Client = tungstenite::WebSocket<tungstenite::stream::MaybeTlsStream<TcpStream>>;
+
+    fn connect(addr: SocketAddr) -> Client {
+        use tungstenite::client::IntoClientRequest;
+        let mut req = format!("ws://{addr}").into_client_request().unwrap();
+        req.headers_mut().insert(
+            "Sec-WebSocket-Protocol",
+            HeaderValue::from_static(SUBPROTOCOL),
+        );
+        let (mut ws, _) = tungstenite::connect(req).unwrap();
+        if let tungstenite::stream::MaybeTlsStream::Plain(s) = ws.get_ref() {
+            s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+        }
+        for op in ["serverInfo", "advertise"] {
+            match ws.read().unwrap() {
+                Message::Text(t) => {
+                    let v: Value = serde_json::from_str(t.as_str()).unwrap();
+                    assert_eq!(v["op"], op);
+                }
+                other => panic!("{other:?}"),
+            }
+        }
+        ws
+    }
+
+    fn subscribe(ws: &mut Client, subs: &[(u32, Topic)]) {
+        let list: Vec<Value> = subs
+            .iter()
+            .map(|(id, t)| json!({ "id": id, "channelId": channel_id(*t) }))
+            .collect();
+        let m = json!({ "op": "subscribe", "subscriptions": list }).to_string();
+        ws.send(Message::Text(m.into())).unwrap();
+    }
+
+    /// Every (subscription, log time, payload) until the server closes.
+    fn frames_until_close(ws: &mut Client) -> Vec<(u32, u64, Vec<u8>)> {
+        let mut out = Vec::new();
+        loop {
+            match ws.read() {
+                Ok(Message::Binary(b)) => {
+                    let sub = u32::from_le_bytes(b[1..5].try_into().unwrap());
+                    let t = u64::from_le_bytes(b[5..13].try_into().unwrap());
+                    assert_eq!(b[0], OP_MESSAGE_DATA);
+                    out.push((sub, t, b[13..].to_vec()));
+                }
+                Ok(Message::Close(_)) => {
+                    let _ = ws.flush();
+                    return out;
+                }
+                Ok(_) => {}
+                Err(tungstenite::Error::ConnectionClosed) => return out,
+                Err(e) => panic!("{e}"),
+            }
+        }
+    }
+
+    #[test]
+    fn a_late_subscriber_gets_what_it_missed_once_then_the_stream_in_order() {
+        let server = Arc::new(LiveServer::bind("127.0.0.1:0".parse().unwrap(), "t").unwrap());
+        server.publish(Topic::PlanCurve, 10, b"A");
+        let mut ws = connect(server.local_addr());
+        // Published after the client registered but before it subscribed; two at one time.
+        server.publish(Topic::Tf, 20, b"B");
+        server.publish(Topic::Tf, 20, b"B2");
+        std::thread::sleep(Duration::from_millis(100));
+        subscribe(&mut ws, &[(1, Topic::PlanCurve), (2, Topic::Tf)]);
+        std::thread::sleep(Duration::from_millis(100));
+        server.publish(Topic::Tf, 30, b"C");
+        server.publish(Topic::Tf, 30, b"C2");
+        server.publish(Topic::Events, 30, b"E");
+        let s = Arc::clone(&server);
+        let stop = std::thread::spawn(move || s.shutdown());
+        let frames = frames_until_close(&mut ws);
+        stop.join().unwrap();
+        let of = |sub: u32| -> Vec<(u64, Vec<u8>)> {
+            frames
+                .iter()
+                .filter(|f| f.0 == sub)
+                .map(|f| (f.1, f.2.clone()))
+                .collect()
+        };
+        assert_eq!(of(1), [(10, b"A".to_vec())]);
+        assert_eq!(
+            of(2),
+            [
+                (20, b"B".to_vec()),
+                (20, b"B2".to_vec()),
+                (30, b"C".to_vec()),
+                (30, b"C2".to_vec())
+            ]
+        );
+        assert_eq!(frames.len(), 5, "nothing of the unsubscribed /events");
+        assert_eq!(server.clients_served(), 1);
+        assert_eq!(server.dropped(), 0);
+    }
+
+    #[test]
+    fn shutdown_ends_with_clients_that_stall_their_handshake_or_never_read() {
+        let server = Arc::new(LiveServer::bind("127.0.0.1:0".parse().unwrap(), "t").unwrap());
+        // Connected, silent: its handshake never completes.
+        let _silent = TcpStream::connect(server.local_addr()).unwrap();
+        // Subscribed to the images, then never reads: the server's writes fill the socket.
+        let mut deaf = connect(server.local_addr());
+        subscribe(&mut deaf, &[(1, Topic::CameraImage)]);
+        std::thread::sleep(Duration::from_millis(100));
+        let image = vec![7u8; 1 << 20];
+        for k in 0..64 {
+            server.publish(Topic::CameraImage, k, &image);
+        }
+        assert!(
+            server.dropped() > 0,
+            "16 MiB at most are queued for a client"
+        );
+        let (tx, rx) = std::sync::mpsc::channel();
+        let s = Arc::clone(&server);
+        std::thread::spawn(move || {
+            s.shutdown();
+            let _ = tx.send(());
+        });
+        // A hang guard, far above the bound (drain 3 s + one blocked write 2 s).
+        assert!(
+            rx.recv_timeout(Duration::from_secs(30)).is_ok(),
+            "shutdown returned"
+        );
+        drop(deaf);
     }
 
     #[test]
