@@ -138,29 +138,39 @@ fn check_weighing_tool(r: &Run, what: &str) {
         "{what}: {end}"
     );
     // The tare found the real sensor's bias: the calibrated one plus the offset the model
-    // mismatch drew (summary.json says which; its drift adds < 1e-4 N by the tare's end), within
-    // 5 standard errors of 500 samples of 0.05 N noise.
+    // mismatch drew (summary.json says which; its drift adds < 1e-4 N by the tare's end), plus
+    // the weight the calibration misses at the tare pose (the mismatch draws the tool's mass:
+    // one pose cannot tell a bias from a weight), within 5 standard errors of 500 samples of
+    // 0.05 N noise. That weight error is dm g in magnitude, along the tare pose's gravity.
     let (n, b) = tare_of(r);
     assert_eq!(n, 500, "{what}: 0.5 s at 1 kHz");
-    let offset: Vec<f64> = s["model_mismatch"]
-        .as_array()
-        .and_then(|m| {
-            m.iter()
-                .find(|e| e["quantity"] == "force_sensor.bias_offset.force_S")
-        })
-        .and_then(|e| e["value"].as_array())
+    let drawn = |q: &str| -> Option<Value> {
+        s["model_mismatch"]
+            .as_array()
+            .and_then(|m| m.iter().find(|e| e["quantity"] == q))
+            .map(|e| e["value"].clone())
+    };
+    let offset: Vec<f64> = drawn("force_sensor.bias_offset.force_S")
+        .and_then(|v| v.as_array().cloned())
         .map(|v| v.iter().filter_map(Value::as_f64).collect())
         .unwrap_or_else(|| vec![0.0; 3]);
+    // calibrations/force-sensor.yaml: bias and tool_mass_kg
     let calibrated = [0.12, -0.08, 0.35];
+    let mass_kg = 0.3;
+    let dm = mass_kg
+        * drawn("force_sensor.tool_mass")
+            .and_then(|v| v.as_f64())
+            .unwrap_or(0.0)
+        / 100.0;
     let real: Vec<f64> = (0..3).map(|i| calibrated[i] + offset[i]).collect();
     let se = 0.05 / (n as f64).sqrt();
-    for i in 0..3 {
-        // (the event prints 3 decimals)
-        assert!(
-            (b[i] - real[i]).abs() < 5.0 * se + 5e-4 + 1e-4,
-            "{what}: tare {b:?} vs the real bias {real:?}"
-        );
-    }
+    // (the event prints 3 decimals)
+    let tol = (5.0 * se + 5e-4 + 1e-4) * 3f64.sqrt();
+    let d = (0..3).map(|i| (b[i] - real[i]).powi(2)).sum::<f64>().sqrt();
+    assert!(
+        (d - dm.abs() * 9.80665).abs() < tol,
+        "{what}: tare {b:?} vs the real bias {real:?} and a tool {dm} kg off its calibration"
+    );
 }
 
 #[test]

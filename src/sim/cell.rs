@@ -641,6 +641,18 @@ mod tests {
         assert!((w.wrench_S[5] - (b[5] - 0.002 * w.t_s)).abs() < 1e-12);
         assert!((w.wrench_S[1] - b[1]).abs() < 1e-12);
         assert!(w.t_s > 1.99);
+        // A real tool heavier than its calibration (the mismatch draws one): the sensor reads
+        // the real weight, mg in magnitude whatever the orientation.
+        world.calibration.force_sensor.tool_mass_kg = 0.2;
+        let mut heavy =
+            SimCell::in_world(&plan, &world, SimOptions::default(), q0, Joints::zeros()).unwrap();
+        let mh = drive(&mut heavy, &plan, 0.0, 0.0, 2000);
+        let wh = mh.last().unwrap().wrench.unwrap();
+        let df = (wh.wrench_S - w.wrench_S).fixed_rows::<3>(0).norm();
+        assert!(
+            (df - 0.2 * crate::tool_weight::STANDARD_GRAVITY).abs() < 1e-9,
+            "{df}"
+        );
     }
 
     #[test]

@@ -18,11 +18,17 @@
 //!   +-5 mN m per torque axis) and a linear drift from the run's start (+-0.005 N/min,
 //!   +-0.25 mN m/min), both in S;
 //! - the camera's latency: the image is exposed up to 10 ms before the time it is stamped with
-//!   (rounded to whole control periods).
+//!   (rounded to whole control periods);
+//! - the tool's weight below the sensor: its mass scaled by 1 + e, |e| <= 5 % (a tool weighed on
+//!   a kitchen scale, cable and clamp guessed), and its centre of mass in S within +-2 mm per
+//!   axis. The controller removes the calibrated weight and tares at a known pose, so what is
+//!   left is the weight error's change with the tool's orientation.
+//!
+//! Drawn last, so that adding it left every earlier quantity of a seed as it was.
 //!
 //! Not drawn: the puller's joints (the simulated puller is a Cartesian impedance at the real
 //! block's grasp, see [`super::arm`], so its joint offsets would change nothing), the lens
-//! distortion, the force sensor's frame X_FS, and the tool's mass (the calibration has none yet).
+//! distortion and the force sensor's frame X_FS.
 //!
 //! The RNG is a ChaCha8 seeded by the run's seed on a stream of its own, so the mismatch does not
 //! change the sensor's noise or the renderer's texture of the same seed.
@@ -65,6 +71,10 @@ pub struct Tolerances {
     pub drift_torque_nm_per_s: f64,
     /// Largest camera latency (s). Default 10 ms.
     pub camera_latency_s: f64,
+    /// Largest relative error of the tool's mass. Default 0.05.
+    pub tool_mass_rel: f64,
+    /// Largest error of the tool's centre of mass per axis of S (m). Default 2 mm.
+    pub tool_com_m: f64,
 }
 
 impl Default for Tolerances {
@@ -81,6 +91,8 @@ impl Default for Tolerances {
             drift_force_n_per_s: 0.005 / 60.0,
             drift_torque_nm_per_s: 0.25e-3 / 60.0,
             camera_latency_s: 0.010,
+            tool_mass_rel: 0.05,
+            tool_com_m: 2.0e-3,
         }
     }
 }
@@ -185,8 +197,16 @@ fn checked(t: &Tolerances) -> Result<(), SimError> {
         ("mismatch.drift_force_n_per_s", t.drift_force_n_per_s),
         ("mismatch.drift_torque_nm_per_s", t.drift_torque_nm_per_s),
         ("mismatch.camera_latency_s", t.camera_latency_s),
+        ("mismatch.tool_mass_rel", t.tool_mass_rel),
+        ("mismatch.tool_com_m", t.tool_com_m),
     ] {
         non_negative(field, v)?;
+    }
+    if t.tool_mass_rel >= 1.0 {
+        return Err(invalid(
+            "mismatch.tool_mass_rel",
+            "must be below 1 (a mass cannot be negative)",
+        ));
     }
     if t.intrinsics_rel >= 0.5 {
         return Err(invalid(
@@ -343,6 +363,24 @@ pub fn draw(plan: &Plan, tol: &Tolerances, seed: u64) -> Result<World, SimError>
         tolerance: tol.camera_latency_s * 1e3,
     });
 
+    // The tool's weight: mass and centre of mass (drawn last, see the module docs).
+    let mass_e = uniform(&mut rng, tol.tool_mass_rel);
+    let com = Vector3::from_fn(|_, _| uniform(&mut rng, tol.tool_com_m));
+    cal.force_sensor.tool_mass_kg *= 1.0 + mass_e;
+    cal.force_sensor.tool_com_S += com;
+    drawn.push(MismatchEntry {
+        quantity: "force_sensor.tool_mass",
+        value: MismatchValue::Scalar(mass_e * 100.0),
+        unit: "%",
+        tolerance: tol.tool_mass_rel * 100.0,
+    });
+    drawn.push(MismatchEntry {
+        quantity: "force_sensor.tool_com_S",
+        value: vec_in(com.as_slice(), 1e3),
+        unit: "mm",
+        tolerance: tol.tool_com_m * 1e3,
+    });
+
     Ok(World {
         calibration: cal,
         bias_drift_S_per_s: drift,
@@ -375,7 +413,9 @@ mod tests {
     #[test]
     #[allow(clippy::needless_range_loop)]
     fn every_draw_lies_within_its_tolerance_and_the_calibration_moves_by_what_is_reported() {
-        let plan = test_plan();
+        let mut plan = test_plan();
+        // The committed force-sensor calibration's tool (the test plan's weighs nothing).
+        plan.calibration.force_sensor.tool_mass_kg = 0.3;
         let tol = Tolerances::default();
         let cal = &plan.calibration;
         for seed in 0..200 {
@@ -426,6 +466,20 @@ mod tests {
             for i in 0..3 {
                 let got = w.calibration.force_sensor.bias[i] - cal.force_sensor.bias[i];
                 assert!((got - b[i]).abs() < 1e-12);
+            }
+            // The tool's weight.
+            let e = match &entry(&w, "force_sensor.tool_mass").value {
+                MismatchValue::Scalar(v) => *v,
+                other => panic!("{other:?}"),
+            };
+            let m0 = cal.force_sensor.tool_mass_kg;
+            assert!(m0 > 0.0, "the test plan's tool weighs something");
+            let m = w.calibration.force_sensor.tool_mass_kg / m0;
+            assert!((m - 1.0 - e / 100.0).abs() < 1e-12 && e.abs() <= 5.0);
+            let c = values(entry(&w, "force_sensor.tool_com_S"));
+            for i in 0..3 {
+                let got = w.calibration.force_sensor.tool_com_S[i] - cal.force_sensor.tool_com_S[i];
+                assert!((got * 1e3 - c[i]).abs() < 1e-9 && c[i].abs() <= 2.0);
             }
             // Latency in whole control periods.
             let periods = w.camera_latency_s / cal.cell.control_period_s;
@@ -513,6 +567,8 @@ mod tests {
             drift_force_n_per_s: 0.0,
             drift_torque_nm_per_s: 0.0,
             camera_latency_s: 0.0,
+            tool_mass_rel: 0.0,
+            tool_com_m: 0.0,
         };
         let z = draw(&plan, &zero, 5).unwrap();
         assert!(same(&z.calibration, &plan.calibration));
@@ -531,6 +587,10 @@ mod tests {
             },
             Tolerances {
                 intrinsics_rel: 0.7,
+                ..Tolerances::default()
+            },
+            Tolerances {
+                tool_mass_rel: 1.0,
                 ..Tolerances::default()
             },
         ] {
