@@ -9,11 +9,8 @@ use softcut::cell::Joints;
 use softcut::kinematics::Chain;
 use softcut::qp::{JointLimits, QpInput, QpSettings, QpStatus, VelocityQp};
 
-#[path = "common/lwr4.rs"]
-mod lwr4;
-
 fn bench_qp(c: &mut Criterion) {
-    let r = lwr4::lwr4();
+    let r = softcut::testing::lwr4("lwr4");
     let Ok(chain) = Chain::<7>::new(&r, Isometry3::identity(), Isometry3::identity()) else {
         return;
     };

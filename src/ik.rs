@@ -164,14 +164,14 @@ fn iterate(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kinematics::testing::lwr4;
     use crate::qp::JointLimits;
+    use crate::testing::lwr4;
     use nalgebra::{Translation3, UnitQuaternion};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
     fn setup() -> (Chain<DOF>, VelocityQp, JointLimits) {
-        let r = lwr4();
+        let r = lwr4("lwr4");
         let X_FT = Isometry3::from_parts(
             Translation3::new(0.0, 0.02, 0.12),
             UnitQuaternion::from_euler_angles(0.0, 0.3, 0.0),

@@ -386,60 +386,10 @@ pub fn manipulability<const N: usize>(J: &SMatrix<f64, 6, N>) -> f64 {
     JJt.determinant().max(0.0).sqrt()
 }
 
-/// Test fixtures shared by the kinematics, QP and IK tests.
-#[cfg(test)]
-pub(crate) mod testing {
-    use super::*;
-    use crate::plan::model::MdhJoint;
-    use std::f64::consts::FRAC_PI_2;
-
-    /// KUKA LWR 4+ from ../shared/notes/kuka-lwr4.md.
-    pub(crate) fn lwr4() -> RobotModel {
-        let table = [
-            (0.0, 0.0),
-            (FRAC_PI_2, 0.0),
-            (-FRAC_PI_2, 0.40),
-            (-FRAC_PI_2, 0.0),
-            (FRAC_PI_2, 0.39),
-            (FRAC_PI_2, 0.0),
-            (-FRAC_PI_2, 0.0),
-        ];
-        let deg = std::f64::consts::PI / 180.0;
-        RobotModel {
-            name: "lwr4".into(),
-            X_B0: Isometry3::translation(0.0, 0.0, 0.3105),
-            joints: table
-                .iter()
-                .map(|&(alpha, r)| MdhJoint {
-                    alpha,
-                    d: 0.0,
-                    theta_offset: 0.0,
-                    r,
-                })
-                .collect(),
-            X_NF: Isometry3::translation(0.0, 0.0, 0.078),
-            q_min: [-170.0, -120.0, -170.0, -120.0, -170.0, -120.0, -170.0]
-                .iter()
-                .map(|d| d * deg)
-                .collect(),
-            q_max: [170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 170.0]
-                .iter()
-                .map(|d| d * deg)
-                .collect(),
-            qd_max: [110.0, 110.0, 128.0, 128.0, 204.0, 184.0, 184.0]
-                .iter()
-                .map(|d| d * deg)
-                .collect(),
-            qdd_max: vec![10.0; 7],
-            q_preferred: vec![0.0, 0.5, 0.0, -1.2, 0.0, 0.8, 0.0],
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
-    use super::testing::lwr4;
     use super::*;
+    use crate::testing::lwr4;
     use nalgebra::Translation3;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
@@ -465,7 +415,8 @@ mod tests {
 
     #[test]
     fn zero_configuration_is_the_stretched_arm() {
-        let chain = Chain::<7>::new(&lwr4(), Isometry3::identity(), Isometry3::identity()).unwrap();
+        let chain =
+            Chain::<7>::new(&lwr4("lwr4"), Isometry3::identity(), Isometry3::identity()).unwrap();
         let X = chain.flange(&SVector::zeros());
         // 0.3105 + 0.40 + 0.39 + 0.078 straight up, orientation = identity.
         assert!((X.translation.vector - Vector3::new(0.0, 0.0, 1.1785)).norm() < 1e-12);
@@ -476,7 +427,8 @@ mod tests {
     fn elbow_at_ninety_degrees_by_hand() {
         // q4 = +90 deg with everything else at 0: joint 4's axis is horizontal, so the forearm
         // (0.39 + 0.078 m) becomes horizontal while the elbow stays at z = 0.3105 + 0.40.
-        let chain = Chain::<7>::new(&lwr4(), Isometry3::identity(), Isometry3::identity()).unwrap();
+        let chain =
+            Chain::<7>::new(&lwr4("lwr4"), Isometry3::identity(), Isometry3::identity()).unwrap();
         let mut q = SVector::<f64, 7>::zeros();
         q[3] = FRAC_PI_2;
         let p = chain.flange(&q).translation.vector;
@@ -504,7 +456,7 @@ mod tests {
     #[test]
     fn the_chain_is_the_product_of_the_mdh_matrices() {
         // A table with non-zero d and theta offsets (the LWR's are 0), so every term is exercised.
-        let mut robot = lwr4();
+        let mut robot = lwr4("lwr4");
         for (k, j) in robot.joints.iter_mut().enumerate() {
             j.d = 0.01 * (k as f64) - 0.02;
             j.theta_offset = 0.3 * (k as f64) - 0.9;
@@ -539,7 +491,7 @@ mod tests {
 
     #[test]
     fn jacobian_matches_central_differences() {
-        let chain = Chain::<7>::new(&lwr4(), some_base(), some_tool()).unwrap();
+        let chain = Chain::<7>::new(&lwr4("lwr4"), some_base(), some_tool()).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         let h = 1e-6;
         for _ in 0..50 {
@@ -566,7 +518,7 @@ mod tests {
 
     #[test]
     fn frame_composition_identities() {
-        let robot = lwr4();
+        let robot = lwr4("lwr4");
         let X_FT = some_tool();
         let chain_a = Chain::<7>::new(&robot, Isometry3::identity(), X_FT).unwrap();
         let X_WB = some_base();
@@ -591,7 +543,7 @@ mod tests {
 
     #[test]
     fn jacobian_in_object_frame_matches_finite_differences_in_o() {
-        let chain = Chain::<7>::new(&lwr4(), some_base(), some_tool()).unwrap();
+        let chain = Chain::<7>::new(&lwr4("lwr4"), some_base(), some_tool()).unwrap();
         let X_WO = Isometry3::from_parts(
             Translation3::new(0.6, 0.1, 0.3),
             UnitQuaternion::from_euler_angles(-0.4, 0.25, 2.0),
@@ -640,14 +592,15 @@ mod tests {
         }
         assert!((manipulability(&J) - 720.0).abs() < 1e-9);
         // Stretched LWR (q = 0) is singular.
-        let chain = Chain::<7>::new(&lwr4(), Isometry3::identity(), Isometry3::identity()).unwrap();
+        let chain =
+            Chain::<7>::new(&lwr4("lwr4"), Isometry3::identity(), Isometry3::identity()).unwrap();
         let (_, J0) = chain.fk_jacobian(&SVector::zeros());
         assert!(manipulability(&J0) < 1e-9);
     }
 
     #[test]
     fn wrong_sizes_and_non_finite_are_errors() {
-        let mut r = lwr4();
+        let mut r = lwr4("lwr4");
         assert!(matches!(
             Chain::<6>::new(&r, Isometry3::identity(), Isometry3::identity()),
             Err(KinematicsError::JointCount {
@@ -664,12 +617,13 @@ mod tests {
                 ..
             })
         ));
-        let mut r = lwr4();
+        let mut r = lwr4("lwr4");
         if let Some(j) = r.joints.get_mut(2) {
             j.r = f64::NAN;
         }
         assert!(Chain::<7>::new(&r, Isometry3::identity(), Isometry3::identity()).is_err());
-        let chain = Chain::<7>::new(&lwr4(), Isometry3::identity(), Isometry3::identity()).unwrap();
+        let chain =
+            Chain::<7>::new(&lwr4("lwr4"), Isometry3::identity(), Isometry3::identity()).unwrap();
         let mut q = SVector::<f64, 7>::zeros();
         q[4] = f64::INFINITY;
         assert!(chain.try_fk_jacobian(&q).is_err());

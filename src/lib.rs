@@ -20,6 +20,7 @@ pub mod report;
 pub mod runner;
 pub mod sim;
 pub mod sim_cell;
+pub mod testing;
 pub mod tool_weight;
 pub mod trajectory;
 pub mod tune;

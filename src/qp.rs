@@ -912,14 +912,15 @@ fn polish(P: &Mat7, c: &Joints, bx: &JointBox, x: &Joints) -> Option<Joints> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kinematics::{testing::lwr4, Chain};
+    use crate::kinematics::Chain;
+    use crate::testing::lwr4;
     use nalgebra::Isometry3;
     use proptest::prelude::*;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
     fn limits() -> JointLimits {
-        let r = lwr4();
+        let r = lwr4("lwr4");
         let spec = LimitsSpec {
             max_force_n: 20.0,
             joint_margin_rad: 0.1,
@@ -936,7 +937,8 @@ mod tests {
     }
 
     fn input_at(q: Joints, V: Vector6<f64>) -> QpInput {
-        let chain = Chain::<7>::new(&lwr4(), Isometry3::identity(), Isometry3::identity()).unwrap();
+        let chain =
+            Chain::<7>::new(&lwr4("lwr4"), Isometry3::identity(), Isometry3::identity()).unwrap();
         let (_, J) = chain.fk_jacobian(&q);
         QpInput {
             J,
@@ -992,7 +994,8 @@ mod tests {
             }
         }
         // An arm moving along a path: each call starts from the last eigenvectors.
-        let chain = Chain::<7>::new(&lwr4(), Isometry3::identity(), Isometry3::identity()).unwrap();
+        let chain =
+            Chain::<7>::new(&lwr4("lwr4"), Isometry3::identity(), Isometry3::identity()).unwrap();
         let q0 = posture();
         for i in 0..3000 {
             let q = q0 + Joints::repeat(1e-3 * i as f64);
@@ -1178,7 +1181,7 @@ mod tests {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
             let l = limits();
             let mut qp = VelocityQp::new(l.clone(), QpSettings::default()).unwrap();
-            let chain = Chain::<7>::new(&lwr4(), Isometry3::identity(), Isometry3::identity()).unwrap();
+            let chain = Chain::<7>::new(&lwr4("lwr4"), Isometry3::identity(), Isometry3::identity()).unwrap();
             let mut q = Joints::from_fn(|i, _| rng.random_range((l.q_min[i] + 0.2)..(l.q_max[i] - 0.2)));
             let mut qdot = Joints::zeros();
             let V = Vector6::from_fn(|_, _| rng.random_range(-3.0..3.0));

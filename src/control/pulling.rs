@@ -72,21 +72,10 @@ mod tests {
     use nalgebra::{Translation3, UnitQuaternion};
 
     fn cell() -> CellCalibration {
-        CellCalibration {
-            X_WB_cutter: Isometry3::identity(),
-            X_WB_puller: Isometry3::from_parts(
-                Translation3::new(1.0, 0.0, 0.0),
-                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI),
-            ),
-            X_FT_cutter: Isometry3::identity(),
-            X_FG_puller: Isometry3::identity(),
-            control_period_s: 0.001,
-            joint_lag_s: 0.0,
-            support_slot_depth_m: 0.0,
-            cutter_fri: String::new(),
-            puller_fri: String::new(),
-            netft: String::new(),
-        }
+        crate::testing::cell_with_puller_at(Isometry3::from_parts(
+            Translation3::new(1.0, 0.0, 0.0),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI),
+        ))
     }
 
     #[test]

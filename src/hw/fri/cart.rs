@@ -260,21 +260,10 @@ mod tests {
                 UnitQuaternion::from_euler_angles(0.4, 0.1, -0.6),
             ),
         };
-        let cell = crate::plan::model::CellCalibration {
-            X_WB_cutter: Isometry3::identity(),
-            X_WB_puller: Isometry3::from_parts(
-                Translation3::new(1.0, 0.0, 0.0),
-                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 2.5),
-            ),
-            X_FT_cutter: Isometry3::identity(),
-            X_FG_puller: Isometry3::identity(),
-            control_period_s: 0.001,
-            joint_lag_s: 0.0,
-            support_slot_depth_m: 0.0,
-            cutter_fri: String::new(),
-            puller_fri: String::new(),
-            netft: String::new(),
-        };
+        let cell = crate::testing::cell_with_puller_at(Isometry3::from_parts(
+            Translation3::new(1.0, 0.0, 0.0),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 2.5),
+        ));
         let c = puller_command(&pull, &cell, &X_WO, 1.0);
         // The hooks are measured slightly off the desired pose.
         let X_BG_msr = Isometry3::from_parts(
