@@ -513,8 +513,7 @@ impl<'a> Drive<'a> {
                 None => crate::plan::sha256_file(plan_path).unwrap_or_default(),
             },
         };
-        let urdf = crate::urdf::cell_urdf(cal);
-        let attachments = opts
+        let mut attachments: Vec<Attachment> = opts
             .sources
             .iter()
             .map(|f| Attachment {
@@ -527,17 +526,19 @@ impl<'a> Drive<'a> {
                 .into(),
                 data: f.bytes.clone(),
             })
-            .chain(std::iter::once(Attachment {
-                name: CELL_URDF.into(),
-                media_type: "application/xml".into(),
-                data: urdf.clone().into_bytes(),
-            }))
             .collect();
         let (mcap_path, rec) = if opts.record {
-            // The arms for Foxglove's 3D panel, beside the recording (and attached to it).
+            // The arms for Foxglove's 3D panel, beside the recording and attached to it (made
+            // only for a recorded run: tune's runs skip it).
+            let urdf = crate::urdf::cell_urdf(cal);
             std::fs::write(opts.out_dir.join(CELL_URDF), &urdf).map_err(|e| {
                 RunError::Record(format!("{}: {e}", opts.out_dir.join(CELL_URDF).display()))
             })?;
+            attachments.push(Attachment {
+                name: CELL_URDF.into(),
+                media_type: "application/xml".into(),
+                data: urdf.into_bytes(),
+            });
             let mcap_path = opts.out_dir.join("run.mcap");
             let recorder = Recorder::create(
                 &mcap_path,
