@@ -3,6 +3,7 @@
 //!
 //! See ARCHITECTURE.md for the module map and the invariants between modules.
 
+pub mod blade_foot;
 pub mod build_info;
 pub mod cell;
 pub mod cli;

@@ -7,7 +7,7 @@ description: Quadratic arc through a 300 x 150 x 60 mm slab, 20 deg blade, 5 N p
 object:
   size: ["300 mm", "150 mm", "60 mm"]
   pose: { translation: ["490 mm", "150 mm", 0], rpy: [0, 0, "-85 deg"] }
-  markers: { offset: "-12 mm", spacing: "8 mm", diameter: "3 mm" }
+  markers: { offset: "12 mm", spacing: "8 mm", diameter: "3 mm" }
   material:
     toughness: "300 N/m"
     stiffness: "30 kPa"

@@ -200,15 +200,15 @@ fn the_paper_plan_separates_the_block_passage_after_passage_without_defects() {
         "about 20 passages: {passages}"
     );
     // The cell is not its calibration (seed 1 draws a 1.6 mm hand-eye error, 0.3 deg of its
-    // rotation): vision cannot see its own camera's mounting, so the tool follows the seen line
-    // with that bias. Within 1 mm; the paper's 0.5 mm holds on the calibrated cell (below).
+    // rotation). The camera sees the blade's foot beside the dots, and the dots are corrected
+    // by the foot's seen-minus-kinematic offset: the paper's 0.5 mm holds.
     assert!(
         !s["model_mismatch"].as_array().is_none_or(|m| m.is_empty()),
         "{s}"
     );
     let rms = f(s, "cut_deviation_rms_mm");
     assert!(
-        rms <= 1.0,
+        rms <= 0.5,
         "with vision the cut follows the material's line: {rms} mm RMS"
     );
     assert!(f(s, "cut_deviation_max_mm") >= rms);
@@ -281,20 +281,51 @@ fn on_the_calibrated_cell_the_cut_deviates_less_than_half_a_millimetre() {
     assert_eq!(s["limit_violations"], 0);
     let ideal = f(s, "cut_deviation_rms_mm");
     assert!(ideal <= 0.5, "{ideal} mm RMS");
-    let real = f(&paper().summary, "cut_deviation_rms_mm");
+    // The blade's foot, rendered where the real blade stands, detected in the images and
+    // reconstructed through the calibration, lies where the kinematics put it when the cell is
+    // its calibration; on the mismatched cell it is seen off by the mounting errors, in every
+    // passage.
+    let feet = |r: &Run| -> Vec<(u64, f64)> {
+        topic_messages(&r.dir.join("run.mcap"), "/control/terms")
+            .into_iter()
+            .filter_map(|(_, t)| {
+                let b = t["vision"]["foot_offset_m"].as_f64()?;
+                Some((t["passage"].as_u64()?, b))
+            })
+            .collect()
+    };
+    let seen = feet(r);
     assert!(
-        real > ideal,
-        "the mismatch costs deviation: {real} vs {ideal}"
+        seen.len() > 10_000,
+        "the foot is seen: {} ticks",
+        seen.len()
+    );
+    let mut off: Vec<f64> = seen.iter().map(|(_, b)| b.abs()).collect();
+    off.sort_by(f64::total_cmp);
+    let (median, worst) = (off[off.len() / 2], off[off.len() - 1]);
+    // The detector's noise (0.12 px, about 0.02 mm a point) over a frame's candidates, smoothed.
+    assert!(
+        median < 0.02e-3 && worst < 0.1e-3,
+        "ideal cell: foot seen {median} m (median), {worst} m (worst) off the kinematics"
+    );
+    let real = feet(paper());
+    let passages = paper().summary["passages"].as_u64().expect("passages");
+    for k in 0..passages {
+        assert!(real.iter().any(|(p, _)| *p == k), "passage {k} saw no foot");
+    }
+    let mean = real.iter().map(|(_, b)| b).sum::<f64>() / real.len() as f64;
+    assert!(
+        mean.abs() > 0.05e-3,
+        "the mismatched cell's foot is seen off: {mean} m"
     );
 }
 
 /// Every claim over a spread of cells: the paper's plan on five seeds of model mismatch (seed 1
 /// is the run above). Each separates the block face to face, without defects or limit
-/// violations, and ends with the blade out of the material. The deviation is the mismatch's: the
-/// ideal cell of seed 3 deviates 0.29 mm where its mismatched cell deviates 1.4 mm, as the vision
-/// controller sees the dots through the calibrated hand-eye and intrinsics, not the true ones
-/// (the hand-eye alone is 1-2 mm and 0.5 deg off, 2.6 mm at the dots' 300 mm). So the worst case
-/// is bounded by that tolerance, not by Section V's 0.5 mm (which the ideal cell keeps, above).
+/// violations, and ends with the blade out of the material, and the worst deviation keeps
+/// Section V's 0.5 mm RMS (issue 12's "done when"). The vision controller sees the dots through
+/// the calibrated hand-eye and intrinsics, not the true ones (the hand-eye alone is 1-2 mm and
+/// 0.5 deg off): without the blade's foot seen beside them, seed 3 deviated 1.4 mm.
 /// `plan` over seeds 0-4 of model mismatch (seed 1 is the shared `seed_1` run, with images),
 /// each run checked to separate face to face without defects: the table printed and the RMS
 /// deviations by seed. Seeds 0, 2, 3 and 4 see the camera through the fast vision model (the
@@ -354,8 +385,8 @@ fn over_five_seeds(plan: &str, label: &str, seed_1: &Run) -> (String, Vec<f64>) 
     let (median, worst) = (rms[rms.len() / 2], rms[rms.len() - 1]);
     eprintln!("{table}median {median:.2} mm RMS, worst {worst:.2} mm RMS");
     assert!(
-        worst <= 2.0,
-        "within the hand-eye's tolerance: worst {worst} mm RMS\n{table}"
+        worst <= 0.5,
+        "Section V's 0.5 mm RMS, worst case: {worst} mm RMS\n{table}"
     );
     (table, by_seed)
 }
@@ -363,10 +394,10 @@ fn over_five_seeds(plan: &str, label: &str, seed_1: &Run) -> (String, Vec<f64>) 
 #[test]
 fn over_five_seeds_of_model_mismatch_the_paper_plan_separates_without_defects() {
     let (table, rms) = over_five_seeds("tasks/foam-block.yaml", "foam-block", paper());
-    // the seeds draw different cells: the spread is the mismatch's, not noise
+    // the seeds draw different cells: what the foot does not take out of the dots differs
     let spread = rms.iter().copied().fold(f64::NEG_INFINITY, f64::max)
         - rms.iter().copied().fold(f64::INFINITY, f64::min);
-    assert!(spread > 0.2, "{table}");
+    assert!(spread > 0.05, "{table}");
 }
 
 #[test]

@@ -358,7 +358,14 @@ impl VisionBench {
         let ok = match self.detector.detect(frame) {
             Ok(points) => self
                 .geometry
-                .correction(&self.curve, self.t_frame, &points, &self.X_OC, self.s_tool)
+                .correction(
+                    &self.curve,
+                    self.t_frame,
+                    &points,
+                    &self.X_OC,
+                    self.s_tool,
+                    None,
+                )
                 .is_ok(),
             Err(_) => false,
         };

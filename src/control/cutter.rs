@@ -53,9 +53,17 @@ pub const PULL_RAMP_S: f64 = 1.0;
 /// a row retract stops the run as well.
 pub const HOLD_ESCALATION_S: f64 = 2.0;
 
+/// Weight of each new foot measurement in the smoothed blade offset (a first-order filter over
+/// the frames that see the foot: about 3 frames, 0.1 s at 30 Hz; the offset it measures is the
+/// cell's mounting error, constant over a run).
+pub const FOOT_SMOOTHING: f64 = 0.3;
+
 #[derive(Debug, Clone, Default)]
 struct VisionState {
     last: Option<VisionCorrection>,
+    /// The blade's seen-minus-kinematic lateral offset (m, along y_T), smoothed over the frames
+    /// that saw the foot, and the candidates of the last one; held while the foot is not seen.
+    foot: Option<(f64, usize)>,
     /// Exposure time of the last fresh correction.
     t_valid: Option<f64>,
     lost: bool,
@@ -568,14 +576,25 @@ impl CutterController {
             let q_exp = self.joints_at(obs.t_s).unwrap_or(q);
             let (X_WT_exp, X_WF_exp) = self.chain.tool_and_flange(&q_exp);
             let X_OC = self.X_OW * X_WF_exp * self.X_FC;
-            let x_exp = (self.X_OW * X_WT_exp).translation.x;
+            let X_OT_exp = self.X_OW * X_WT_exp;
+            let x_exp = X_OT_exp.translation.x;
             let s_tool = self.machine.curve().arc_length(x_exp);
+            if let Some(seen) = self.vision.foot_offset(&obs.foot_px, &X_OC, &X_OT_exp) {
+                let smoothed = match self.vision_state.foot {
+                    Some((b, _)) => b + FOOT_SMOOTHING * (seen.offset_m - b),
+                    None => seen.offset_m,
+                };
+                self.vision_state.foot = Some((smoothed, seen.points));
+            }
+            let y_T = X_OT_exp.rotation * Vector3::y();
+            let blade_shift = self.vision_state.foot.map(|(b, _)| y_T * b);
             match self.vision.correction(
                 self.machine.curve(),
                 obs.t_s,
                 &obs.points_px,
                 &X_OC,
                 s_tool,
+                blade_shift,
             ) {
                 Ok(c) => {
                     if self.vision_state.lost {
@@ -1150,6 +1169,8 @@ impl CutterController {
             age_s: st.t_valid.map(|tv| t - tv).unwrap_or(0.0),
             offset_y_m: self.offset.y,
             offset_rotvec: arr3(&self.offset.rotvec),
+            foot_offset_m: st.foot.map(|(b, _)| b),
+            foot_points: st.foot.map_or(0, |(_, n)| n),
             ..VisionTerms::default()
         };
         if let Some(c) = &st.last {
@@ -1299,6 +1320,7 @@ mod tests {
                     VisionObservation {
                         t_s: t,
                         points_px: dots(&c, &plan, &q, d),
+                        foot_px: Vec::new(),
                     },
                 ));
             }
@@ -1397,6 +1419,7 @@ mod tests {
                 (k % 33 == 0).then(|| VisionObservation {
                     t_s: t,
                     points_px: dots(&c, &plan, &q, 0.0),
+                    foot_px: Vec::new(),
                 }),
             ));
             if out.terms.phase == "slice" {
@@ -1473,6 +1496,7 @@ mod tests {
                 (in_view && k % 33 == 0).then(|| VisionObservation {
                     t_s: t,
                     points_px: dots(&c, &plan, &q, 0.0),
+                    foot_px: Vec::new(),
                 }),
             ));
             assert!(
@@ -1582,6 +1606,7 @@ mod tests {
             let vision = (k % 33 == 0).then(|| VisionObservation {
                 t_s: t,
                 points_px: dots(&c, &plan, &q, d),
+                foot_px: Vec::new(),
             });
             // 60 N along the sensor's x once the cut is 30 mm along (limit 40 N)
             let spike = spike_at.is_none_or(|k0| k == k0);
@@ -1752,6 +1777,7 @@ mod tests {
                     (k % 33 == 0).then(|| VisionObservation {
                         t_s: t,
                         points_px: dots(&c, plan, &q, 0.0),
+                        foot_px: Vec::new(),
                     }),
                 ));
                 if out.terms.phase == "retract" && lift_at_end.is_none() {
@@ -1836,6 +1862,7 @@ mod tests {
                 (k % 33 == 0).then(|| VisionObservation {
                     t_s: t,
                     points_px: dots(&c, &plan, &q, 0.0),
+                    foot_px: Vec::new(),
                 }),
             ));
             assert!(out.safety.is_none(), "t = {t}: {:?}", out.safety);
@@ -1915,6 +1942,7 @@ mod tests {
                 (k % 33 == 0).then(|| VisionObservation {
                     t_s: t,
                     points_px: dots(&c, &plan, &q, 0.0),
+                    foot_px: Vec::new(),
                 }),
             ));
             assert!(out.safety.is_none(), "safety at t = {t}: {:?}", out.safety);

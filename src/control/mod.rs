@@ -45,6 +45,9 @@ pub struct VisionObservation {
     /// All detected dot centres in the DISTORTED image (pixels, (u, v)); the controller selects
     /// those ahead of the tool.
     pub points_px: Vec<[f64; 2]>,
+    /// Candidates of the blade's foot line in the DISTORTED image (pixels, [`crate::blade_foot`]);
+    /// the controller keeps those on the top face near where its kinematics put the blade.
+    pub foot_px: Vec<[f64; 2]>,
 }
 
 /// Everything one tick needs.
@@ -89,6 +92,12 @@ pub struct VisionTerms {
     pub offset_y_m: f64,
     /// Rotation currently applied to the desired orientation (rotation vector, rad).
     pub offset_rotvec: [f64; 3],
+    /// The blade's foot seen in the image against the kinematics' (m, along y_T, smoothed):
+    /// what the dots are corrected by (`control::vision::VisionGeometry::foot_offset`); null
+    /// until the foot was seen.
+    pub foot_offset_m: Option<f64>,
+    /// Foot-line candidates of the last image that saw the foot.
+    pub foot_points: usize,
 }
 
 /// QP terms recorded every tick.

@@ -143,6 +143,29 @@ pub struct VisionGeometry {
     look_max: f64,
     min_points: usize,
     theta: f64,
+    /// Half the blade's thickness: the face the camera sees lies this far beside the plane the
+    /// kinematics put the blade in.
+    half_thickness: f64,
+}
+
+/// The foot line is looked for this far behind the kinematic foot, along the feed (m): clear of
+/// the leading edge's rise (and of the foot's position error along the feed) in front, within
+/// the plate's width behind.
+pub const FOOT_BEHIND_M: (f64, f64) = (2.0e-3, 20.0e-3);
+/// Half-width of the band around the kinematic face line inside which a foot candidate counts
+/// (m): more than the camera's and the blade's mounting errors, less than the dot row's offset.
+pub const FOOT_GATE_M: f64 = 5.0e-3;
+/// Least number of foot candidates for a measurement of the blade's offset.
+pub const FOOT_MIN_POINTS: usize = 5;
+/// The tip must be this far below the top face for the plate to stand in it (m).
+pub const FOOT_MIN_DEPTH_M: f64 = 1.0e-3;
+
+/// The blade as the camera sees it against the blade the kinematics give: the lateral offset (along y_T, m) of the foot line
+/// seen in the image from the foot line of the kinematics, and the number of points it rests on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FootSeen {
+    pub offset_m: f64,
+    pub points: usize,
 }
 
 impl VisionGeometry {
@@ -164,7 +187,69 @@ impl VisionGeometry {
             look_max,
             min_points: plan.vision.min_points.max(2),
             theta: plan.cutting_angle_rad,
+            half_thickness: 0.5 * plan.object.material.blade_thickness_m.max(0.0),
         }
+    }
+
+    /// The blade's foot seen in the image against the foot the kinematics give: `foot_px` the
+    /// foot detector's candidates (distorted pixels, [`crate::blade_foot`]), X_OC and X_OT the
+    /// camera and the blade as the calibration and the measured joints put them at the
+    /// exposure. Each candidate is reconstructed on the top face (eq. 17, step 3, as the dots
+    /// are) and kept if it lies [`FOOT_BEHIND_M`] behind the kinematic foot (where the edge
+    /// crosses z = h) and within [`FOOT_GATE_M`] of the kinematic line of the plate's face toward
+    /// the camera. The offset is the median of the kept candidates' distances from that line,
+    /// along y_T. Seen through the same X_OC as the dots, it carries the same error of the
+    /// camera's mounting (and of the joint zeros and the blade's mounting between the camera and
+    /// the blade): subtracting it from the dots puts them where they are relative to the real
+    /// blade. None when the tip is not in the block or too few candidates are kept.
+    pub fn foot_offset(
+        &self,
+        foot_px: &[[f64; 2]],
+        X_OC: &Isometry3<f64>,
+        X_OT: &Isometry3<f64>,
+    ) -> Option<FootSeen> {
+        let p_T = X_OT.translation.vector;
+        let (x_T, y_T, z_T) = (
+            X_OT.rotation * Vector3::x(),
+            X_OT.rotation * Vector3::y(),
+            X_OT.rotation * Vector3::z(),
+        );
+        let in_block = p_T.z < self.h - FOOT_MIN_DEPTH_M;
+        if !in_block || z_T.z > -1e-3 {
+            return None;
+        }
+        // The edge runs from the tip along -z_T: it crosses the top face here.
+        let foot = p_T + (-z_T) * ((self.h - p_T.z) / -z_T.z);
+        let feed = Vector3::new(x_T.x, x_T.y, 0.0);
+        let feed = feed.try_normalize(1e-9)?;
+        let side = (X_OC.translation.vector - p_T).dot(&y_T).signum();
+        let face = side * self.half_thickness;
+        let mut lateral: Vec<f64> = foot_px
+            .iter()
+            .filter_map(|&[u, v]| {
+                let ray = normalize_pixel(&self.cam, u, v)?;
+                let P = reconstruct_on_plane(X_OC, &ray, self.h)?.coords;
+                let behind = -(P - foot).dot(&feed);
+                let d = (P - foot).dot(&y_T) - face;
+                (behind >= FOOT_BEHIND_M.0 && behind <= FOOT_BEHIND_M.1 && d.abs() <= FOOT_GATE_M)
+                    .then_some(d)
+            })
+            .filter(|d| d.is_finite())
+            .collect();
+        if lateral.len() < FOOT_MIN_POINTS {
+            return None;
+        }
+        lateral.sort_by(f64::total_cmp);
+        let n = lateral.len();
+        let median = if n % 2 == 1 {
+            lateral[n / 2]
+        } else {
+            0.5 * (lateral[n / 2 - 1] + lateral[n / 2])
+        };
+        Some(FootSeen {
+            offset_m: median,
+            points: n,
+        })
     }
 
     /// Largest lookahead distance (m).
@@ -173,7 +258,9 @@ impl VisionGeometry {
     }
 
     /// Eqs. 17-19 for one image: `points_px` (all detected dots, distorted pixels), the camera pose
-    /// X_OC at the exposure, and the arc length `s_tool` of the tool point along C.
+    /// X_OC at the exposure, and the arc length `s_tool` of the tool point along C. With
+    /// `blade_shift` (the seen-minus-kinematic offset of the blade, a horizontal vector in O from
+    /// [`Self::foot_offset`]), the reconstructed dots are moved by its opposite first.
     pub fn correction(
         &self,
         curve: &Curve,
@@ -181,6 +268,7 @@ impl VisionGeometry {
         points_px: &[[f64; 2]],
         X_OC: &Isometry3<f64>,
         s_tool: f64,
+        blade_shift: Option<Vector3<f64>>,
     ) -> Result<VisionCorrection, VisionError> {
         let finite_pose = X_OC.translation.vector.iter().all(|v| v.is_finite())
             && X_OC.rotation.coords.iter().all(|v| v.is_finite());
@@ -197,9 +285,14 @@ impl VisionGeometry {
             let Some(ray) = normalize_pixel(&self.cam, u, v) else {
                 continue;
             };
-            let Some(P) = reconstruct_on_plane(X_OC, &ray, self.h) else {
+            let Some(mut P) = reconstruct_on_plane(X_OC, &ray, self.h) else {
                 continue;
             };
+            // Where the dot lies relative to the blade as the camera sees it (see
+            // [`Self::foot_offset`]).
+            if let Some(b) = &blade_shift {
+                P -= Vector3::new(b.x, b.y, 0.0);
+            }
             // Cut-line estimate with the planned normal, to locate the dot along C.
             let c = P.coords - curve.left_normal(P.x) * self.offset;
             if c.x < curve.x_start() || c.x > curve.x_end() {
@@ -319,6 +412,7 @@ pub(crate) mod tests {
             look_max: 0.04,
             min_points: 3,
             theta: 0.3,
+            half_thickness: 0.25e-3,
         }
     }
 
@@ -354,7 +448,7 @@ pub(crate) mod tests {
         }
         // tool at x = 0.08: s_tool = 0.08; dots 0.09 .. 0.125 ahead are used.
         let c = geo
-            .correction(&curve, 1.0, &px, &X_OC, 0.08)
+            .correction(&curve, 1.0, &px, &X_OC, 0.08, None)
             .expect("correction");
         assert_eq!(c.cut_points_O.len(), 4);
         // dots at x_dot = x - offset sin(delta): the first used cut point is near x = 0.09.
@@ -372,9 +466,116 @@ pub(crate) mod tests {
             assert!((p[2] - 0.1).abs() < 1e-15);
         }
         // Too few dots ahead: typed error.
-        let e = geo.correction(&curve, 1.0, &px[..3], &X_OC, 0.08);
+        let e = geo.correction(&curve, 1.0, &px[..3], &X_OC, 0.08, None);
         assert!(matches!(e, Err(VisionError::TooFewPoints { .. })));
-        let e = geo.correction(&curve, 1.0, &px, &X_OC, f64::NAN);
+        let e = geo.correction(&curve, 1.0, &px, &X_OC, f64::NAN, None);
         assert_eq!(e, Err(VisionError::NonFinite));
+    }
+
+    /// The camera's mounting error moves the dots and the blade's foot alike in what the
+    /// controller reconstructs: the seen-minus-kinematic foot offset measures it and, taken out
+    /// of the dots, leaves eq. 18's dp_y free of it. The world: the paper's plan and camera, the
+    /// blade exactly on the cut line (true dp_y = 0) at 5 and 60 mm deep; the controller's
+    /// camera off by up to 2 mm and 0.5 deg in several directions (the model mismatch's bounds).
+    /// A pure lateral error cancels (within 0.05 mm); the others shrink by a third or more
+    /// (from 0.75 to 0.46 mm for 1.2 mm along x_C and 1.4 mm along z_C with a 0.5 deg turn, to
+    /// 0.02-0.11 mm where the error is mostly lateral).
+    #[test]
+    fn the_seen_foot_removes_the_camera_mounting_error_from_dp_y() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tasks/foam-block.yaml");
+        let plan = crate::plan::load(&path).expect("paper plan loads");
+        let geo = VisionGeometry::new(&plan);
+        let cam = plan.calibration.camera.clone();
+        let h = plan.object.size.z;
+        let curve = Curve::new(&plan.curve).expect("curve");
+        let X_TC = plan.calibration.cell.X_FT_cutter.inverse() * cam.X_FC;
+        let errors = [
+            (Vector3::new(0.0, 2e-3, 0.0), Vector3::zeros()),
+            (Vector3::new(0.0, 2e-3, 0.0), Vector3::new(0.5, 0.0, 0.0)),
+            (Vector3::new(0.0, -2e-3, 0.0), Vector3::new(-0.3, 0.2, 0.3)),
+            (
+                Vector3::new(1.2e-3, 0.8e-3, -1.4e-3),
+                Vector3::new(0.0, 0.4, -0.3),
+            ),
+            (Vector3::new(1.2e-3, 0.8e-3, -1.4e-3), Vector3::zeros()),
+        ];
+        for depth in [0.005, 0.06] {
+            for (k, (t, r)) in errors.iter().enumerate() {
+                let x = 0.08;
+                let X_OT = desired_frame(&curve, x, h - depth, plan.cutting_angle_rad);
+                let X_OC_true = X_OT * X_TC;
+                let err = Isometry3::from_parts(
+                    Translation3::from(*t),
+                    UnitQuaternion::from_scaled_axis(*r * 1f64.to_radians()),
+                );
+                // What the controller believes: its calibrated mounting, the real one being off.
+                let X_OC = X_OC_true * err.inverse();
+                let px_of = |p: Vector3<f64>| {
+                    let q = X_OC_true.inverse_transform_point(&Point3::from(p)).coords;
+                    project(&cam, &q).expect("in front")
+                };
+                let dots: Vec<[f64; 2]> = (0..8)
+                    .map(|i| {
+                        let xd = x + 0.005 + 0.01 * i as f64;
+                        let c = Vector3::new(xd, curve.y(xd), h);
+                        px_of(c + curve.left_normal(xd) * plan.object.markers.offset_m)
+                    })
+                    .collect();
+                // The real foot line: the plate's face toward the camera on the top face.
+                let p_T = X_OT.translation.vector;
+                let (x_T, y_T, z_T) = (
+                    X_OT.rotation * Vector3::x(),
+                    X_OT.rotation * Vector3::y(),
+                    X_OT.rotation * Vector3::z(),
+                );
+                let side = (X_OC_true.translation.vector - p_T).dot(&y_T).signum();
+                let foot = p_T - z_T * ((h - p_T.z) / -z_T.z)
+                    + y_T * (side * 0.5 * plan.object.material.blade_thickness_m);
+                let back = Vector3::new(x_T.x, x_T.y, 0.0).normalize();
+                let feet: Vec<[f64; 2]> = (0..30)
+                    .map(|i| px_of(foot - back * (0.003 + 0.0005 * i as f64)))
+                    .collect();
+                let s_tool = curve.arc_length(x);
+                let blind = geo
+                    .correction(&curve, 1.0, &dots, &X_OC, s_tool, None)
+                    .unwrap();
+                let seen = geo
+                    .foot_offset(&feet, &X_OC, &X_OT)
+                    .expect("the foot is seen");
+                assert_eq!(seen.points, 30);
+                let fixed = geo
+                    .correction(&curve, 1.0, &dots, &X_OC, s_tool, Some(y_T * seen.offset_m))
+                    .unwrap();
+                assert!(
+                    blind.dp_y.abs() > 0.3e-3,
+                    "depth {depth}, error {k}: the mounting error shows in dp_y ({})",
+                    blind.dp_y
+                );
+                // A lateral shift of the camera cancels. What is left of the others is the part
+                // of the error that differs between the dots' lines of sight and the foot's: a
+                // translation along the rays (reconstructed on the plane through rays of
+                // different slopes: the dots lie 15 mm nearer the camera's side than the foot)
+                // and a rotation about the vertical (the dots ahead of the foot, on a lever).
+                let bound = if k == 0 {
+                    0.05e-3
+                } else {
+                    0.65 * blind.dp_y.abs() + 0.05e-3
+                };
+                assert!(
+                    fixed.dp_y.abs() < bound,
+                    "depth {depth}, error {k}: dp_y {} after the foot's {} (blind {})",
+                    fixed.dp_y,
+                    seen.offset_m,
+                    blind.dp_y
+                );
+                // Nothing near the foot: no measurement.
+                assert!(geo.foot_offset(&dots, &X_OC, &X_OT).is_none());
+            }
+        }
+        // A tip above the top face has no foot.
+        let X_OT = desired_frame(&curve, 0.08, h + 0.01, plan.cutting_angle_rad);
+        assert!(geo
+            .foot_offset(&[[320.0, 300.0]; 10], &(X_OT * X_TC), &X_OT)
+            .is_none());
     }
 }

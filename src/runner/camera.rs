@@ -13,12 +13,12 @@ use std::collections::VecDeque;
 use std::sync::mpsc::{self, Receiver, SyncSender};
 use std::thread::JoinHandle;
 
-use nalgebra::{Isometry3, Point3};
+use nalgebra::Point3;
 
 use crate::cell::GrayImage;
 use crate::plan::model::Plan;
 use crate::sim::camera::{Renderer, TopSurface};
-use crate::sim::cell::CameraProducer;
+use crate::sim::cell::{CameraProducer, CameraView};
 use crate::sim::{SimCell, World};
 use crate::vision::DotDetector;
 
@@ -29,6 +29,8 @@ pub struct Seen {
     pub t_s: f64,
     /// Dot centres in the distorted image (pixels).
     pub points_px: Vec<[f64; 2]>,
+    /// Candidates of the blade's foot line in the distorted image (pixels, [`crate::blade_foot`]).
+    pub foot_px: Vec<[f64; 2]>,
     /// The image, for the recording (JPEG at its own rate), when the feed keeps it.
     pub image: Option<GrayImage>,
 }
@@ -77,6 +79,7 @@ impl VisionFeed for RenderedVision {
                 Ok(points_px) => Ok(Seen {
                     t_s: t_f,
                     points_px,
+                    foot_px: crate::blade_foot::detect(&image, &Default::default()),
                     image: Some(image),
                 }),
                 Err(e) => Err(e.to_string()),
@@ -95,6 +98,14 @@ pub const DETECTOR_CENTRE_SIGMA_PX: f64 = 0.04;
 /// and its centroid margin).
 const PROJECTED_BORDER_PX: f64 = 4.0;
 
+/// Standard deviation of the foot detector's error across the foot line on rendered frames
+/// (px), as measured by the test `projected_foot_is_the_detectors`.
+pub const FOOT_SIGMA_PX: f64 = 0.12;
+
+/// Spacing of the foot-line samples the fast model returns (m): about the detector's every
+/// fourth column at the working distance.
+const PROJECTED_FOOT_STEP_M: f64 = 0.5e-3;
+
 /// The fast vision model of `softcut tune`: the dots the simulated cell exposes are projected
 /// through the real camera (OpenCV `projectPoints`, the world's intrinsics, distortion and pose,
 /// not the calibration's) and returned with Gaussian noise of the detector's measured spread,
@@ -106,12 +117,18 @@ const PROJECTED_BORDER_PX: f64 = 4.0;
 pub struct ProjectedVision {
     camera: crate::plan::model::CameraCalibration,
     dot_radius_m: f64,
-    jobs: Receiver<Job>,
-    sender: Option<mpsc::Sender<Job>>,
+    /// The block's top face where it really is (for the blade's foot line).
+    top: TopSurface,
+    jobs: Receiver<CameraView>,
+    sender: Option<mpsc::Sender<CameraView>>,
     pending: VecDeque<Pending>,
     latency_s: f64,
     rng: rand_chacha::ChaCha8Rng,
     noise: rand_distr::Normal<f64>,
+    noise_foot: rand_distr::Normal<f64>,
+    /// The foot line's noise has a stream of its own, so that the dots' noise does not depend on
+    /// how many foot samples a frame has.
+    rng_foot: rand_chacha::ChaCha8Rng,
 }
 
 impl ProjectedVision {
@@ -126,13 +143,17 @@ impl ProjectedVision {
         use rand::SeedableRng;
         let camera = world.calibration.camera.clone();
         crate::vision::validate_calibration(&camera)?;
-        let (tx, rx) = mpsc::channel::<Job>();
+        let (tx, rx) = mpsc::channel::<CameraView>();
         let noise = rand_distr::Normal::new(0.0, DETECTOR_CENTRE_SIGMA_PX)
             .map_err(|e| crate::vision::VisionError::InvalidInput(e.to_string()))?;
         let latency_s = 1.0 / plan.vision.camera_rate_hz;
         let mut v = ProjectedVision {
             camera,
             dot_radius_m: 0.5 * plan.object.markers.diameter_m,
+            top: TopSurface {
+                X_WO: sim.X_WM(),
+                size: plan.object.size,
+            },
             jobs: rx,
             sender: Some(tx),
             pending: VecDeque::new(),
@@ -143,18 +164,63 @@ impl ProjectedVision {
             },
             rng: rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x005e_ed0f_d075),
             noise,
+            rng_foot: rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x0f00_7ee7),
+            noise_foot: rand_distr::Normal::new(0.0, FOOT_SIGMA_PX)
+                .map_err(|e| crate::vision::VisionError::InvalidInput(e.to_string()))?,
         };
         if let Some(tx) = v.sender.take() {
-            sim.set_camera(Box::new(move |X_WC, dots_W| {
-                let _ = tx.send(Job::of(X_WC, dots_W));
+            sim.set_camera(Box::new(move |view| {
+                let _ = tx.send(view.clone());
                 placeholder()
             }));
         }
         Ok(v)
     }
 
+    /// The blade's foot line of one exposure as the foot detector would return it: the line
+    /// where the plate's face toward the camera meets the top face, sampled every
+    /// [`PROJECTED_FOOT_STEP_M`] where it lies on the block and its image inside the frame, with
+    /// the detector's measured noise across the line.
+    fn observe_foot(&mut self, job: &CameraView) -> Vec<[f64; 2]> {
+        use rand::distr::Distribution;
+        let X_OW = self.top.X_WO.inverse();
+        let face_O: Vec<nalgebra::Vector3<f64>> = job
+            .blade
+            .face_toward(&job.X_WC.translation.vector)
+            .iter()
+            .map(|p| (X_OW * Point3::from(*p)).coords)
+            .collect();
+        let (lx, ly, h) = (self.top.size.x, self.top.size.y, self.top.size.z);
+        let on_top: Vec<nalgebra::Vector3<f64>> = crate::sim::camera::clip_above(&face_O, h)
+            .into_iter()
+            .filter(|p| (p.z - h).abs() < 1e-9)
+            .collect();
+        let (Some(a), Some(b)) = (on_top.first(), on_top.last()) else {
+            return Vec::new();
+        };
+        let n = ((b - a).norm() / PROJECTED_FOOT_STEP_M).floor() as usize;
+        let X_CO = job.X_WC.inverse() * self.top.X_WO;
+        let p_C: Vec<[f64; 3]> = (0..=n.min(1000))
+            .map(|k| a + (b - a) * (k as f64 / n.max(1) as f64))
+            .filter(|p| p.x >= 0.0 && p.x <= lx && p.y >= 0.0 && p.y <= ly)
+            .map(|p| {
+                let q = X_CO * Point3::from(p);
+                [q.x, q.y, q.z]
+            })
+            .collect();
+        let Ok(seen) = crate::vision::project_points_cv(&self.camera, &p_C) else {
+            return Vec::new();
+        };
+        let (w, hh) = (self.camera.width as f64, self.camera.height as f64);
+        let m = PROJECTED_BORDER_PX + 4.0;
+        seen.into_iter()
+            .filter(|(_, [u, v])| *u >= m && *v >= m && *u <= w - 1.0 - m && *v <= hh - 1.0 - m)
+            .map(|(_, [u, v])| [u, v + self.noise_foot.sample(&mut self.rng_foot)])
+            .collect()
+    }
+
     /// The dots of one exposure as the detector would return them.
-    fn observe(&mut self, job: &Job) -> Vec<[f64; 2]> {
+    fn observe(&mut self, job: &CameraView) -> Vec<[f64; 2]> {
         use rand::distr::Distribution;
         let X_CW = job.X_WC.inverse();
         let p_C: Vec<[f64; 3]> = job
@@ -197,14 +263,15 @@ impl VisionFeed for ProjectedVision {
             }
             self.pending.pop_front();
             // The cell sent the exposure when it captured it; a frame without one shows no dot.
-            let points_px = match self.jobs.try_recv() {
-                Ok(job) => self.observe(&job),
-                Err(_) => Vec::new(),
+            let (points_px, foot_px) = match self.jobs.try_recv() {
+                Ok(job) => (self.observe(&job), self.observe_foot(&job)),
+                Err(_) => (Vec::new(), Vec::new()),
             };
             if p.keep {
                 out.push(Ok(Seen {
                     t_s: p.t_s,
                     points_px,
+                    foot_px,
                     image: None,
                 }));
             }
@@ -215,20 +282,6 @@ impl VisionFeed for ProjectedVision {
 
 /// Frames the thread may be asked for ahead of the loop.
 const QUEUE: usize = 8;
-
-struct Job {
-    X_WC: Isometry3<f64>,
-    dots_W: Vec<Point3<f64>>,
-}
-
-impl Job {
-    fn of(X_WC: &Isometry3<f64>, dots_W: &[Point3<f64>]) -> Job {
-        Job {
-            X_WC: *X_WC,
-            dots_W: dots_W.to_vec(),
-        }
-    }
-}
 
 /// What a producer hands the simulated cell in place of the image (which the feed delivers).
 fn placeholder() -> GrayImage {
@@ -249,7 +302,7 @@ struct Pending {
 
 /// The camera thread and the frames in flight.
 pub struct CameraThread {
-    jobs: Option<SyncSender<Job>>,
+    jobs: Option<SyncSender<CameraView>>,
     images: Receiver<GrayImage>,
     /// The thread ends by itself once every sender of requests (this one and the cell's
     /// producer) is dropped; it is not joined, so that dropping this first cannot wait on it.
@@ -273,7 +326,7 @@ impl CameraThread {
             height,
             data: vec![0; (width as usize) * (height as usize)],
         };
-        let (job_tx, job_rx) = mpsc::sync_channel::<Job>(QUEUE);
+        let (job_tx, job_rx) = mpsc::sync_channel::<CameraView>(QUEUE);
         let (img_tx, img_rx) = mpsc::channel::<GrayImage>();
         let fallback = black.clone();
         let handle = std::thread::Builder::new()
@@ -281,7 +334,13 @@ impl CameraThread {
             .spawn(move || {
                 for job in job_rx {
                     let img = renderer
-                        .render(&job.X_WC, &top, &job.dots_W, dot_diameter_m)
+                        .render_view(
+                            &job.X_WC,
+                            &top,
+                            &job.dots_W,
+                            dot_diameter_m,
+                            Some(&job.blade),
+                        )
                         .unwrap_or_else(|_| fallback.clone());
                     if img_tx.send(img).is_err() {
                         break;
@@ -336,10 +395,10 @@ impl CameraThread {
     /// returns an empty placeholder image (the real one comes from [`CameraThread::deliver`]).
     pub fn producer(&self) -> CameraProducer {
         let jobs = self.jobs.clone();
-        Box::new(move |X_WC, dots_W| {
+        Box::new(move |view| {
             if let Some(tx) = &jobs {
                 // A full queue waits for the thread; a dead thread is seen at delivery.
-                let _ = tx.send(Job::of(X_WC, dots_W));
+                let _ = tx.send(view.clone());
             }
             placeholder()
         })
@@ -383,6 +442,7 @@ impl CameraThread {
 mod tests {
     use super::*;
     use crate::plan::model::CameraCalibration;
+    use nalgebra::Isometry3;
 
     fn camera() -> CameraCalibration {
         crate::sim::tests::test_plan().calibration.camera
@@ -476,6 +536,133 @@ mod tests {
         assert!(mean(0).abs() < 0.1 && mean(1).abs() < 0.1);
     }
 
+    /// The foot detector on rendered frames of the paper's plan: the blade standing in the block
+    /// at depths from 5 to 100 mm, at the paper's 5 deg and at 15 deg, seen by the calibrated
+    /// camera and by cameras off their mounting by 2 mm and 0.5 deg. Every candidate in the
+    /// controller's window behind the foot lies on the projection of the true foot line (the
+    /// plate's face toward the camera meeting the top face) within the spread the fast model's
+    /// [`FOOT_SIGMA_PX`] states, without bias; and the fast model returns points on that
+    /// projection.
+    #[test]
+    fn projected_foot_is_the_detectors() {
+        use crate::sim::camera::{clip_above, BladePlate};
+        use nalgebra::{Translation3, UnitQuaternion, Vector3};
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tasks/foam-block.yaml");
+        let plan = crate::plan::load(&path).expect("paper plan loads");
+        let cam = plan.calibration.camera.clone();
+        let h = plan.object.size.z;
+        let top = TopSurface {
+            X_WO: plan.object.X_WO,
+            size: plan.object.size,
+        };
+        let curve = crate::trajectory::Curve::new(&plan.curve).expect("curve");
+        let X_FT = plan.calibration.cell.X_FT_cutter;
+        let mut renderer = Renderer::new(&cam, 5).expect("renderer");
+        let mounting = [
+            Isometry3::identity(),
+            Isometry3::from_parts(
+                Translation3::new(0.0, 2e-3, 0.0),
+                UnitQuaternion::from_scaled_axis(Vector3::new(0.5_f64.to_radians(), 0.0, 0.0)),
+            ),
+            Isometry3::from_parts(
+                Translation3::new(-1e-3, -1e-3, 1.4e-3),
+                UnitQuaternion::from_scaled_axis(
+                    Vector3::new(0.0, -0.3, 0.4) * 0.5_f64.to_radians(),
+                ),
+            ),
+        ];
+        let (mut errs, mut views) = (Vec::new(), 0);
+        for theta in [5.0_f64.to_radians(), 15.0_f64.to_radians()] {
+            for depth in [0.005, 0.03, 0.06, 0.1] {
+                for (m, err_C) in mounting.iter().enumerate() {
+                    let X_OT = crate::trajectory::desired_frame(&curve, 0.1, h - depth, theta);
+                    let X_WT = top.X_WO * X_OT;
+                    let X_WC = X_WT * X_FT.inverse() * cam.X_FC * err_C;
+                    let blade = BladePlate {
+                        X_WT,
+                        length_m: 0.12,
+                        width_m: 0.025,
+                        thickness_m: plan.object.material.blade_thickness_m,
+                    };
+                    let img = renderer
+                        .render_view(&X_WC, &top, &[], 0.004, Some(&blade))
+                        .expect("render");
+                    // The true foot line, densely projected.
+                    let face_O: Vec<Vector3<f64>> = blade
+                        .face_toward(&X_WC.translation.vector)
+                        .iter()
+                        .map(|p| (top.X_WO.inverse() * Point3::from(*p)).coords)
+                        .collect();
+                    let on: Vec<Vector3<f64>> = clip_above(&face_O, h)
+                        .into_iter()
+                        .filter(|p| (p.z - h).abs() < 1e-9)
+                        .collect();
+                    assert_eq!(on.len(), 2, "the plate crosses the top face");
+                    let (a, b) = (on[0], on[1]);
+                    // The controller's window: 2-20 mm behind the edge's crossing.
+                    let foot = if a.x > b.x { a } else { b };
+                    let X_CO = X_WC.inverse() * top.X_WO;
+                    let line: Vec<[f64; 3]> = (0..=400)
+                        .map(|k| {
+                            let p = foot + (a + b - 2.0 * foot) * (k as f64 / 400.0);
+                            let q = X_CO * Point3::from(p);
+                            [q.x, q.y, q.z]
+                        })
+                        .collect();
+                    let mut proj: Vec<[f64; 2]> = crate::vision::project_points_cv(&cam, &line)
+                        .unwrap()
+                        .into_iter()
+                        .map(|(_, p)| p)
+                        .collect();
+                    proj.sort_by(|p, q| p[0].total_cmp(&q[0]));
+                    // The window's ends in the image.
+                    let end = |d: f64| {
+                        let p = foot + (a + b - 2.0 * foot).normalize() * d;
+                        let q = X_CO * Point3::from(p);
+                        crate::vision::project_points_cv(&cam, &[[q.x, q.y, q.z]]).unwrap()[0].1
+                    };
+                    let (u0, u1) = {
+                        let (p, q) = (end(2.5e-3), end(19.5e-3));
+                        (p[0].min(q[0]), p[0].max(q[0]))
+                    };
+                    let v_true = |u: f64| {
+                        let k = proj.partition_point(|p| p[0] < u);
+                        let (p, q) = (proj[k.max(1) - 1], proj[k.min(proj.len() - 1)]);
+                        p[1] + (q[1] - p[1]) * (u - p[0]) / (q[0] - p[0])
+                    };
+                    // The candidates near the foot line (the others are other rising steps,
+                    // which the controller's window on the top face rejects).
+                    let found: Vec<f64> = crate::blade_foot::detect(&img, &Default::default())
+                        .into_iter()
+                        .filter(|[u, _]| *u > u0 && *u < u1)
+                        .map(|[u, v]| v - v_true(u))
+                        .filter(|e| e.abs() < 3.0)
+                        .collect();
+                    assert!(
+                        found.len() >= 8,
+                        "theta {theta}, depth {depth}, mounting {m}: {} candidates in [{u0}, {u1}]",
+                        found.len()
+                    );
+                    assert!(
+                        found.iter().all(|e| e.abs() < 0.5),
+                        "theta {theta}, depth {depth}, mounting {m}: {found:?}"
+                    );
+                    errs.extend(found);
+                    views += 1;
+                }
+            }
+        }
+        let n = errs.len() as f64;
+        let mean = errs.iter().sum::<f64>() / n;
+        let sd = (errs.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / n).sqrt();
+        eprintln!("foot detector vs projection over {views} views: {n} points, bias {mean:.4} px, sd {sd:.4} px");
+        assert!(
+            (0.5 * FOOT_SIGMA_PX..=2.0 * FOOT_SIGMA_PX).contains(&sd),
+            "sd {sd} px against the model's {FOOT_SIGMA_PX} px"
+        );
+        assert!(mean.abs() < 0.05, "bias {mean} px");
+    }
+
     #[test]
     fn frames_come_back_in_order_after_the_latency_and_equal_inline_rendering() {
         let cam = camera();
@@ -492,10 +679,28 @@ mod tests {
             })
             .collect();
         let dots = vec![Point3::new(0.07, 0.1, 0.1), Point3::new(0.09, 0.1, 0.1)];
-        let mut inline = Renderer::new(&cam, 3).expect("renderer");
-        let expect: Vec<GrayImage> = poses
+        // A blade standing in the block under each camera.
+        let views: Vec<CameraView> = poses
             .iter()
-            .map(|X| inline.render(X, &top, &dots, 0.004).expect("render"))
+            .map(|X| CameraView {
+                X_WC: *X,
+                dots_W: dots.clone(),
+                blade: crate::sim::camera::BladePlate {
+                    X_WT: Isometry3::translation(X.translation.x, 0.09, 0.05),
+                    length_m: 0.12,
+                    width_m: 0.025,
+                    thickness_m: 0.5e-3,
+                },
+            })
+            .collect();
+        let mut inline = Renderer::new(&cam, 3).expect("renderer");
+        let expect: Vec<GrayImage> = views
+            .iter()
+            .map(|v| {
+                inline
+                    .render_view(&v.X_WC, &top, &v.dots_W, 0.004, Some(&v.blade))
+                    .expect("render")
+            })
             .collect();
         let mut thread = CameraThread::spawn(
             Renderer::new(&cam, 3).expect("renderer"),
@@ -505,8 +710,8 @@ mod tests {
             0.03,
         );
         let mut produce = thread.producer();
-        for (k, X) in poses.iter().enumerate() {
-            let placeholder = produce(X, &dots);
+        for (k, view) in views.iter().enumerate() {
+            let placeholder = produce(view);
             assert_eq!(placeholder.data.len(), 0);
             // frame 2 is dropped by a fault: rendered, never delivered
             thread.captured(k as f64 * 0.01, k != 2);

@@ -690,6 +690,7 @@ impl<'a> Drive<'a> {
                         vision_obs = Some(VisionObservation {
                             t_s: f.t_s,
                             points_px: f.points_px,
+                            foot_px: f.foot_px,
                         });
                     }
                     Err(e) => rec.log(t, fox::LogLevel::Warning, &format!("vision pipeline: {e}")),

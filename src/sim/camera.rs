@@ -54,6 +54,8 @@ pub struct RenderOptions {
     pub background_level: f64,
     /// Grey level of the dots.
     pub dot_level: f64,
+    /// Grey level of the blade's plate (brushed steel seen against the foam).
+    pub blade_level: f64,
     /// Standard deviation of the Gaussian blur (px); 0 disables it.
     pub blur_sigma_px: f64,
     /// Standard deviation of the additive Gaussian noise (grey levels); 0 disables it.
@@ -70,12 +72,60 @@ impl Default for RenderOptions {
             texture_cell_m: 0.002,
             background_level: 70.0,
             dot_level: 35.0,
+            blade_level: 130.0,
             blur_sigma_px: 0.8,
             noise_sigma: 2.0,
             outline_points: 48,
         }
     }
 }
+
+/// The blade's plate as the camera sees it: a rectangle in the x-z plane of the blade frame T
+/// (the plane the edge cuts in), its cutting edge from the tip T along -z_T for `length_m`, its
+/// back `width_m` behind the edge (along -x_T), `thickness_m` thick about the plane (along y_T).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BladePlate {
+    /// Pose of the blade frame T in W (where the blade really is).
+    pub X_WT: Isometry3<f64>,
+    pub length_m: f64,
+    pub width_m: f64,
+    pub thickness_m: f64,
+}
+
+impl BladePlate {
+    /// The face of the plate that the camera at `p_W` looks at: its four corners in W (tip, top
+    /// of the edge, top of the back, bottom of the back), on the side of the plate's mid-plane
+    /// where the camera is.
+    pub fn face_toward(&self, p_W: &Vector3<f64>) -> [Vector3<f64>; 4] {
+        let side = (self.X_WT.inverse() * Point3::from(*p_W)).y.signum();
+        let y = 0.5 * self.thickness_m * if side == 0.0 { 1.0 } else { side };
+        let (l, w) = (self.length_m, self.width_m);
+        [(0.0, 0.0), (0.0, -l), (-w, -l), (-w, 0.0)]
+            .map(|(x, z)| (self.X_WT * Point3::new(x, y, z)).coords)
+    }
+}
+
+/// The part of the convex polygon `poly` (in O) on or above the plane z = `h`
+/// (Sutherland-Hodgman against one plane).
+pub fn clip_above(poly: &[Vector3<f64>], h: f64) -> Vec<Vector3<f64>> {
+    let mut out = Vec::with_capacity(poly.len() + 1);
+    for (i, a) in poly.iter().enumerate() {
+        let b = &poly[(i + 1) % poly.len()];
+        let (da, db) = (a.z - h, b.z - h);
+        if da >= 0.0 {
+            out.push(*a);
+        }
+        if (da >= 0.0) != (db >= 0.0) {
+            let t = da / (da - db);
+            out.push(a + (b - a) * t);
+        }
+    }
+    out
+}
+
+/// Points per edge of the blade's outline when it is projected (the distortion bends straight
+/// edges slightly).
+const BLADE_EDGE_POINTS: usize = 16;
 
 /// Sub-pixel bits used by fillConvexPoly.
 const SHIFT: i32 = 4;
@@ -179,6 +229,7 @@ impl Renderer {
             opts.foam_level,
             opts.background_level,
             opts.dot_level,
+            opts.blade_level,
             opts.texture_amplitude,
         ];
         if levels
@@ -307,6 +358,27 @@ impl Renderer {
         dots_W: &[Point3<f64>],
         dot_diameter_m: f64,
     ) -> Result<GrayImage, VisionError> {
+        self.render_view(X_WC, top, dots_W, dot_diameter_m, None)
+    }
+
+    /// As [`Renderer::render`], with the blade's plate where it stands above the top face (the
+    /// part below it is inside the foam, hidden) drawn over the scene.
+    pub fn render_view(
+        &mut self,
+        X_WC: &Isometry3<f64>,
+        top: &TopSurface,
+        dots_W: &[Point3<f64>],
+        dot_diameter_m: f64,
+        blade: Option<&BladePlate>,
+    ) -> Result<GrayImage, VisionError> {
+        if let Some(b) = blade {
+            let dims = [b.length_m, b.width_m, b.thickness_m];
+            if !iso_finite(&b.X_WT) || dims.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
+                return Err(VisionError::InvalidInput(
+                    "the blade's pose and size must be finite".into(),
+                ));
+            }
+        }
         if !iso_finite(X_WC) || !iso_finite(&top.X_WO) {
             return Err(VisionError::InvalidInput("poses must be finite".into()));
         }
@@ -330,6 +402,9 @@ impl Renderer {
         }
         self.draw_surface(X_WC, top)?;
         self.draw_dots(X_WC, top, dots_W, dot_diameter_m)?;
+        if let Some(b) = blade {
+            self.draw_blade(X_WC, top, b)?;
+        }
         let src = if self.opts.blur_sigma_px > 0.0 {
             // Kernel truncated at 2.5 sigma (5 taps for sigma 0.8: the dropped taps at 3.75 sigma
             // weigh 0.04 %), not OpenCV's default 3 sigma (7 taps): half the time.
@@ -499,14 +574,7 @@ impl Renderer {
         if self.drawn.is_empty() {
             return Ok(());
         }
-        calib3d::project_points_def(
-            &self.obj_C,
-            &self.zero3,
-            &self.zero3,
-            &self.K,
-            &self.dist,
-            &mut self.img_px,
-        )?;
+        self.project_outline()?;
         if self.img_px.len() != self.drawn.len() * n {
             return Err(VisionError::InvalidInput(
                 "projectPoints returned a wrong number of points".into(),
@@ -543,6 +611,135 @@ impl Renderer {
             )?;
         }
         Ok(())
+    }
+}
+
+impl Renderer {
+    /// Projects the points of `obj_C` (in C) into `img_px`, with the distortion.
+    fn project_outline(&mut self) -> Result<(), VisionError> {
+        calib3d::project_points_def(
+            &self.obj_C,
+            &self.zero3,
+            &self.zero3,
+            &self.K,
+            &self.dist,
+            &mut self.img_px,
+        )?;
+        Ok(())
+    }
+
+    /// Fills the face of the blade's plate toward the camera, clipped to the half-space above the
+    /// top face's plane (in front of the surface points it hides), projected with distortion.
+    fn draw_blade(
+        &mut self,
+        X_WC: &Isometry3<f64>,
+        top: &TopSurface,
+        blade: &BladePlate,
+    ) -> Result<(), VisionError> {
+        let X_OW = top.X_WO.inverse();
+        let face_O: Vec<Vector3<f64>> = blade
+            .face_toward(&X_WC.translation.vector)
+            .iter()
+            .map(|p| (X_OW * Point3::from(*p)).coords)
+            .collect();
+        let visible = clip_above(&face_O, top.size.z);
+        if visible.len() < 3 {
+            return Ok(());
+        }
+        let X_CO = X_WC.inverse() * top.X_WO;
+        self.obj_C.clear();
+        for (i, a) in visible.iter().enumerate() {
+            let b = visible[(i + 1) % visible.len()];
+            for k in 0..BLADE_EDGE_POINTS {
+                let p = a + (b - a) * (k as f64 / BLADE_EDGE_POINTS as f64);
+                let q = X_CO * Point3::from(p);
+                if q.z <= NEAR_M {
+                    // A plate reaching behind the camera is not drawn (it cannot happen with
+                    // the camera on the flange above the blade).
+                    return Ok(());
+                }
+                let (xn, yn) = (q.x / q.z, q.y / q.z);
+                if xn * xn + yn * yn > self.max_r2 {
+                    // Beyond the trusted distortion: clamp onto the edge of that disc, far
+                    // outside the image.
+                    let k = (self.max_r2 / (xn * xn + yn * yn)).sqrt();
+                    self.obj_C.push(Point3d::new(xn * k, yn * k, 1.0));
+                } else {
+                    self.obj_C.push(Point3d::new(q.x, q.y, q.z));
+                }
+            }
+        }
+        self.project_outline()?;
+        let mut poly: Vec<[f64; 2]> = Vec::with_capacity(self.img_px.len());
+        for q in self.img_px.iter() {
+            if !(q.x.is_finite() && q.y.is_finite()) || q.x.abs() > 1e5 || q.y.abs() > 1e5 {
+                return Ok(());
+            }
+            poly.push([q.x, q.y]);
+        }
+        let (w, h) = (self.cam.width as usize, self.cam.height as usize);
+        let buf = self.canvas.data_bytes_mut()?;
+        if buf.len() != w * h {
+            return Err(VisionError::InvalidInput("canvas size".into()));
+        }
+        fill_coverage(buf, w, h, &poly, self.opts.blade_level);
+        Ok(())
+    }
+}
+
+/// Sub-columns per pixel column over which [`fill_coverage`] samples a polygon's vertical extent.
+const COVERAGE_SUBCOLUMNS: usize = 4;
+
+/// Blends the (nearly convex) image polygon `poly` into `buf` at grey level `level`, weighted by
+/// the share of each pixel it covers: exact along each of [`COVERAGE_SUBCOLUMNS`] sub-columns of
+/// a pixel (the polygon's vertical extent there against the pixel's rows), averaged over them.
+/// OpenCV's anti-aliased fill widens a polygon by about half a pixel, which would put the edge
+/// the foot detector measures half a pixel off; this keeps every edge where it is.
+fn fill_coverage(buf: &mut [u8], w: usize, h: usize, poly: &[[f64; 2]], level: f64) {
+    if poly.len() < 3 || buf.len() != w * h || w == 0 || h == 0 {
+        return;
+    }
+    let (mut umin, mut umax) = (f64::MAX, f64::MIN);
+    for p in poly {
+        umin = umin.min(p[0]);
+        umax = umax.max(p[0]);
+    }
+    let c0 = (umin + 0.5).floor().max(0.0) as usize;
+    let c1 = ((umax + 0.5).ceil().max(0.0) as usize).min(w);
+    let mut cov = vec![0.0_f64; h];
+    for c in c0..c1 {
+        let (mut r_lo, mut r_hi) = (h, 0usize);
+        for k in 0..COVERAGE_SUBCOLUMNS {
+            let x = c as f64 - 0.5 + (k as f64 + 0.5) / COVERAGE_SUBCOLUMNS as f64;
+            let (mut v0, mut v1) = (f64::MAX, f64::MIN);
+            for (i, a) in poly.iter().enumerate() {
+                let b = poly[(i + 1) % poly.len()];
+                if (a[0] <= x) != (b[0] <= x) {
+                    let v = a[1] + (b[1] - a[1]) * (x - a[0]) / (b[0] - a[0]);
+                    v0 = v0.min(v);
+                    v1 = v1.max(v);
+                }
+            }
+            if v0 >= v1 {
+                continue;
+            }
+            let lo = (v0 + 0.5).floor().max(0.0) as usize;
+            let hi = ((v1 + 0.5).ceil().max(0.0) as usize).min(h);
+            for (r, cv) in cov.iter_mut().enumerate().take(hi).skip(lo) {
+                let overlap = (v1.min(r as f64 + 0.5) - v0.max(r as f64 - 0.5)).max(0.0);
+                *cv += overlap / COVERAGE_SUBCOLUMNS as f64;
+            }
+            r_lo = r_lo.min(lo);
+            r_hi = r_hi.max(hi);
+        }
+        for (r, cv) in cov.iter_mut().enumerate().take(r_hi).skip(r_lo) {
+            let a = cv.clamp(0.0, 1.0);
+            let px = &mut buf[r * w + c];
+            *px = (f64::from(*px) * (1.0 - a) + level * a)
+                .round()
+                .clamp(0.0, 255.0) as u8;
+            *cv = 0.0;
+        }
     }
 }
 

@@ -23,6 +23,7 @@
 use nalgebra::{Isometry3, Point3, Vector3};
 
 use super::arm::{LaggedArm, Puller};
+use super::camera::BladePlate;
 use super::deformation::Deformation;
 use super::material::{ContactState, Material};
 use super::mismatch::World;
@@ -35,8 +36,19 @@ use crate::cell::{
 use crate::kinematics::Chain;
 use crate::plan::model::{Plan, DOF};
 
-/// Renders a camera image from the camera pose in W and the dot centres in W.
-pub type CameraProducer = Box<dyn FnMut(&Isometry3<f64>, &[Point3<f64>]) -> GrayImage + Send>;
+/// What the real camera sees at one exposure: its pose, the dots and the blade, all in W.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraView {
+    /// Pose of the (real) camera in W.
+    pub X_WC: Isometry3<f64>,
+    /// Centres of the marker dots in W (on the real, deformed block).
+    pub dots_W: Vec<Point3<f64>>,
+    /// The blade's plate where it really is.
+    pub blade: BladePlate,
+}
+
+/// Renders a camera image of one exposure.
+pub type CameraProducer = Box<dyn FnMut(&CameraView) -> GrayImage + Send>;
 
 /// Ground truth of a simulated run, for the dry-run summary.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -75,7 +87,10 @@ pub struct SimCell {
     /// The camera latency in control periods, and the camera pose and material frame of the
     /// last that many ticks (oldest first), to expose a frame at its past.
     latency_ticks: usize,
-    past_views: std::collections::VecDeque<(Isometry3<f64>, Isometry3<f64>)>,
+    /// (X_WC, X_WM, X_WT) of the last ticks, for the camera's latency.
+    past_views: std::collections::VecDeque<(Isometry3<f64>, Isometry3<f64>, Isometry3<f64>)>,
+    /// The blade's thickness (the plan's material), for the camera's view of the plate.
+    blade_thickness_m: f64,
 }
 
 fn finite_joints(q: &Joints) -> bool {
@@ -111,6 +126,7 @@ impl SimCell {
             return Err(invalid("world.bias_drift_S_per_s", "must be finite"));
         }
         let latency = non_negative("world.camera_latency_s", world.camera_latency_s)?;
+        non_negative("blade_width_m", opts.blade_width_m)?;
         let cal = &world.calibration;
         let dt = positive("cell.control_period_s", cal.cell.control_period_s)?;
         let lag = non_negative("cell.joint_lag_s", cal.cell.joint_lag_s)?;
@@ -175,6 +191,7 @@ impl SimCell {
             bias_drift_S_per_s: world.bias_drift_S_per_s,
             latency_ticks: latency_ticks as usize,
             past_views: std::collections::VecDeque::new(),
+            blade_thickness_m: plan.object.material.blade_thickness_m,
             cutter_chain,
             opts,
         };
@@ -332,7 +349,7 @@ impl Cell for SimCell {
         }
         if self.opts.camera && self.latency_ticks > 0 {
             self.past_views
-                .push_back((X_WF * self.X_FC, self.deformation.X_WM()));
+                .push_back((X_WF * self.X_FC, self.deformation.X_WM(), X_WT));
             while self.past_views.len() > self.latency_ticks + 1 {
                 self.past_views.pop_front();
             }
@@ -340,14 +357,28 @@ impl Cell for SimCell {
         if self.opts.camera && self.t_s + 1e-12 >= self.next_frame_t {
             // Exposed the latency ago (the oldest view kept; the first frames of a run see the
             // earliest state there is).
-            let (pose, dots) = match self.past_views.front() {
-                Some((X_WC, X_WM)) => (*X_WC, self.deformation.dots_in(X_WM)),
-                None => (self.camera_pose_W(), self.deformation.dots_W()),
+            let (X_WC, dots_W, X_WT) = match self.past_views.front() {
+                Some((X_WC, X_WM, X_WT)) => (*X_WC, self.deformation.dots_in(X_WM), *X_WT),
+                None => (
+                    self.camera_pose_W(),
+                    self.deformation.dots_W(),
+                    self.cutter_chain.fk(&self.cutter.q()),
+                ),
+            };
+            let view = CameraView {
+                X_WC,
+                dots_W,
+                blade: BladePlate {
+                    X_WT,
+                    length_m: self.opts.blade_length_m,
+                    width_m: self.opts.blade_width_m,
+                    thickness_m: self.blade_thickness_m,
+                },
             };
             if let Some(producer) = self.camera.as_mut() {
                 self.pending_frame = Some(CameraFrame {
                     t_s: self.t_s,
-                    image: producer(&pose, &dots),
+                    image: producer(&view),
                 });
             }
             while self.next_frame_t <= self.t_s + 1e-12 {
@@ -541,12 +572,12 @@ mod tests {
         let dots0 = cell.dots_W();
         let calls = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
         let c2 = calls.clone();
-        cell.set_camera(Box::new(move |_pose, dots| {
+        cell.set_camera(Box::new(move |view| {
             c2.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
             GrayImage {
                 width: 1,
                 height: 1,
-                data: vec![dots.len().min(255) as u8],
+                data: vec![view.dots_W.len().min(255) as u8],
             }
         }));
         let ms = drive(&mut cell, &plan, 0.0, 0.0, 2000);
@@ -666,8 +697,8 @@ mod tests {
             SimCell::in_world(&plan, &world, SimOptions::default(), q0, Joints::zeros()).unwrap();
         let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
         let s2 = seen.clone();
-        cell.set_camera(Box::new(move |pose, _dots| {
-            s2.lock().unwrap().push(*pose);
+        cell.set_camera(Box::new(move |view| {
+            s2.lock().unwrap().push(view.X_WC);
             GrayImage {
                 width: 1,
                 height: 1,

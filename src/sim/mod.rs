@@ -47,6 +47,9 @@ pub struct SimOptions {
     /// Length of the straight blade edge from the tip T along -z_T (m). Default 120 mm, so that
     /// a blade tilted by a 20 deg cutting angle still spans a 100 mm block at the last passage.
     pub blade_length_m: f64,
+    /// How far the blade's plate reaches back from its edge (along -x_T), as the camera sees it
+    /// (m). Default 25 mm.
+    pub blade_width_m: f64,
     /// Least engaged edge length over which the global-deformation indentation is averaged (m).
     /// Default 10 mm (see `material`).
     pub deformation_min_engaged_m: f64,
@@ -73,6 +76,7 @@ impl Default for SimOptions {
             pull: true,
             camera: true,
             blade_length_m: 0.120,
+            blade_width_m: 0.025,
             deformation_min_engaged_m: 0.010,
             grid_ds_m: 0.5e-3,
             grid_dz_m: 1.0e-3,

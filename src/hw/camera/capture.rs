@@ -227,9 +227,11 @@ fn detect(
     }
     .map_err(|e| e.to_string())?;
     let points_px = detector.detect(&image).map_err(|e| e.to_string())?;
+    let foot_px = crate::blade_foot::detect(&image, &Default::default());
     Ok(Detected {
         stamp: Stamp::Grabbed(t_grab),
         points_px,
+        foot_px,
         image,
     })
 }

@@ -211,6 +211,7 @@ pub(crate) enum Stamp {
 pub(crate) struct Detected {
     pub stamp: Stamp,
     pub points_px: Vec<[f64; 2]>,
+    pub foot_px: Vec<[f64; 2]>,
     pub image: GrayImage,
 }
 
@@ -288,6 +289,7 @@ impl Slot {
             out.push(item.map(|d| Seen {
                 t_s: exposure_time(d.stamp, t_s, Instant::now(), latency_s),
                 points_px: d.points_px,
+                foot_px: d.foot_px,
                 image: Some(d.image),
             }));
         }
@@ -351,6 +353,7 @@ mod tests {
         Detected {
             stamp,
             points_px: vec![[1.0, 2.0]],
+            foot_px: Vec::new(),
             image: GrayImage {
                 width: 1,
                 height: 1,

@@ -704,6 +704,7 @@ fn read_loop(
                 Ok(Detected {
                     stamp: Stamp::Cell(h.t_exposure_s),
                     points_px,
+                    foot_px: crate::blade_foot::detect(&image, &Default::default()),
                     image,
                 }),
                 true,
