@@ -871,3 +871,53 @@ fn a_plan_with_the_retired_pull_contact_reduction_validates_with_a_warning_on_it
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The camera sees the blade's foot from beside the blade: a dot row on the far side of the
+/// blade from the camera (wave-slab's dots moved across the curve) validates with a warning on
+/// the offset's line, and the example plans, whose dots are on the camera's side, without it.
+#[test]
+fn dots_on_the_far_side_of_the_blade_from_the_camera_warn() {
+    let text = std::fs::read_to_string(root().join("tasks/wave-slab.yaml")).expect("plan");
+    let flipped = text
+        .replace("offset: \"12 mm\"", "offset: \"-12 mm\"")
+        .replace(
+            "../calibrations/",
+            &format!("{}/calibrations/", root().display()),
+        );
+    assert_ne!(
+        flipped,
+        text.replace(
+            "../calibrations/",
+            &format!("{}/calibrations/", root().display())
+        )
+    );
+    let line = flipped
+        .lines()
+        .position(|l| l.contains("offset: \"-12 mm\""))
+        .expect("the line")
+        + 1;
+    let dir = std::env::temp_dir().join(format!("softcut-far-dots-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let path = dir.join("far-dots.yaml");
+    std::fs::write(&path, flipped).expect("write");
+    let (code, json) = validate_json(&[path.to_str().expect("utf-8")]);
+    assert_eq!(code, 0, "a warning, not an error: {json:#}");
+    let d = json["diagnostics"]
+        .as_array()
+        .and_then(|ds| {
+            ds.iter()
+                .find(|d| d["path"] == "object.markers.offset" && d["severity"] == "warning")
+        })
+        .unwrap_or_else(|| panic!("no warning on the offset: {json:#}"));
+    assert_eq!(d["line"].as_u64(), Some(line as u64), "{d}");
+    let msg = d["message"].as_str().unwrap_or_default();
+    assert!(msg.contains("-12 mm") && msg.contains("30 mm"), "{d}");
+    for plan in ["tasks/foam-block.yaml", "tasks/wave-slab.yaml"] {
+        let (_, json) = validate_json(&[plan]);
+        let warned = json["diagnostics"]
+            .as_array()
+            .is_some_and(|ds| ds.iter().any(|d| d["path"] == "object.markers.offset"));
+        assert!(!warned, "{plan}: {json:#}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -52,6 +52,30 @@ pub(crate) fn markers_beside_the_curve(s: &mut Sink, offset_m: f64, diameter_m: 
     }
 }
 
+/// The dot row lies on the camera's side of the blade: the camera sees the blade's foot from
+/// there (`control::vision`), and on the far side the plate stands between the camera and the
+/// dots. `offset_m` is along the curve's left normal, which is -y_T; `camera_y_T_m` is the
+/// camera's position along y_T of the blade (its hand-eye through the cell's X_FT).
+pub(crate) fn markers_on_the_cameras_side(s: &mut Sink, offset_m: f64, camera_y_T_m: f64) {
+    if offset_m * -camera_y_T_m < 0.0 {
+        let side = |v: f64| if v > 0.0 { "left" } else { "right" };
+        s.warning(
+            "object.markers.offset",
+            format!(
+                "the dot row ({}) lies on the curve's {} of the blade, the camera on its {} \
+                 ({} from the blade's plane, calibration.camera hand_eye): the plate may hide \
+                 dots, and the camera sees the blade's foot only from its side",
+                mm(offset_m),
+                side(offset_m),
+                side(-camera_y_T_m),
+                mm(camera_y_T_m.abs())
+            ),
+            "put the dots on the camera's side of the curve (flip the offset's sign), or mount \
+             the camera on the dots' side",
+        );
+    }
+}
+
 /// Each toughness region is a stretch of the block: from < to, within 0..length.
 pub(crate) fn regions_on_the_block(
     s: &mut Sink,

@@ -388,6 +388,10 @@ fn check_plan(
             rules::tips_above_the_support(s, &passages.depths_m, size.z, slot);
         }
     }
+    if let (Some(cell), Some((cam, _)), true) = (&cell, &camera, ok(&["object"])) {
+        let X_TC = cell.X_FT_cutter.inverse() * cam.X_FC;
+        rules::markers_on_the_cameras_side(s, m.offset.0, X_TC.translation.y);
+    }
     if let (Some((_, range)), true) = (&force_sensor, ok(&["limits"])) {
         if !s.has_error_under("limits.max_force") {
             rules::max_force_within_sensor_range(s, li.max_force.0, range.0);
