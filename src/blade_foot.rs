@@ -44,7 +44,7 @@ impl Default for FootParams {
 }
 
 /// Most candidates returned for one frame.
-pub const MAX_CANDIDATES: usize = 4096;
+pub const MAX_CANDIDATES: usize = 512;
 
 /// The foot-line candidates of `img`: (u, v) of every rising step found in the sampled columns
 /// (distorted pixel coordinates, pixel centres at integers), bottom up in each column. Bounded
@@ -52,16 +52,20 @@ pub const MAX_CANDIDATES: usize = 4096;
 pub fn detect(img: &GrayImage, p: &FootParams) -> Vec<[f64; 2]> {
     let (w, h) = (img.width as usize, img.height as usize);
     let step = p.column_step.max(1);
+    let mut out = Vec::new();
+    // Parameters beyond any image's size find nothing (and cannot overflow below).
+    let limit = 1 << 16;
+    if p.half_step_px > limit || p.side_px > limit || p.border_px > limit {
+        return out;
+    }
     let (hs, side) = (p.half_step_px.max(1), p.side_px.max(1));
     let reach = hs + side;
     let border = p.border_px;
-    let mut out = Vec::new();
     if img.data.len() != w * h || h < 2 * (reach + border) + 1 || w <= 2 * border {
         return out;
     }
     let at = |u: usize, v: usize| f64::from(img.data[v * w + u]);
-    let mut u = border;
-    while u < w - border {
+    for u in (border..w - border).step_by(step) {
         // Bottom up: v from the last row that leaves room below to the first that leaves room
         // above; every rising step, each once.
         let mut v = h - 1 - border - reach;
@@ -82,8 +86,8 @@ pub fn detect(img: &GrayImage, p: &FootParams) -> Vec<[f64; 2]> {
                 best -= 1;
                 best_g = g2;
             }
-            if let Some(vc) = crossing(&at, u, best, hs, side) {
-                if vc.is_finite() && out.len() < MAX_CANDIDATES {
+            if let Some(vc) = crossing(&at, u, best, hs, side, p.min_contrast) {
+                if out.len() < MAX_CANDIDATES {
                     out.push([u as f64, vc]);
                 }
             }
@@ -93,7 +97,6 @@ pub fn detect(img: &GrayImage, p: &FootParams) -> Vec<[f64; 2]> {
             }
             v = best - reach;
         }
-        u += step;
     }
     out
 }
@@ -102,23 +105,28 @@ pub fn detect(img: &GrayImage, p: &FootParams) -> Vec<[f64; 2]> {
 /// (rows v+hs+1 .. v+hs+side) and `hi` above it (rows v-hs-side .. v-hs-1), the rows
 /// v-hs .. v+hs hold `sum (g - lo) / (hi - lo)` rows' worth of the bright side, so the edge lies
 /// that far below the window's top (v - hs - 1/2). Exact for an area-sampled step, unbiased
-/// under a symmetric blur the window covers.
+/// under a symmetric blur the window covers. None when the two sides differ by less than half
+/// `min_contrast`; the row is clamped to the window.
 fn crossing(
     at: &impl Fn(usize, usize) -> f64,
     u: usize,
     v: usize,
     hs: usize,
     side: usize,
+    min_contrast: f64,
 ) -> Option<f64> {
     let below = (1..=side).map(|k| at(u, v + hs + k)).sum::<f64>() / side as f64;
     let above = (1..=side).map(|k| at(u, v - hs - k)).sum::<f64>() / side as f64;
-    if above - below <= 0.0 {
+    // Not a step between two levels (a thin bright line, texture): no edge.
+    if above - below < min_contrast / 2.0 {
         return None;
     }
     let bright: f64 = (v - hs..=v + hs)
         .map(|r| (at(u, r) - below) / (above - below))
         .sum();
-    Some(v as f64 - hs as f64 - 0.5 + bright)
+    let top = v as f64 - hs as f64 - 0.5;
+    let vc = top + bright.clamp(0.0, (2 * hs + 1) as f64);
+    vc.is_finite().then_some(vc)
 }
 
 #[cfg(test)]
@@ -169,6 +177,38 @@ mod tests {
         // A step under the contrast threshold (texture).
         img = step_image(32, 200, 90.0, 180, 200);
         assert!(detect(&img, &FootParams::default()).is_empty());
+        // Parameters beyond any image find nothing; a step of every column, one column.
+        let step = step_image(32, 200, 90.0, 130, 190);
+        for p in [
+            FootParams {
+                half_step_px: usize::MAX,
+                ..FootParams::default()
+            },
+            FootParams {
+                side_px: usize::MAX,
+                ..FootParams::default()
+            },
+            FootParams {
+                border_px: usize::MAX,
+                ..FootParams::default()
+            },
+        ] {
+            assert!(detect(&step, &p).is_empty());
+        }
+        let wide = FootParams {
+            column_step: usize::MAX,
+            ..FootParams::default()
+        };
+        assert_eq!(detect(&step, &wide).len(), 1);
+        // A one-row bright line on a dark ground: steps on both sides of it, no level on either
+        // side of an edge; whatever is returned lies within the image.
+        let mut line = step_image(32, 200, 0.0, 100, 100);
+        for u in 0..32 {
+            line.data[120 * 32 + u] = 255;
+        }
+        for [_, v] in detect(&line, &FootParams::default()) {
+            assert!((110.0..130.0).contains(&v), "{v}");
+        }
         // Malformed images give nothing, never a panic.
         img.data.truncate(10);
         assert!(detect(&img, &FootParams::default()).is_empty());

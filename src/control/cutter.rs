@@ -62,7 +62,8 @@ pub const FOOT_SMOOTHING: f64 = 0.3;
 struct VisionState {
     last: Option<VisionCorrection>,
     /// The blade's seen-minus-kinematic lateral offset (m, along y_T), smoothed over the frames
-    /// that saw the foot, and the candidates of the last one; held while the foot is not seen.
+    /// that saw the foot, and how many candidates the last of them kept; held while the foot is
+    /// not seen.
     foot: Option<(f64, usize)>,
     /// Exposure time of the last fresh correction.
     t_valid: Option<f64>,

@@ -146,6 +146,8 @@ pub struct VisionGeometry {
     /// Half the blade's thickness: the face the camera sees lies this far beside the plane the
     /// kinematics put the blade in.
     half_thickness: f64,
+    /// Radius of a marker dot (m).
+    dot_radius: f64,
 }
 
 /// The foot line is looked for this far behind the kinematic foot, along the feed (m): clear of
@@ -153,7 +155,8 @@ pub struct VisionGeometry {
 /// the plate's width behind.
 pub const FOOT_BEHIND_M: (f64, f64) = (2.0e-3, 20.0e-3);
 /// Half-width of the band around the kinematic face line inside which a foot candidate counts
-/// (m): more than the camera's and the blade's mounting errors, less than the dot row's offset.
+/// (m): more than the camera's and the blade's mounting errors. Narrowed to half the gap between
+/// the line and the dots' rims when the dot row is closer than that.
 pub const FOOT_GATE_M: f64 = 5.0e-3;
 /// Least number of foot candidates for a measurement of the blade's offset.
 pub const FOOT_MIN_POINTS: usize = 5;
@@ -188,6 +191,7 @@ impl VisionGeometry {
             min_points: plan.vision.min_points.max(2),
             theta: plan.cutting_angle_rad,
             half_thickness: 0.5 * plan.object.material.blade_thickness_m.max(0.0),
+            dot_radius: 0.5 * plan.object.markers.diameter_m.max(0.0),
         }
     }
 
@@ -224,6 +228,8 @@ impl VisionGeometry {
         let feed = feed.try_normalize(1e-9)?;
         let side = (X_OC.translation.vector - p_T).dot(&y_T).signum();
         let face = side * self.half_thickness;
+        // Never as far out as the dots' rims (rising steps too), however close the row is.
+        let gate = FOOT_GATE_M.min(0.5 * (self.offset.abs() - self.dot_radius));
         let mut lateral: Vec<f64> = foot_px
             .iter()
             .filter_map(|&[u, v]| {
@@ -231,7 +237,7 @@ impl VisionGeometry {
                 let P = reconstruct_on_plane(X_OC, &ray, self.h)?.coords;
                 let behind = -(P - foot).dot(&feed);
                 let d = (P - foot).dot(&y_T) - face;
-                (behind >= FOOT_BEHIND_M.0 && behind <= FOOT_BEHIND_M.1 && d.abs() <= FOOT_GATE_M)
+                (behind >= FOOT_BEHIND_M.0 && behind <= FOOT_BEHIND_M.1 && d.abs() <= gate)
                     .then_some(d)
             })
             .filter(|d| d.is_finite())
@@ -413,6 +419,7 @@ pub(crate) mod tests {
             min_points: 3,
             theta: 0.3,
             half_thickness: 0.25e-3,
+            dot_radius: 2e-3,
         }
     }
 

@@ -195,13 +195,23 @@ impl ProjectedVision {
             .into_iter()
             .filter(|p| (p.z - h).abs() < 1e-9)
             .collect();
-        let (Some(a), Some(b)) = (on_top.first(), on_top.last()) else {
+        // The two points of the face on the top face's plane farthest apart (a vertex on the
+        // plane can appear twice).
+        let mut ends: Option<(nalgebra::Vector3<f64>, nalgebra::Vector3<f64>)> = None;
+        for (i, p) in on_top.iter().enumerate() {
+            for q in &on_top[i + 1..] {
+                if ends.is_none_or(|(a, b)| (q - p).norm() > (b - a).norm()) {
+                    ends = Some((*p, *q));
+                }
+            }
+        }
+        let Some((a, b)) = ends else {
             return Vec::new();
         };
-        let n = ((b - a).norm() / PROJECTED_FOOT_STEP_M).floor() as usize;
+        let n = (((b - a).norm() / PROJECTED_FOOT_STEP_M).floor() as usize).clamp(1, 1000);
         let X_CO = job.X_WC.inverse() * self.top.X_WO;
-        let p_C: Vec<[f64; 3]> = (0..=n.min(1000))
-            .map(|k| a + (b - a) * (k as f64 / n.max(1) as f64))
+        let p_C: Vec<[f64; 3]> = (0..=n)
+            .map(|k| a + (b - a) * (k as f64 / n as f64))
             .filter(|p| p.x >= 0.0 && p.x <= lx && p.y >= 0.0 && p.y <= ly)
             .map(|p| {
                 let q = X_CO * Point3::from(p);
