@@ -158,6 +158,9 @@ pub const FOOT_BEHIND_M: (f64, f64) = (2.0e-3, 20.0e-3);
 /// (m): more than the camera's and the blade's mounting errors. Narrowed to half the gap between
 /// the line and the dots' rims when the dot row is closer than that.
 pub const FOOT_GATE_M: f64 = 5.0e-3;
+/// Margin around the image box of the foot window within which candidates are reconstructed
+/// (px): the lens distortion bends the window's edges by less.
+pub const FOOT_BOX_MARGIN_PX: f64 = 8.0;
 /// Least number of foot candidates for a measurement of the blade's offset.
 pub const FOOT_MIN_POINTS: usize = 5;
 /// The tip must be this far below the top face for the plate to stand in it (m).
@@ -230,8 +233,26 @@ impl VisionGeometry {
         let face = side * self.half_thickness;
         // Never as far out as the dots' rims (rising steps too), however close the row is.
         let gate = FOOT_GATE_M.min(0.5 * (self.offset.abs() - self.dot_radius));
+        // The window's corners on the top face, in the image: candidates well outside their box
+        // are not undistorted at all (most are other rising steps, e.g. the dots' rims).
+        let X_CO = X_OC.inverse();
+        let mut corners = Vec::with_capacity(4);
+        for behind in [FOOT_BEHIND_M.0, FOOT_BEHIND_M.1] {
+            for d in [-gate, gate] {
+                let p = foot - feed * behind + y_T * (face + d);
+                corners.push(project(&self.cam, &(X_CO * Point3::from(p)).coords)?);
+            }
+        }
+        let (mut u0, mut u1, mut v0, mut v1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        for [u, v] in &corners {
+            u0 = u0.min(*u - FOOT_BOX_MARGIN_PX);
+            u1 = u1.max(*u + FOOT_BOX_MARGIN_PX);
+            v0 = v0.min(*v - FOOT_BOX_MARGIN_PX);
+            v1 = v1.max(*v + FOOT_BOX_MARGIN_PX);
+        }
         let mut lateral: Vec<f64> = foot_px
             .iter()
+            .filter(|&&[u, v]| u >= u0 && u <= u1 && v >= v0 && v <= v1)
             .filter_map(|&[u, v]| {
                 let ray = normalize_pixel(&self.cam, u, v)?;
                 let P = reconstruct_on_plane(X_OC, &ray, self.h)?.coords;

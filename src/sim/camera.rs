@@ -706,11 +706,16 @@ fn fill_coverage(buf: &mut [u8], w: usize, h: usize, poly: &[[f64; 2]], level: f
     }
     let c0 = (umin + 0.5).floor().max(0.0) as usize;
     let c1 = ((umax + 0.5).ceil().max(0.0) as usize).min(w);
-    let mut cov = vec![0.0_f64; h];
+    let level_u8 = level.round().clamp(0.0, 255.0) as u8;
+    let share = 1.0 / COVERAGE_SUBCOLUMNS as f64;
+    // Per row of a column: the partly covered share (`part`) and, as differences, the sub-columns
+    // that cover it whole (`full`), so each pixel is touched once.
+    let mut part = vec![0.0_f64; h + 1];
+    let mut full = vec![0.0_f64; h + 1];
     for c in c0..c1 {
         let (mut r_lo, mut r_hi) = (h, 0usize);
         for k in 0..COVERAGE_SUBCOLUMNS {
-            let x = c as f64 - 0.5 + (k as f64 + 0.5) / COVERAGE_SUBCOLUMNS as f64;
+            let x = c as f64 - 0.5 + (k as f64 + 0.5) * share;
             let (mut v0, mut v1) = (f64::MAX, f64::MIN);
             for (i, a) in poly.iter().enumerate() {
                 let b = poly[(i + 1) % poly.len()];
@@ -720,25 +725,44 @@ fn fill_coverage(buf: &mut [u8], w: usize, h: usize, poly: &[[f64; 2]], level: f
                     v1 = v1.max(v);
                 }
             }
-            if v0 >= v1 {
+            // Clipped to the image's rows [-0.5, h - 0.5].
+            let (v0, v1) = (v0.max(-0.5), v1.min(h as f64 - 0.5));
+            if v0.is_nan() || v1.is_nan() || v0 >= v1 {
                 continue;
             }
-            let lo = (v0 + 0.5).floor().max(0.0) as usize;
-            let hi = ((v1 + 0.5).ceil().max(0.0) as usize).min(h);
-            for (r, cv) in cov.iter_mut().enumerate().take(hi).skip(lo) {
-                let overlap = (v1.min(r as f64 + 0.5) - v0.max(r as f64 - 0.5)).max(0.0);
-                *cv += overlap / COVERAGE_SUBCOLUMNS as f64;
+            // Rows touched: the pixel row r spans [r - 0.5, r + 0.5].
+            let ra = ((v0 + 0.5).floor().max(0.0) as usize).min(h - 1);
+            let rb = ((v1 + 0.5).floor().max(0.0) as usize).min(h - 1);
+            if ra == rb {
+                part[ra] += (v1 - v0) * share;
+            } else {
+                part[ra] += (ra as f64 + 0.5 - v0) * share;
+                part[rb] += (v1 - (rb as f64 - 0.5)) * share;
+                if rb > ra + 1 {
+                    full[ra + 1] += share;
+                    full[rb] -= share;
+                }
             }
-            r_lo = r_lo.min(lo);
-            r_hi = r_hi.max(hi);
+            r_lo = r_lo.min(ra);
+            r_hi = r_hi.max(rb + 1);
         }
-        for (r, cv) in cov.iter_mut().enumerate().take(r_hi).skip(r_lo) {
-            let a = cv.clamp(0.0, 1.0);
+        let mut run = 0.0;
+        for r in r_lo..r_hi {
+            run += full[r];
+            let a = (run + part[r]).clamp(0.0, 1.0);
             let px = &mut buf[r * w + c];
-            *px = (f64::from(*px) * (1.0 - a) + level * a)
-                .round()
-                .clamp(0.0, 255.0) as u8;
-            *cv = 0.0;
+            if a >= 1.0 - 1e-9 {
+                *px = level_u8;
+            } else if a > 0.0 {
+                *px = (f64::from(*px) * (1.0 - a) + level * a)
+                    .round()
+                    .clamp(0.0, 255.0) as u8;
+            }
+            part[r] = 0.0;
+            full[r] = 0.0;
+        }
+        if r_hi <= h {
+            full[r_hi] = 0.0;
         }
     }
 }
