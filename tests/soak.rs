@@ -272,7 +272,14 @@ fn in_process_dry_runs_repeat_and_do_not_grow() {
             "--test-threads=1",
         ],
         &common::root(),
-        &[("MALLOC_ARENA_MAX", "1")],
+        // One arena, and a fixed mmap threshold: glibc otherwise raises the threshold to the
+        // largest block freed (the renderer's ray tables, megabytes), after which such blocks
+        // come from the heap and its resident size steps up by what fragmentation keeps, run to
+        // run, with the Rust heap flat.
+        &[
+            ("MALLOC_ARENA_MAX", "1"),
+            ("MALLOC_MMAP_THRESHOLD_", "131072"),
+        ],
         Guard {
             timeout: Duration::from_secs(300),
             address_space_kib: None,

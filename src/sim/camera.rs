@@ -193,6 +193,9 @@ pub struct Renderer {
     outline: Vec<Point3d>,
     drawn: Vec<usize>,
     zero3: Mat,
+    /// Row buffers of the blade's coverage fill, kept between frames.
+    cov_part: Vec<f64>,
+    cov_full: Vec<f64>,
 }
 
 /// Undistorts pixel points (OpenCV iterative inverse of Brown-Conrady) to normalized (x, y).
@@ -345,6 +348,8 @@ impl Renderer {
             outline: Vec::new(),
             drawn: Vec::new(),
             zero3: Mat::from_slice(&[0.0_f64; 3])?.try_clone()?,
+            cov_part: vec![0.0; h + 1],
+            cov_full: vec![0.0; h + 1],
         })
     }
 
@@ -682,7 +687,13 @@ impl Renderer {
         if buf.len() != w * h {
             return Err(VisionError::InvalidInput("canvas size".into()));
         }
-        fill_coverage(buf, w, h, &poly, self.opts.blade_level);
+        fill_coverage(
+            buf,
+            (w, h),
+            &poly,
+            self.opts.blade_level,
+            (&mut self.cov_part, &mut self.cov_full),
+        );
         Ok(())
     }
 }
@@ -695,10 +706,19 @@ const COVERAGE_SUBCOLUMNS: usize = 4;
 /// a pixel (the polygon's vertical extent there against the pixel's rows), averaged over them.
 /// OpenCV's anti-aliased fill widens a polygon by about half a pixel, which would put the edge
 /// the foot detector measures half a pixel off; this keeps every edge where it is.
-fn fill_coverage(buf: &mut [u8], w: usize, h: usize, poly: &[[f64; 2]], level: f64) {
+fn fill_coverage(
+    buf: &mut [u8],
+    (w, h): (usize, usize),
+    poly: &[[f64; 2]],
+    level: f64,
+    (part, full): (&mut Vec<f64>, &mut Vec<f64>),
+) {
     if poly.len() < 3 || buf.len() != w * h || w == 0 || h == 0 {
         return;
     }
+    // The row buffers are the renderer's, kept between frames (all zero between calls).
+    part.resize(h + 1, 0.0);
+    full.resize(h + 1, 0.0);
     let (mut umin, mut umax) = (f64::MAX, f64::MIN);
     for p in poly {
         umin = umin.min(p[0]);
@@ -710,8 +730,6 @@ fn fill_coverage(buf: &mut [u8], w: usize, h: usize, poly: &[[f64; 2]], level: f
     let share = 1.0 / COVERAGE_SUBCOLUMNS as f64;
     // Per row of a column: the partly covered share (`part`) and, as differences, the sub-columns
     // that cover it whole (`full`), so each pixel is touched once.
-    let mut part = vec![0.0_f64; h + 1];
-    let mut full = vec![0.0_f64; h + 1];
     for c in c0..c1 {
         let (mut r_lo, mut r_hi) = (h, 0usize);
         for k in 0..COVERAGE_SUBCOLUMNS {
