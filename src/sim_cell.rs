@@ -286,6 +286,8 @@ pub struct ServeEnd {
     pub model_mismatch: Vec<MismatchEntry>,
     /// The cut surface left uncut (mm^2), measured in the material.
     pub uncut_area_mm2: f64,
+    /// The area cut beside the surface that goes farthest (mm^2), measured in the material.
+    pub side_cut_area_mm2: f64,
     pub stats: ServeStats,
     /// Where the real (world) blade tip ended, in the world's O (m).
     pub final_tool_z_m: f64,
@@ -851,6 +853,7 @@ pub fn serve(
         truth: sim.truth(),
         model_mismatch: real.drawn,
         uncut_area_mm2: sim.uncut_area_mm2(),
+        side_cut_area_mm2: sim.side_cut_area_mm2(),
         stats,
         final_tool_z_m: blade.z_m,
         blade_in_material_at_end: blade.in_material,
@@ -945,6 +948,7 @@ pub struct TruthFile {
     pub final_tool_z_m: f64,
     pub blade_in_material_at_end: bool,
     pub uncut_area_mm2: f64,
+    pub side_cut_area_mm2: f64,
     pub model_mismatch: Vec<MismatchEntry>,
     pub served: ServeStats,
 }
@@ -970,6 +974,7 @@ impl TruthFile {
             final_tool_z_m: end.final_tool_z_m,
             blade_in_material_at_end: end.blade_in_material_at_end,
             uncut_area_mm2: end.uncut_area_mm2,
+            side_cut_area_mm2: end.side_cut_area_mm2,
             model_mismatch: end.model_mismatch.clone(),
             served: end.stats,
         }

@@ -861,6 +861,31 @@ fn separated_exactly_when_no_area_is_left_uncut() {
     }
 }
 
+/// The crack is where the blade really went (issue 12): a passage that runs beside the earlier
+/// cut meets uncut material and cuts a second surface, reported as `side_cut_area_mm2`. Without
+/// vision the pull's shift of the block (3 mm, and back as the cut nears its end) puts the
+/// passages beside each other; with it the blade stays in its own cut, which the pull holds open.
+#[test]
+fn without_vision_the_passages_cut_beside_each_other() {
+    let with = f(&paper().summary, "side_cut_area_mm2");
+    let s = &no_vision().summary;
+    let without = f(s, "side_cut_area_mm2");
+    // the face-to-face surface is about 203 mm x 100 mm
+    assert!(without > 5000.0, "{without} mm^2 beside: {s}");
+    assert!(without > 5.0 * with, "{with} vs {without} mm^2");
+    for (name, r) in [
+        ("paper", paper()),
+        ("no-vision", no_vision()),
+        ("wave", wave()),
+    ] {
+        let side = f(&r.summary, "side_cut_area_mm2");
+        assert!(
+            (0.0..=4.0 * 203.0 * 100.0).contains(&side),
+            "{name}: {side}"
+        );
+    }
+}
+
 /// A `/tf` transform as an isometry.
 fn tf_isometry(t: &Value) -> nalgebra::Isometry3<f64> {
     let g = |o: &str, k: &str| t[o][k].as_f64().expect("a number");

@@ -371,6 +371,7 @@ pub fn dry_run(
     summary.model_mismatch = world.drawn;
     summary.vision_model = Some(opts.vision_model);
     summary.uncut_area_mm2 = Some(sim.uncut_area_mm2());
+    summary.side_cut_area_mm2 = Some(sim.side_cut_area_mm2());
     // The cell (and its producer) first, then the camera thread, which ends once no producer is
     // left: no rendering is still running inside OpenCV when the process exits.
     drop(sim);
@@ -439,6 +440,7 @@ impl LoopEnd {
             model_mismatch: Vec::new(),
             vision_model: None,
             uncut_area_mm2: None,
+            side_cut_area_mm2: None,
             end: finish_kind.map(|k| match k {
                 FinishKind::Completed => "completed",
                 FinishKind::Withdrawn => "withdrawn",

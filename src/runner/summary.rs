@@ -89,6 +89,10 @@ pub struct Summary {
     /// The area of the face-to-face cut surface the run left uncut (mm^2), measured in the
     /// simulated material; 0 for a separated block, null for a real cell.
     pub uncut_area_mm2: Option<f64>,
+    /// The area cut beside the surface that goes farthest (mm^2): where a passage ran beside the
+    /// earlier cut and made a second cut surface, measured in the simulated material; null for a
+    /// real cell.
+    pub side_cut_area_mm2: Option<f64>,
 }
 
 /// Which controllers were on.
@@ -188,6 +192,9 @@ impl Summary {
         );
         if let Some(a) = self.uncut_area_mm2 {
             let _ = writeln!(s, "  uncut             {a:.0} mm^2 of the cut surface");
+        }
+        if let Some(a) = self.side_cut_area_mm2.filter(|a| *a > 0.0) {
+            let _ = writeln!(s, "  cut beside        {a:.0} mm^2 beside the farthest cut");
         }
         if self.dropped_log_messages > 0 {
             let _ = writeln!(

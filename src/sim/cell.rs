@@ -276,6 +276,11 @@ impl SimCell {
         self.material.uncut_area() * 1e6
     }
 
+    /// The area cut beside the surface that goes farthest (mm^2), for summary.json.
+    pub fn side_cut_area_mm2(&self) -> f64 {
+        self.material.side_cut_area() * 1e6
+    }
+
     /// The material (crack fronts, toughness), read-only.
     pub fn material(&self) -> &Material {
         &self.material

@@ -6,13 +6,26 @@
 //!   length s in [s_lo, s_hi], s_lo = -(distance from the start b back to the face along the start
 //!   tangent) <= 0, s_hi = D + (distance from the end a on to the face) >= D (no extension at an end
 //!   that lies outside the block). It is discretised in s (cells of `ds`, used for toughness and
-//!   deviation bookkeeping) and height z in [0, h] (rows of `dz`). Row j (centre z_j) has a crack
-//!   front `s_front[j]`, starting at the near face s_lo: material with s < s_front is cut.
+//!   deviation bookkeeping) and height z in [0, h] (rows of `dz`).
+//! - The crack is where the blade really went. Each row j (centre z_j) holds the cut surfaces the
+//!   edge made in it (at most [`MAX_CRACKS_PER_ROW`]), each cut from a start to a crack front
+//!   s_front and recording, at every cell centre its front passed, the edge's lateral offset
+//!   there. The edge runs in an existing surface where it lies within half that cut's width of
+//!   it: the opening delta(r) the pull leaves there (below), and at least the blade's thickness t
+//!   (the bevel of an edge nearer than t/2 opens into the cut), with r the distance behind that
+//!   surface's front or above the rows below that no surface crosses there. Farther beside every
+//!   surface it meets uncut material: a new surface begins, a branch off the surface it ran in
+//!   (a sharp front at once), a cut from the near face s_lo, or a plunge from the top. A
+//!   surface plunged from the top continues the one whose front reaches its start (but for the
+//!   self-tearing ligament). A row's cut is the surface, with its chain of parents, that covers
+//!   the most of the row: its front and its root's start are the row's front and start below,
+//!   and the area any other surface cut is `side_cut_area` (summary.json's `side_cut_area_mm2`).
 //! - The blade is a straight edge from the tip T along -z_T of length `blade_length`. Each row it
 //!   crosses inside the block footprint (plus [`FOOTPRINT_MARGIN_M`]) gives an edge point q_j,
 //!   projected onto C: s_edge(z_j) and the lateral offset n(z_j) along the left normal (-y', 1)/N.
-//! - Engaged rows (s_edge > s_front, front < s_hi) carry the indentation
-//!   delta = min(s_edge, s_hi) - s_front and the elastic (Mahvash-Hayward 2001) force k delta dz; w = sum of dz over engaged rows.
+//! - Engaged rows (s_edge > s_front of the surface the edge runs in, front < s_hi) carry the
+//!   indentation delta = min(s_edge, s_hi) - s_front and the elastic (Mahvash-Hayward 2001)
+//!   force k delta dz; w = sum of dz over engaged rows.
 //! - Rupture (paper eqs. 3-5, Atkins 2004): a row ruptures when its contact force per unit length
 //!   k_row delta reaches R/(1+xi^2), with xi = |v_z|/v_x of the blade relative to M in T while
 //!   v_x > 0 (xi = 0 otherwise, capped at [`XI_MAX`]). A row never cut yet (front at 0) meets the
@@ -54,8 +67,9 @@
 //!   gives delta_g = R/k; slicing lowers it by 1/(1+xi^2). An event is counted once per contact
 //!   episode, the first time delta_g exceeds `material.deformation_tolerance_m`; the episode ends
 //!   when the edge leaves uncut material (w = 0).
-//! - Cut deviation: each cell a row's front passes is recorded with the current lateral offset of
-//!   the edge from the planned curve; RMS and max over all cut cells.
+//! - Cut deviation: the lateral offsets recorded along each row's cut (the surface that goes
+//!   farthest, and its parents below its start: once separated, the surface that separated the
+//!   block); RMS and max over those cells. The cells cut beside it do not count.
 //! - Contact wrench on the tool in T: f_x = -F_press + friction_x, f_z = -sign(v_z) xi F_press +
 //!   friction_z, m_y = moment of the row forces about T (rows at distance u along -z_T).
 #![allow(non_snake_case)]
@@ -84,8 +98,12 @@ pub const FOOTPRINT_MARGIN_M: f64 = 2.0e-3;
 /// (8 dz tan theta: under 12 um at 20 deg on the paper's cubic, curvature up to 11 1/m, 1 um at
 /// 5 deg; against 0.5 mm cells; `edge_nodes_match_the_exact_projection`).
 pub const EDGE_NODE_ROWS: usize = 8;
-/// Largest grid the simulator accepts (cells), so that no plan can exhaust memory.
-pub const MAX_GRID_CELLS: usize = 20_000_000;
+/// Largest grid the simulator accepts (cells), so that no plan can exhaust memory: each row keeps
+/// up to [`MAX_CRACKS_PER_ROW`] surfaces of one `f32` per cell they pass (128 MB at most).
+pub const MAX_GRID_CELLS: usize = 8_000_000;
+/// Most cut surfaces a row keeps: beyond them an edge beside every surface of the row is taken to
+/// run in the nearest one (a bound on memory, not a law of the material).
+pub const MAX_CRACKS_PER_ROW: usize = 4;
 
 const TABLE_SEGMENTS: usize = 1024;
 
@@ -440,6 +458,128 @@ fn edge_on_curve(nodes: &[(usize, f64, f64)], j_lo: usize, j: usize) -> (f64, f6
     }
 }
 
+/// One cut surface in a row of the grid: the path one run of the blade's edge cut through it.
+#[derive(Debug, Clone)]
+struct Crack {
+    /// The surface is cut from `start` to `front` (s, m).
+    start: f64,
+    front: f64,
+    /// The cell of `lateral[0]`.
+    first_cell: usize,
+    /// The cut's lateral offset from the planned curve at each cell centre it has passed, from
+    /// `first_cell` on (m; NaN at a cell it did not pass).
+    lateral: Vec<f32>,
+    /// Where the edge cut it last (lateral offset, m): the offset of the cells not passed yet.
+    last_lateral: f64,
+    /// The surface it branched from (its start lies on that one's cut), if any.
+    parent: Option<usize>,
+}
+
+impl Crack {
+    fn new(s: f64, lateral: f64, parent: Option<usize>, cell: usize) -> Self {
+        Self {
+            start: s,
+            front: s,
+            first_cell: cell,
+            lateral: Vec::new(),
+            last_lateral: lateral,
+            parent,
+        }
+    }
+
+    /// The lateral offset of the cut at cell `i` (m).
+    fn lateral_at(&self, i: usize) -> f64 {
+        i.checked_sub(self.first_cell)
+            .and_then(|k| self.lateral.get(k))
+            .map(|v| f64::from(*v))
+            .filter(|v| v.is_finite())
+            .unwrap_or(self.last_lateral)
+    }
+
+    /// Records the cut at the cells `c0..c1` with the lateral offset `lateral`.
+    fn record(&mut self, c0: usize, c1: usize, lateral: f64) {
+        self.last_lateral = lateral;
+        if c1 <= c0 {
+            return;
+        }
+        if self.lateral.is_empty() {
+            self.first_cell = c0;
+        } else if c0 < self.first_cell {
+            let add = self.first_cell - c0;
+            self.lateral
+                .splice(0..0, std::iter::repeat_n(f32::NAN, add));
+            self.first_cell = c0;
+        }
+        let (k0, k1) = (c0 - self.first_cell, c1 - self.first_cell);
+        if self.lateral.len() < k1 {
+            self.lateral.resize(k1, f32::NAN);
+        }
+        for v in &mut self.lateral[k0..k1] {
+            *v = lateral as f32;
+        }
+    }
+}
+
+/// The surface a root (a surface that branched from none) of `k` is: the end of its chain of
+/// parents.
+fn root_of(cracks: &[Crack], mut k: usize) -> usize {
+    for _ in 0..cracks.len() {
+        match cracks.get(k).and_then(|c| c.parent) {
+            Some(p) => k = p,
+            None => break,
+        }
+    }
+    k
+}
+
+/// A row's cut as far as it goes: the surface (with its chain of parents back to its root) that
+/// covers the most of the row from its root's start to its front, earliest made on a tie.
+/// `(surface, root's start)`; None in a row not cut.
+fn row_surface(cracks: &[Crack]) -> Option<(usize, f64)> {
+    let mut best: Option<(usize, f64, f64)> = None;
+    for (k, c) in cracks.iter().enumerate() {
+        let start = cracks[root_of(cracks, k)].start;
+        let covered = c.front - start;
+        if best.is_none_or(|(_, _, b)| covered > b) {
+            best = Some((k, start, covered));
+        }
+    }
+    best.map(|(k, start, _)| (k, start))
+}
+
+/// (sum of squares, count, max) of the lateral offsets of the cells along the surface `k` and
+/// its chain of parents: each surface counts from its start's cell on, its parent below that.
+fn surface_deviation(
+    cracks: &[Crack],
+    k: usize,
+    s_lo: f64,
+    ds: f64,
+    n: usize,
+) -> (f64, usize, f64) {
+    let (mut sum, mut count, mut max) = (0.0, 0usize, 0.0f64);
+    let mut limit = usize::MAX;
+    let mut next = Some(k);
+    for _ in 0..cracks.len() {
+        let Some(c) = next.and_then(|k| cracks.get(k)) else {
+            break;
+        };
+        for (i, v) in (c.first_cell..).zip(&c.lateral) {
+            if i >= limit {
+                break;
+            }
+            if v.is_finite() {
+                let v = f64::from(*v);
+                sum += v * v;
+                count += 1;
+                max = max.max(v.abs());
+            }
+        }
+        limit = limit.min(cell_of(c.start, s_lo, ds, n));
+        next = c.parent;
+    }
+    (sum, count, max)
+}
+
 /// The arc-length cell (of `n` cells of `ds` from `s_lo`) holding s, clamped to the grid.
 fn cell_of(s: f64, s_lo: f64, ds: f64, n: usize) -> usize {
     let i = (s - s_lo) / ds;
@@ -464,11 +604,22 @@ pub struct Material {
     /// Rows whose centre lies below this height tear by themselves once the rows above are cut
     /// through (m): a property of the simulated foam.
     self_tearing_ligament: f64,
-    /// Crack front per height row (s, m).
+    /// The cut surfaces of each height row.
+    cracks: Vec<Vec<Crack>>,
+    /// The surface of its row the edge ran in at the previous tick (None: it did not cross the
+    /// row).
+    riding: Vec<Option<usize>>,
+    /// Each row's cut as far as it goes (see [`row_surface`]): its front (s, m)...
     front: Vec<f64>,
-    /// Where each row's cut begins (s, m): s_lo when the row was cut from the near face, else
-    /// where the blade plunged into it from the top (the wall before it is uncut).
+    /// ... and where it begins (s, m): s_lo when the row was cut from the near face, else where
+    /// the blade plunged into it from the top (the wall before it is uncut).
     start: Vec<f64>,
+    /// Which of its row's surfaces that cut ends in.
+    surface: Vec<Option<usize>>,
+    /// (sum of squares, count, max) of the lateral offsets along each row's cut (m).
+    row_dev: Vec<(f64, usize, f64)>,
+    /// Once separated, every row is through (the ligament below tore).
+    torn: bool,
     /// Where the edge crossed each row at the previous tick (s, m; NaN where it did not cross
     /// the row within the footprint): an edge that enters a row from the top, not through the
     /// near face, plunges into it.
@@ -481,9 +632,6 @@ pub struct Material {
     nodes: Vec<(usize, f64, f64)>,
     /// Toughness per arc-length cell (N/m).
     toughness: Vec<f64>,
-    dev_sum_sq: f64,
-    dev_count: usize,
-    dev_max: f64,
     deforming: bool,
     deformation_events: usize,
     peak_resistive: f64,
@@ -566,15 +714,17 @@ impl Material {
             s_lo,
             s_hi,
             self_tearing_ligament,
+            cracks: vec![Vec::new(); n_rows],
+            riding: vec![None; n_rows],
             front: vec![s_lo; n_rows],
             start: vec![s_lo; n_rows],
+            surface: vec![None; n_rows],
+            row_dev: vec![(0.0, 0, 0.0); n_rows],
+            torn: false,
             last_edge: vec![f64::NAN; n_rows],
             last_x: vec![f64::NAN; n_rows],
             nodes: Vec::with_capacity(n_rows / EDGE_NODE_ROWS + 2),
             toughness,
-            dev_sum_sq: 0.0,
-            dev_count: 0,
-            dev_max: 0.0,
             deforming: false,
             deformation_events: 0,
             peak_resistive: 0.0,
@@ -691,18 +841,45 @@ impl Material {
             s_tip.max(s_lo)
         };
         let mut z_uncut = f64::NEG_INFINITY;
-        for (j, (front, last)) in self.front.iter_mut().zip(&mut self.last_edge).enumerate() {
-            let previous = std::mem::replace(last, f64::NAN);
+        // The edge runs in an existing cut where it lies within half that cut's width of it: the
+        // opening delta(r) the pull leaves there, and at least the blade's thickness t (the
+        // bevel of an edge nearer than t/2 opens into the cut). Farther beside it, it cuts
+        // uncut material. r: the distance behind the surface's front, or above the rows below
+        // that no surface crosses there (`z_floor`, where the cuts end below).
+        let capture = |c: &Crack, s: f64, r_below: f64| {
+            let behind = if c.front < s_hi {
+                c.front - s
+            } else {
+                f64::INFINITY
+            };
+            let r = behind.min(r_below).clamp(0.0, h);
+            0.5 * p.blade_thickness * (a * r.sqrt()).max(1.0)
+        };
+        let lateral_ref = self.nodes.first().map_or(f64::NAN, |n| n.2);
+        let n_cells = self.toughness.len();
+        let i_ref = cell_of(s_ref, s_lo, self.ds, n_cells);
+        let torn = self.torn;
+        let mut z_floor = f64::NEG_INFINITY;
+        for j in 0..self.front.len() {
+            let previous = std::mem::replace(&mut self.last_edge[j], f64::NAN);
+            let was_riding = self.riding[j].take();
             let z = (j as f64 + 0.5) * self.dz;
             let u = if crosses { (z - tip.z) / e_M.z } else { -1.0 };
-            if u < 0.0 && z < h && a > 0.0 {
-                // Cut between the row's start and its front; uncut ahead of the front and in
-                // the wall before the start. A tip beyond a face of the block (in the run-in or
-                // the run-out) has no material under it: the rows are read half a cell inside
-                // the face instead, under the part of the edge that is in the block.
-                let wall = self.start.get(j).is_some_and(|st| s_ref < *st);
-                if s_ref >= *front || wall {
+            if u < 0.0 && z < h && a > 0.0 && !torn && s_ref.is_finite() {
+                // Cut where one of the row's surfaces runs under the tip (within the capture of
+                // its lateral offset); uncut ahead of every front and in the walls before the
+                // starts. A tip beyond a face of the block (in the run-in or the run-out) has no
+                // material under it: the rows are read half a cell inside the face instead,
+                // under the part of the edge that is in the block.
+                let spans = |c: &&Crack| c.start <= s_ref && s_ref < c.front;
+                let cut = self.cracks[j].iter().filter(spans).any(|c| {
+                    (c.lateral_at(i_ref) - lateral_ref).abs() <= capture(c, s_ref, z - z_floor)
+                });
+                if !cut {
                     z_uncut = z;
+                }
+                if !self.cracks[j].iter().any(|c| spans(&c)) {
+                    z_floor = z;
                 }
             }
             if !(z < h && u >= 0.0 && u <= p.blade_length) {
@@ -717,36 +894,114 @@ impl Material {
             if !s_edge.is_finite() {
                 continue;
             }
-            *last = s_edge;
+            self.last_edge[j] = s_edge;
             if s_edge <= s_lo {
                 continue;
             }
-            let Some(start) = self.start.get_mut(j) else {
+            if torn {
+                contact += self.dz;
+                face += face_contact(f64::INFINITY, z - z_uncut, p.contact_length, a, h) * self.dz;
                 continue;
+            }
+            let cracks = &mut self.cracks[j];
+            if !cracks.iter().any(|c| c.start <= s_edge && s_edge < c.front) {
+                z_floor = z;
+            }
+            let i_edge = cell_of(s_edge, s_lo, self.ds, n_cells);
+            let beside = |c: &Crack| (c.lateral_at(i_edge) - lateral).abs();
+            let r_below = z - z_floor;
+            let within = |c: &Crack| {
+                c.start <= s_edge && s_edge <= c.front && beside(c) <= capture(c, s_edge, r_below)
             };
-            if *front <= s_lo && !previous.is_finite() && s_edge - s_lo > self.ds {
-                // A row never cut that the edge enters from the top (it did not cross the row
-                // at the previous tick), not through the near face: the blade plunged in. It
-                // slits the row where it is; the wall between the face and the slit stays uncut.
-                *start = s_edge.min(s_hi);
-                *front = *start;
-            } else if s_edge < *start {
-                // The edge inside a row's uncut wall: it slits the wall there, and is taken to
-                // cut on to the earlier slit as it advances.
-                *start = s_edge;
+            let nearest = |cracks: &[Crack], only_within: bool| {
+                cracks
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, c)| !only_within || within(c))
+                    .min_by(|(_, x), (_, y)| beside(x).total_cmp(&beside(y)))
+                    .map(|(k, _)| k)
+            };
+            let was = was_riding.filter(|&k| k < cracks.len());
+            let inside = match was {
+                Some(k) if within(&cracks[k]) => Some(k),
+                _ => nearest(cracks, true),
+            };
+            let mut new_chain = false;
+            let k = if let Some(k) = inside {
+                // The edge enters an existing cut. A surface plunged from the top whose start
+                // the edge's own front has reached (but for a ligament that tears by itself)
+                // now continues that one.
+                if let Some(w) = was.filter(|&w| w != k) {
+                    let joins = cracks[k].parent.is_none()
+                        && cracks[k].start > s_lo
+                        && cracks[w].front >= cracks[k].start - lig
+                        && root_of(cracks, w) != k;
+                    if joins {
+                        cracks[k].parent = Some(w);
+                        new_chain = true;
+                    }
+                }
+                k
+            } else if let Some(w) =
+                was.filter(|&w| s_edge > cracks[w].front || s_edge < cracks[w].start)
+            {
+                // Ahead of the front of the surface it runs in, or back in the wall before its
+                // start: that surface follows the edge.
+                w
+            } else if cracks.len() >= MAX_CRACKS_PER_ROW {
+                nearest(cracks, false).unwrap_or(0)
+            } else {
+                // A new surface: a branch off the cut the edge ran in (it left that cut
+                // sideways), a cut from the near face, or a plunge from the top into the row.
+                let (s0, parent) = match was {
+                    Some(w) => (s_edge.min(s_hi), Some(w)),
+                    None if previous.is_finite() || s_edge - s_lo <= self.ds => (s_lo, None),
+                    None => (s_edge.min(s_hi), None),
+                };
+                let crack = Crack::new(s0, lateral, parent, cell_of(s0, s_lo, self.ds, n_cells));
+                new_chain = true;
+                // A surface begun but never cut (no cell, no branch off it) makes room for it.
+                let empty = (0..cracks.len()).find(|&k| {
+                    cracks[k].front <= cracks[k].start
+                        && cracks[k].lateral.is_empty()
+                        && Some(k) != parent
+                        && !cracks.iter().any(|c| c.parent == Some(k))
+                });
+                match empty {
+                    Some(k) => {
+                        cracks[k] = crack;
+                        k
+                    }
+                    None => {
+                        cracks.push(crack);
+                        cracks.len() - 1
+                    }
+                }
+            };
+            self.riding[j] = Some(k);
+            let c = &mut cracks[k];
+            let mut cells_cut = false;
+            if s_edge < c.start {
+                // The edge inside the wall before the surface's start: it slits the wall there.
+                let c1 = cell_of(c.start, s_lo, self.ds, n_cells);
+                let c0 = cell_of(s_edge, s_lo, self.ds, n_cells);
+                c.record(c0, c1, lateral);
+                c.start = s_edge;
+                cells_cut = true;
             }
-            if *start - s_lo <= lig {
+            if c.parent.is_none() && c.start > s_lo && c.start - s_lo <= lig {
                 // A wall thinner than the self-tearing ligament tears by itself.
-                *start = s_lo;
+                c.start = s_lo;
+                new_chain = true;
             }
-            if *front < s_hi && s_edge > *front {
+            if c.front < s_hi && s_edge > c.front {
                 let edge = s_edge.min(s_hi);
-                let mut delta = edge - *front;
-                let i = cell_of(*front, s_lo, self.ds, self.toughness.len());
+                let mut delta = edge - c.front;
+                let i = cell_of(c.front, s_lo, self.ds, n_cells);
                 let threshold = self.toughness.get(i).copied().unwrap_or(0.0) * slice_factor;
-                // A row that has been cut at all ends in a sharp crack front; a row never cut
-                // meets the blade with the block's free face (initiation, blunt loading).
-                let sharp = *front > s_lo;
+                // A surface that has been cut at all ends in a sharp crack front; a row never
+                // cut meets the blade with the block's free face (initiation, blunt loading).
+                let sharp = c.front > s_lo;
                 let k_row = if sharp {
                     p.stiffness * PROPAGATION_STIFFNESS_FACTOR
                 } else {
@@ -756,20 +1011,17 @@ impl Material {
                     // At the far face (edge at or beyond s_hi) the ligament left ahead of the
                     // edge has nothing behind it and tears through.
                     let new_front = if sharp && s_edge < s_hi {
-                        (edge - threshold / k_row).max(*front)
+                        (edge - threshold / k_row).max(c.front)
                     } else {
                         edge
                     };
-                    // Deviation of every cell centre the front passes.
-                    let c0 = ((*front - s_lo) / self.ds + 0.5).floor();
-                    let c1 = ((new_front - s_lo) / self.ds + 0.5).floor();
-                    if c1 > c0 {
-                        let n = c1 - c0;
-                        self.dev_sum_sq += n * lateral * lateral;
-                        self.dev_count += n as usize;
-                        self.dev_max = self.dev_max.max(lateral.abs());
-                    }
-                    *front = new_front;
+                    // The cut at every cell centre the front passes lies where the edge is.
+                    let centres = |f: f64| ((f - s_lo) / self.ds + 0.5).floor().max(0.0);
+                    let c0 = (centres(c.front) as usize).min(n_cells);
+                    let c1 = (centres(new_front) as usize).min(n_cells);
+                    c.record(c0, c1, lateral);
+                    cells_cut |= c1 > c0;
+                    c.front = new_front;
                     delta = edge - new_front;
                 }
                 let f_row = k_row * delta * self.dz;
@@ -783,18 +1035,28 @@ impl Material {
                 let ahead = delta.clamp(0.0, L);
                 face += (ahead + face_contact(0.0, z - z_uncut, L - ahead, a, h)) * self.dz;
                 z_uncut = z;
-            } else if s_edge <= *front && s_edge <= s_hi {
+            } else if s_edge <= c.front && s_edge <= s_hi {
                 contact += self.dz;
-                let behind = if *front < s_hi {
-                    *front - s_edge
+                let behind = if c.front < s_hi {
+                    c.front - s_edge
                 } else {
                     f64::INFINITY
                 };
                 face += face_contact(behind, z - z_uncut, p.contact_length, a, h) * self.dz;
             }
-            if s_hi - *front <= lig {
+            if s_hi - c.front <= lig {
                 // So does a ligament at the far face.
-                *front = s_hi;
+                c.front = s_hi;
+            }
+            // The row's cut as far as it goes, and the deviation along it when it changed.
+            if let Some((best, start)) = row_surface(cracks) {
+                let changed_best = self.surface[j] != Some(best) || self.start[j] != start;
+                self.surface[j] = Some(best);
+                self.front[j] = cracks[best].front;
+                self.start[j] = start;
+                if cells_cut || new_chain || changed_best {
+                    self.row_dev[j] = surface_deviation(cracks, best, s_lo, self.ds, n_cells);
+                }
             }
         }
         let f_slice = xi * f_press;
@@ -843,7 +1105,8 @@ impl Material {
         }
         self.contact = state;
         // Once every row above the self-tearing ligament is through, the ligament below tears.
-        if self.separated() {
+        if !self.torn && self.separated() {
+            self.torn = true;
             self.front.iter_mut().for_each(|f| *f = s_hi);
             self.start.iter_mut().for_each(|f| *f = s_lo);
         }
@@ -879,15 +1142,19 @@ impl Material {
         }
     }
 
-    /// (RMS, max) lateral deviation of the cut from the planned curve over all cut cells (m).
+    /// (RMS, max) lateral deviation from the planned curve of the cut that goes farthest in each
+    /// row (the surface that separated the block, once it did), over its cells (m).
     pub fn deviation(&self) -> (f64, f64) {
-        if self.dev_count == 0 {
+        let (sum, count, max) = self
+            .row_dev
+            .iter()
+            .fold((0.0, 0, 0.0f64), |(s, n, m), (rs, rn, rm)| {
+                (s + rs, n + rn, m.max(*rm))
+            });
+        if count == 0 {
             (0.0, 0.0)
         } else {
-            (
-                (self.dev_sum_sq / self.dev_count as f64).sqrt(),
-                self.dev_max,
-            )
+            ((sum / count as f64).sqrt(), max)
         }
     }
 
@@ -933,6 +1200,25 @@ impl Material {
             .zip(&self.front)
             .map(|(a, f)| ((a - self.s_lo).max(0.0) + (self.s_hi - f).max(0.0)) * self.dz)
             .sum()
+    }
+
+    /// The area cut beside each row's farthest cut (m^2): where a passage ran beside the earlier
+    /// cut and made a second surface, off the one that goes farthest (0 when every passage ran
+    /// in the earlier cut).
+    pub fn side_cut_area(&self) -> f64 {
+        let cells: usize = self
+            .cracks
+            .iter()
+            .zip(&self.row_dev)
+            .map(|(cracks, dev)| {
+                let all: usize = cracks
+                    .iter()
+                    .map(|c| c.lateral.iter().filter(|v| v.is_finite()).count())
+                    .sum();
+                all.saturating_sub(dev.1)
+            })
+            .sum();
+        cells as f64 * self.ds * self.dz
     }
 
     /// Fraction of the cut surface already cut (0..1).
@@ -1392,8 +1678,138 @@ pub(crate) mod tests {
             let (rms, max) = m.deviation();
             assert!((rms - offset.abs()).abs() < 1e-9, "rms {rms} for {offset}");
             assert!((max - offset.abs()).abs() < 1e-9);
-            assert!(m.dev_count > 0);
+            assert!(m.row_dev.iter().map(|r| r.1).sum::<usize>() > 0);
         }
+    }
+
+    /// How many rows of `dz` the edge engages in uncut material.
+    fn engaged_rows(c: &ContactState, dz: f64) -> f64 {
+        c.w_m / dz
+    }
+
+    #[test]
+    fn a_passage_beside_the_earlier_cut_meets_uncut_material_and_cuts_a_second_surface() {
+        let plan = crate::sim::tests::test_plan();
+        let R = plan.object.material.toughness_n_per_m;
+        let (depth, v) = (0.010, 0.01);
+        let mut m = test_material(&plan);
+        m.params.friction_shear = 0.0;
+        let t = m.params.blade_thickness;
+        // Passage 1 on the curve (y = 0.1), to x = 0.1.
+        drive(&mut m, 0.1, depth, 0.0, 0.1, v, 0.0, 0.0);
+        let front = m.fronts()[99];
+        // Passage 2 within t/2 of the cut: the bevel opens into it, no uncut material is met.
+        let inside = drive(&mut m, 0.1 + 0.4 * t, depth, 0.0, 0.09, v, 0.0, 0.0);
+        let peak_inside = inside.iter().map(|(_, c)| c.f_press_n).fold(0.0, f64::max);
+        assert!(peak_inside < 1e-9, "{peak_inside} N inside the cut");
+        assert!(m.side_cut_area() < 1e-12);
+        // Passage 3, 1 mm beside it: a new cut from the near face, at the full R w once
+        // initiated (R/k = 10 mm in).
+        let beside = drive(&mut m, 0.101, depth, 0.0, 0.09, v, 0.0, 0.0);
+        for (x, c) in beside.iter().filter(|(x, _)| (0.03..0.085).contains(x)) {
+            assert!(
+                (c.f_press_n - R * depth).abs() < 0.02 * R * depth,
+                "x {x}: {} N, R w = {} N",
+                c.f_press_n,
+                R * depth
+            );
+        }
+        // The farthest cut is still passage 1's (deviation 0); passage 3's, over the 10 rows
+        // from the face to its front, is cut beside it.
+        let (rms, _) = m.deviation();
+        assert!(rms < 1e-9, "{rms}");
+        let own = m.cracks[99][1].front;
+        let expected = 10.0 * m.dz * (own / m.ds + 0.5).floor() * m.ds;
+        assert!(
+            (m.side_cut_area() - expected).abs() < 1e-9,
+            "{} vs {expected} m^2",
+            m.side_cut_area()
+        );
+        assert!(own < front);
+        // Passage 4 runs in passage 3's cut to the far face: that surface now goes farthest,
+        // and the deviation is its 1 mm; passage 1's cut is the one beside it.
+        drive(&mut m, 0.101, depth, 0.0, 0.205, v, 0.0, 0.0);
+        let (rms, max) = m.deviation();
+        assert!(
+            (rms - 0.001).abs() < 1e-8 && (max - 0.001).abs() < 1e-8,
+            "{rms} {max}"
+        );
+        let passed = (front / m.ds + 0.5).floor();
+        assert!((m.side_cut_area() - 10.0 * m.dz * passed * m.ds).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_cut_left_sideways_branches_and_the_deviation_follows_the_branch() {
+        let plan = crate::sim::tests::test_plan();
+        let (depth, v) = (0.010, 0.01);
+        let mut m = test_material(&plan);
+        m.params.friction_shear = 0.0;
+        let R = plan.object.material.toughness_n_per_m;
+        drive(&mut m, 0.1, depth, 0.0, 0.1, v, 0.0, 0.0);
+        // In the cut up to x = 0.05, then 1 mm to the side, on past the far face (x = 0.2).
+        let along = drive(&mut m, 0.1, depth, 0.0, 0.05, v, 0.0, 0.0);
+        assert!(along.iter().all(|(_, c)| c.f_press_n < 1e-9));
+        let branch = drive(&mut m, 0.101, depth, 0.05, 0.205, v, 0.0, 0.0);
+        // A branch off a cut is a sharp front: the full R w within the process zone.
+        let zone = R / (PROPAGATION_STIFFNESS_FACTOR * m.params.stiffness);
+        for (x, c) in branch
+            .iter()
+            .filter(|(x, _)| (0.05 + zone + 1e-4..0.19).contains(x))
+        {
+            assert!(
+                (c.f_press_n - R * depth).abs() < 0.02 * R * depth,
+                "x {x}: {}",
+                c.f_press_n
+            );
+        }
+        let row = &m.cracks[99];
+        assert_eq!(row.len(), 2);
+        assert_eq!(row[1].parent, Some(0));
+        // The farthest cut: passage 1's cells below x = 0.05 (100 at 0 mm) and the branch's from
+        // there to the far face (300 at 1 mm).
+        let (rms, max) = m.deviation();
+        assert!((rms - (0.75f64).sqrt() * 1e-3).abs() < 5e-6, "{rms}");
+        assert!((max - 1e-3).abs() < 1e-8);
+        let n_side = ((row[0].front / m.ds + 0.5).floor() - 100.0).max(0.0);
+        assert!(
+            (m.side_cut_area() - 10.0 * m.dz * m.ds * n_side).abs() < 1e-9 + m.dz * m.ds * 10.0
+        );
+    }
+
+    #[test]
+    fn the_pull_opens_the_cut_wide_enough_to_hold_a_blade_beside_it() {
+        let plan = crate::sim::tests::test_plan();
+        let (depth, v, offset) = (0.010, 0.01, 0.5e-3);
+        // 12 N open the cut by delta_inf = F/(k h) = 4 mm far from uncut material; the cut's
+        // bottom is the uncut row 89 (centre 89.5 mm), so a row r above it is open by
+        // 4 mm sqrt(r/h): half of that reaches 0.5 mm from r = 6.25 mm, rows 96-99.
+        let pull = 12.0;
+        let steady = |pull: f64| {
+            let mut m = test_material(&plan);
+            m.params.friction_shear = 0.0;
+            assert!((pull / (m.params.stiffness * m.size.z) - 0.004).abs() < 1e-12 || pull == 0.0);
+            drive(&mut m, 0.1, depth, 0.0, 0.1, v, 0.0, pull);
+            let second = drive(&mut m, 0.1 + offset, depth, 0.0, 0.08, v, 0.0, pull);
+            let dz = m.dz;
+            second
+                .iter()
+                .filter(|(x, _)| (0.03..0.075).contains(x))
+                .map(|(_, c)| engaged_rows(c, dz))
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), w| {
+                    (lo.min(w), hi.max(w))
+                })
+        };
+        let (lo, hi) = steady(pull);
+        assert!(
+            (lo - 6.0).abs() < 1e-9 && (hi - 6.0).abs() < 1e-9,
+            "{lo}..{hi} rows"
+        );
+        // Without the pull the cut stays closed: the blade meets uncut material over all 10.
+        let (lo, hi) = steady(0.0);
+        assert!(
+            (lo - 10.0).abs() < 1e-9 && (hi - 10.0).abs() < 1e-9,
+            "{lo}..{hi} rows"
+        );
     }
 
     #[test]
