@@ -102,7 +102,8 @@ pub const EDGE_NODE_ROWS: usize = 8;
 /// up to [`MAX_CRACKS_PER_ROW`] surfaces of one `f32` per cell they pass (128 MB at most).
 pub const MAX_GRID_CELLS: usize = 8_000_000;
 /// Most cut surfaces a row keeps: beyond them an edge beside every surface of the row is taken to
-/// run in the nearest one (a bound on memory, not a law of the material).
+/// run in the nearest one at its s, else to cut on from the front nearest behind it (a bound on
+/// memory, not a law of the material).
 pub const MAX_CRACKS_PER_ROW: usize = 4;
 
 const TABLE_SEGMENTS: usize = 1024;
@@ -520,25 +521,30 @@ impl Crack {
     }
 }
 
-/// The surface a root (a surface that branched from none) of `k` is: the end of its chain of
-/// parents.
-fn root_of(cracks: &[Crack], mut k: usize) -> usize {
+/// The root of `k` (the surface at the end of its chain of parents, which branched from none),
+/// and the earliest start along that chain (a branch's wall slit back may reach below its
+/// root's start) (s, m).
+fn root_of(cracks: &[Crack], mut k: usize) -> (usize, f64) {
+    let mut start = cracks.get(k).map_or(f64::INFINITY, |c| c.start);
     for _ in 0..cracks.len() {
         match cracks.get(k).and_then(|c| c.parent) {
-            Some(p) => k = p,
+            Some(p) => {
+                k = p;
+                start = start.min(cracks.get(p).map_or(f64::INFINITY, |c| c.start));
+            }
             None => break,
         }
     }
-    k
+    (k, start)
 }
 
 /// A row's cut as far as it goes: the surface (with its chain of parents back to its root) that
-/// covers the most of the row from its root's start to its front, earliest made on a tie.
-/// `(surface, root's start)`; None in a row not cut.
+/// covers the most of the row from its chain's earliest start to its front, earliest made on a
+/// tie. `(surface, that start)`; None in a row not cut.
 fn row_surface(cracks: &[Crack]) -> Option<(usize, f64)> {
     let mut best: Option<(usize, f64, f64)> = None;
     for (k, c) in cracks.iter().enumerate() {
-        let start = cracks[root_of(cracks, k)].start;
+        let (_, start) = root_of(cracks, k);
         let covered = c.front - start;
         if best.is_none_or(|(_, _, b)| covered > b) {
             best = Some((k, start, covered));
@@ -548,7 +554,8 @@ fn row_surface(cracks: &[Crack]) -> Option<(usize, f64)> {
 }
 
 /// (sum of squares, count, max) of the lateral offsets of the cells along the surface `k` and
-/// its chain of parents: each surface counts from its start's cell on, its parent below that.
+/// its chain of parents: each surface counts from its start on, its parent below that. Computed
+/// in full where the chain changes; as a row's cut goes on, `step` adds its new cells.
 fn surface_deviation(
     cracks: &[Crack],
     k: usize,
@@ -574,10 +581,21 @@ fn surface_deviation(
                 max = max.max(v.abs());
             }
         }
-        limit = limit.min(cell_of(c.start, s_lo, ds, n));
+        limit = limit.min(centres_below(c.start, s_lo, ds, n));
         next = c.parent;
     }
     (sum, count, max)
+}
+
+/// How many of the `n` cell centres (of cells of `ds` from `s_lo`) lie at or below s: the index
+/// of the first cell whose centre lies beyond s (a front at s has passed the cells below it).
+fn centres_below(s: f64, s_lo: f64, ds: f64, n: usize) -> usize {
+    let c = ((s - s_lo) / ds + 0.5).floor();
+    if c.is_finite() && c > 0.0 {
+        (c as usize).min(n)
+    } else {
+        0
+    }
 }
 
 /// The arc-length cell (of `n` cells of `ds` from `s_lo`) holding s, clamped to the grid.
@@ -929,13 +947,18 @@ impl Material {
             let mut new_chain = false;
             let k = if let Some(k) = inside {
                 // The edge enters an existing cut. A surface plunged from the top whose start
-                // the edge's own front has reached (but for a ligament that tears by itself)
-                // now continues that one.
+                // the edge's own front has reached (but for a ligament that tears by itself, or
+                // the process zone the edge loads ahead of a sharp front, and the edge's advance
+                // in this tick) now continues that one.
                 if let Some(w) = was.filter(|&w| w != k) {
+                    let i = cell_of(cracks[k].start, s_lo, self.ds, n_cells);
+                    let zone = self.toughness.get(i).copied().unwrap_or(0.0)
+                        / (PROPAGATION_STIFFNESS_FACTOR * p.stiffness)
+                        + (s_edge - previous).max(0.0);
                     let joins = cracks[k].parent.is_none()
                         && cracks[k].start > s_lo
-                        && cracks[w].front >= cracks[k].start - lig
-                        && root_of(cracks, w) != k;
+                        && cracks[w].front >= cracks[k].start - lig.max(zone)
+                        && root_of(cracks, w).0 != k;
                     if joins {
                         cracks[k].parent = Some(w);
                         new_chain = true;
@@ -949,7 +972,25 @@ impl Material {
                 // start: that surface follows the edge.
                 w
             } else if cracks.len() >= MAX_CRACKS_PER_ROW {
-                nearest(cracks, false).unwrap_or(0)
+                // No room for another surface: the nearest one at the edge's s, else the one
+                // whose front lies nearest behind the edge (it cuts on from there), else the one
+                // that starts first (the edge slits its wall).
+                let spans = |c: &Crack| c.start <= s_edge && s_edge <= c.front;
+                let at_s = cracks
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, c)| spans(c))
+                    .min_by(|(_, x), (_, y)| beside(x).total_cmp(&beside(y)));
+                let behind = cracks
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, c)| c.front < s_edge)
+                    .max_by(|(_, x), (_, y)| x.front.total_cmp(&y.front));
+                let first = cracks
+                    .iter()
+                    .enumerate()
+                    .min_by(|(_, x), (_, y)| x.start.total_cmp(&y.start));
+                at_s.or(behind).or(first).map_or(0, |(k, _)| k)
             } else {
                 // A new surface: a branch off the cut the edge ran in (it left that cut
                 // sideways), a cut from the near face, or a plunge from the top into the row.
@@ -980,16 +1021,17 @@ impl Material {
             };
             self.riding[j] = Some(k);
             let c = &mut cracks[k];
-            let mut cells_cut = false;
+            let mut slit = false;
+            let mut front_cells = 0;
             if s_edge < c.start {
                 // The edge inside the wall before the surface's start: it slits the wall there.
-                let c1 = cell_of(c.start, s_lo, self.ds, n_cells);
-                let c0 = cell_of(s_edge, s_lo, self.ds, n_cells);
+                let c1 = centres_below(c.start, s_lo, self.ds, n_cells);
+                let c0 = centres_below(s_edge, s_lo, self.ds, n_cells);
                 c.record(c0, c1, lateral);
                 c.start = s_edge;
-                cells_cut = true;
+                slit = true;
             }
-            if c.parent.is_none() && c.start > s_lo && c.start - s_lo <= lig {
+            if c.start > s_lo && c.start - s_lo <= lig {
                 // A wall thinner than the self-tearing ligament tears by itself.
                 c.start = s_lo;
                 new_chain = true;
@@ -1016,11 +1058,10 @@ impl Material {
                         edge
                     };
                     // The cut at every cell centre the front passes lies where the edge is.
-                    let centres = |f: f64| ((f - s_lo) / self.ds + 0.5).floor().max(0.0);
-                    let c0 = (centres(c.front) as usize).min(n_cells);
-                    let c1 = (centres(new_front) as usize).min(n_cells);
+                    let c0 = centres_below(c.front, s_lo, self.ds, n_cells);
+                    let c1 = centres_below(new_front, s_lo, self.ds, n_cells);
                     c.record(c0, c1, lateral);
-                    cells_cut |= c1 > c0;
+                    front_cells = c1.saturating_sub(c0);
                     c.front = new_front;
                     delta = edge - new_front;
                 }
@@ -1054,8 +1095,15 @@ impl Material {
                 self.surface[j] = Some(best);
                 self.front[j] = cracks[best].front;
                 self.start[j] = start;
-                if cells_cut || new_chain || changed_best {
+                if slit || new_chain || changed_best {
                     self.row_dev[j] = surface_deviation(cracks, best, s_lo, self.ds, n_cells);
+                } else if front_cells > 0 && best == k {
+                    // The row's cut went on by new cells: added to its deviation as they are.
+                    let v = f64::from(lateral as f32);
+                    let dev = &mut self.row_dev[j];
+                    dev.0 += front_cells as f64 * v * v;
+                    dev.1 += front_cells;
+                    dev.2 = dev.2.max(v.abs());
                 }
             }
         }
@@ -1736,6 +1784,60 @@ pub(crate) mod tests {
         );
         let passed = (front / m.ds + 0.5).floor();
         assert!((m.side_cut_area() - 10.0 * m.dz * passed * m.ds).abs() < 1e-9);
+        assert_row_deviation_is_the_chains(&m);
+    }
+
+    /// Each row's deviation as `step` keeps it, against the chain walked again in full.
+    fn assert_row_deviation_is_the_chains(m: &Material) {
+        for (j, cracks) in m.cracks.iter().enumerate() {
+            let Some((best, _)) = row_surface(cracks) else {
+                continue;
+            };
+            let full = surface_deviation(cracks, best, m.s_lo, m.ds, m.toughness.len());
+            let kept = m.row_dev[j];
+            assert_eq!(kept.1, full.1, "row {j}");
+            assert!(
+                (kept.0 - full.0).abs() <= 1e-12 * full.0.max(1e-18),
+                "row {j}"
+            );
+            assert_eq!(kept.2, full.2, "row {j}");
+        }
+    }
+
+    #[test]
+    fn a_plunge_is_joined_by_the_cut_that_reaches_it_from_the_near_face() {
+        let plan = crate::sim::tests::test_plan();
+        // No self-tearing ligament: only the process zone ahead of the front joins the cuts.
+        let mut m = match Material::new(&plan, 0.12, 0.005, 0.5e-3, 1e-3, 0.0) {
+            Ok(m) => m,
+            Err(e) => panic!("{e}"),
+        };
+        m.params.friction_shear = 0.0;
+        let (depth, v, h): (f64, f64, f64) = (0.010, 0.01, m.size.z);
+        // Down into the block from above at x = 0.05, then on through the far face.
+        let steps = ((depth + 0.002) / (v * 1e-3)).round() as usize;
+        for i in 0..=steps {
+            let z_tip = h + 0.002 - v * 1e-3 * i as f64;
+            m.step(
+                &blade_pose(0.05, 0.1, z_tip),
+                &Vector3::new(0.0, 0.0, v),
+                0.0,
+            );
+        }
+        drive(&mut m, 0.1, depth, 0.05, 0.205, v, 0.0, 0.0);
+        let top = m.front.len() - 1;
+        assert!((m.starts()[top] - 0.05).abs() < 1e-3, "{}", m.starts()[top]);
+        assert!(m.uncut_area() > 0.0);
+        // A passage from the near face reaches the plunge's start: the wall is cut, the row
+        // runs face to face in one surface.
+        drive(&mut m, 0.1, depth, 0.0, 0.205, v, 0.0, 0.0);
+        let (s_lo, s_hi) = m.extent();
+        for j in (m.front.len() - 10)..m.front.len() {
+            assert_eq!(m.starts()[j], s_lo, "row {j}");
+            assert_eq!(m.fronts()[j], s_hi, "row {j}");
+        }
+        assert!(m.side_cut_area() < 1e-12, "{}", m.side_cut_area());
+        assert_row_deviation_is_the_chains(&m);
     }
 
     #[test]
@@ -1771,9 +1873,8 @@ pub(crate) mod tests {
         assert!((rms - (0.75f64).sqrt() * 1e-3).abs() < 5e-6, "{rms}");
         assert!((max - 1e-3).abs() < 1e-8);
         let n_side = ((row[0].front / m.ds + 0.5).floor() - 100.0).max(0.0);
-        assert!(
-            (m.side_cut_area() - 10.0 * m.dz * m.ds * n_side).abs() < 1e-9 + m.dz * m.ds * 10.0
-        );
+        assert!((m.side_cut_area() - 10.0 * m.dz * m.ds * n_side).abs() < 1e-12);
+        assert_row_deviation_is_the_chains(&m);
     }
 
     #[test]
