@@ -99,6 +99,10 @@ const GL_WEIGHTS: [f64; 5] = [
 const PANELS: usize = 64;
 /// Target absolute error of one adaptive panel integral (m).
 const PANEL_TOL: f64 = 1e-13;
+/// Relative error at which a panel integral stops being refined whatever its size: rounding
+/// alone exceeds the absolute tolerance on a curve far longer than a block (a bad plan's 1e6 m),
+/// where the halving would then run to MAX_DEPTH everywhere (2^30 panels).
+const PANEL_REL_TOL: f64 = 1e-15;
 /// Maximum recursion depth of the adaptive quadrature.
 const MAX_DEPTH: u32 = 30;
 
@@ -230,7 +234,10 @@ impl Curve {
         let left = self.gauss(x0, m);
         let right = self.gauss(m, x1);
         let both = left + right;
-        if !both.is_finite() || depth >= MAX_DEPTH || (both - whole).abs() <= tol {
+        if !both.is_finite()
+            || depth >= MAX_DEPTH
+            || (both - whole).abs() <= tol.max(PANEL_REL_TOL * both.abs())
+        {
             return both;
         }
         self.adapt(x0, m, left, 0.5 * tol, depth + 1)
@@ -736,6 +743,19 @@ mod tests {
         let (x, y) = c.point_at(0.1);
         assert!((x - (0.01 + 0.1 / m)).abs() < 1e-12);
         assert!((y - (0.02 + 0.5 * x)).abs() < 1e-15);
+    }
+
+    /// A plan whose curve starts a million metres away is refused by the bounds table, but the
+    /// loader still builds its curve to check the rest: the quadrature must end (it used to
+    /// halve every panel down to 2^30 pieces, rounding never meeting the absolute tolerance).
+    #[test]
+    fn a_line_a_million_metres_long_has_its_closed_form_length() {
+        let c = curve(vec![0.1, 2.0], -1e6, 0.2);
+        let m = 5.0f64.sqrt();
+        assert!((c.length() - (1e6 + 0.2) * m).abs() < 1e-9 * c.length());
+        assert!((c.arc_length(0.0) - 1e6 * m).abs() < 1e-9 * c.length());
+        let x = c.x_at(0.5 * c.length());
+        assert!((x - (0.5 * (0.2 - 1e6))).abs() < 1e-6, "{x}");
     }
 
     #[test]
