@@ -545,7 +545,7 @@ fn render_text(out: &DiffOutput) -> String {
             (None, false) => "NOT separated".into(),
         };
         let v = |f: &dyn Fn(&Summary) -> String| (f(r.old), f(r.new));
-        let rows: [(&str, (String, String)); 9] = [
+        let rows: [(&str, (String, String)); 10] = [
             ("verdict", v(&verdict)),
             ("passages", v(&|x| x.passages.to_string())),
             ("simulated time", v(&|x| format!("{:.1} s", x.sim_time_s))),
@@ -570,6 +570,14 @@ fn render_text(out: &DiffOutput) -> String {
                 "uncut area",
                 v(&|x| {
                     x.uncut_area_mm2
+                        .map(|a| format!("{a:.0} mm^2"))
+                        .unwrap_or_else(|| "-".into())
+                }),
+            ),
+            (
+                "cut beside",
+                v(&|x| {
+                    x.side_cut_area_mm2
                         .map(|a| format!("{a:.0} mm^2"))
                         .unwrap_or_else(|| "-".into())
                 }),

@@ -1,7 +1,7 @@
 //! The cutting material: crack fronts on the cut surface, press/slice rupture, face friction.
 //!
 //! # Model (all in the material frame M, the real undeformed object; SI units)
-//! - The crack surface lies under the PLANNED curve C (eqs. 9-10) in M, extended from the curve's
+//! - The cut is parametrised along the PLANNED curve C (eqs. 9-10) in M, extended from the curve's
 //!   ends along its end tangents to the block's faces (the material exists from face to face): arc
 //!   length s in [s_lo, s_hi], s_lo = -(distance from the start b back to the face along the start
 //!   tangent) <= 0, s_hi = D + (distance from the end a on to the face) >= D (no extension at an end

@@ -6,8 +6,9 @@
 //! - [`arm`]: the cutter follows its joint commands through a first-order lag (the KRC's own joint
 //!   controller, `cell.joint_lag_s`); the puller is a Cartesian impedance holding the grasp while it
 //!   applies f_p (eqs. 7-8), modelled in Cartesian space only, its joints held at `q0_puller`.
-//! - [`material`]: the cut surface under the planned curve, discretised in arc length s and height z,
-//!   a crack front per height row, Mahvash-Hayward elastic loading before rupture, rupture at the
+//! - [`material`]: the cut surfaces the blade really made, discretised along the planned curve in
+//!   arc length s (each cell with its lateral offset from the curve) and in height z, a crack front
+//!   per surface and height row, Mahvash-Hayward elastic loading before rupture, rupture at the
 //!   press/slice toughness R/(1+xi^2) (paper eqs. 3-5, Atkins 2004), friction on the blade faces
 //!   2 L_eff tau_f w (eq. 6) with L_eff reduced by the pull, toughness regions, the
 //!   global-deformation defect (eq. 2's U term made visible) and the cut deviation.
