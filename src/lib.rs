@@ -8,6 +8,7 @@ pub mod build_info;
 pub mod cell;
 pub mod cli;
 pub mod control;
+pub mod cut_opening;
 pub mod diff;
 pub mod feasibility;
 pub mod hw;

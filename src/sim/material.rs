@@ -809,11 +809,8 @@ impl Material {
         let crosses = finite_pose && e_M.z > 1e-6;
         let lig = self.self_tearing_ligament;
         // The opening's profile: delta(r) / t = a sqrt(r) (r < h), a = delta_inf / (t sqrt(h)).
-        let a = if pull_n.is_finite() && pull_n > 0.0 && h > 0.0 {
-            pull_n / (p.stiffness * h) / (p.blade_thickness * h.sqrt())
-        } else {
-            0.0
-        };
+        let a = crate::cut_opening::opening_far_m(pull_n, p.stiffness, h)
+            / (p.blade_thickness * h.sqrt());
         // The rows the edge crosses, and its projection onto the curve at every
         // EDGE_NODE_ROWS-th of them and the last (interpolated between).
         let edge_u = |j: usize| {
@@ -1267,6 +1264,41 @@ impl Material {
             })
             .sum();
         cells as f64 * self.ds * self.dz
+    }
+
+    /// How deep the cut runs at arc length `s` (m): from the top face down to the lowest of the
+    /// rows cut through there without an uncut row between (the whole height once separated).
+    pub fn depth_at(&self, s: f64) -> f64 {
+        if self.torn {
+            return self.size.z;
+        }
+        let through = self
+            .start
+            .iter()
+            .zip(&self.front)
+            .rev()
+            .take_while(|(a, f)| **a <= s && (s < **f || **f >= self.s_hi) && **f > **a)
+            .count();
+        let lowest = self.front.len() - through;
+        if through == 0 {
+            0.0
+        } else {
+            (self.size.z - lowest as f64 * self.dz).max(0.0)
+        }
+    }
+
+    /// The cut's opening on the top face at arc length `s` under the pull `pull_n` (N), by
+    /// [`crate::cut_opening::opening_m`] at the distance to the nearest uncut material: behind the
+    /// top row's front (unless that front is at the far face), or down to the cut's depth there,
+    /// whichever is less (m; 0 where the top row is not cut).
+    pub fn top_opening(&self, s: f64, pull_n: f64) -> f64 {
+        // A front at the far face has no uncut material ahead of it (as for the friction).
+        let behind =
+            self.front
+                .last()
+                .map_or(0.0, |&f| if f < self.s_hi { f - s } else { f64::INFINITY });
+        let r = behind.min(self.depth_at(s));
+        crate::cut_opening::opening_m(pull_n, self.params.stiffness, self.size.z, r)
     }
 
     /// Fraction of the cut surface already cut (0..1).
