@@ -212,6 +212,16 @@ fn the_paper_plan_separates_the_block_passage_after_passage_without_defects() {
         "with vision the cut follows the material's line: {rms} mm RMS"
     );
     assert!(f(s, "cut_deviation_max_mm") >= rms);
+    // The pull opens the cut and the dots move with their side: by half the opening, which at
+    // the cut's full depth is delta_inf / 2 = F / (2 k h). The puller pulls by 7.0 N of the
+    // planned 8 N (its impedance against the 3 mm placement error), the world's foam is within
+    // 10 % of the plan's 20 kPa: between 7.0 / (2 1.1 k h) = 1.59 mm and 8 / (2 0.9 k h) =
+    // 2.22 mm. Through all that the vision controller held the line (the RMS above).
+    let open = f(s, "marker_opening_max_mm");
+    assert!(
+        (1.59..=2.23).contains(&open),
+        "the dots moved with their side by up to {open} mm"
+    );
     // Fig. 5: each passage cuts further along the curve until the end is reached.
     let per = s["per_passage"].as_array().expect("per_passage");
     assert_eq!(per.len() as u64, passages);
@@ -507,6 +517,8 @@ fn the_pull_lowers_the_friction_on_the_blade() {
     );
     assert!(f(s, "peak_friction_force_n") >= f(&paper().summary, "peak_friction_force_n"));
     assert_eq!(s["controllers"]["pull"], false);
+    // Without a pull the cut stays closed: the dots stay where they were placed.
+    assert_eq!(f(s, "marker_opening_max_mm"), 0.0);
 }
 
 #[test]

@@ -365,6 +365,7 @@ impl VisionBench {
                     &self.X_OC,
                     self.s_tool,
                     None,
+                    None,
                 )
                 .is_ok(),
             Err(_) => false,

@@ -30,6 +30,7 @@ type Jac = SMatrix<f64, 6, DOF>;
 
 use super::force::{ForceController, TareStatus};
 use super::law::{cartesian_law, VisionOffset};
+use super::opening::OpeningEstimate;
 use super::passage::{Event, EventKind, Finish, FinishKind, PassageMachine, Phase, Setpoint};
 use super::pulling::puller_command;
 use super::supervisor::{
@@ -147,6 +148,8 @@ pub struct CutterController {
     tare_failed: bool,
     vision: VisionGeometry,
     vision_state: VisionState,
+    /// The cut's opening at the dots, from the depth the passages reached (step 3's model).
+    opening: OpeningEstimate,
     k_p_vision: f64,
     k_r_vision: f64,
     offset: VisionOffset,
@@ -282,6 +285,7 @@ impl CutterController {
             tare_failed: false,
             vision: VisionGeometry::new(plan),
             vision_state: VisionState::default(),
+            opening: OpeningEstimate::new(plan, machine.curve().length()),
             k_p_vision: plan.vision.k_p,
             k_r_vision: plan.vision.k_r,
             offset: VisionOffset::default(),
@@ -478,7 +482,7 @@ impl CutterController {
 
         let (X_WT, X_OT, J_O) = self.measure(&q, &mut terms);
         let (zdot, tare_fault) = self.force_term(t, input, &X_WT, &mut terms, &mut events);
-        let fresh = self.vision_term(t, input, &q, &mut events);
+        let fresh = self.vision_term(t, input, &q, &X_OT, &mut events);
         let (sp, phase, X_OT_planned) = match self.passage_term(t, &X_OT, zdot, &mut events) {
             Ok(step) => step,
             Err(PassageEnd::Stop(v)) => return self.stop_output(t, v, puller, terms, events),
@@ -553,15 +557,33 @@ impl CutterController {
     /// the tool where they were at the exposure (the measured joints closest to it); the last
     /// correction held when too few dots are seen; integrated into the path offset. Vision
     /// corrects from the approach on, so that the blade enters the material already on the seen
-    /// cut line. Returns whether this tick brought a fresh correction.
+    /// cut line. The dots beside the cut move with their side as the pull opens it: the depth
+    /// the tip reached (X_OT, measured) feeds the opening model that moves them back
+    /// ([`OpeningEstimate`]). Returns whether this tick brought a fresh correction.
     fn vision_term(
         &mut self,
         t: f64,
         input: &TickInput,
         q: &Joints,
+        X_OT: &Isometry3<f64>,
         events: &mut Vec<Event>,
     ) -> bool {
         let q = *q;
+        // The pull on the block: the reaction to the wrench on the puller's hooks, in O.
+        if let Some(w) = &input.puller_wrench {
+            let f_G = Vector3::new(w.wrench_S[0], w.wrench_S[1], w.wrench_S[2]);
+            self.opening
+                .measure_pull(&(self.pull.X_OG.rotation * -f_G), self.dt);
+        }
+        // The edge from the tip (T) up along -z_T to the top face.
+        let (p_OT, z_T) = (X_OT.translation.vector, X_OT.rotation * Vector3::z());
+        let depth = self.vision.top_height() - p_OT.z;
+        if depth > 0.0 && z_T.z < -1e-6 {
+            let top = p_OT - z_T * (depth / -z_T.z);
+            let curve = self.machine.curve();
+            self.opening
+                .record_edge(curve.arc_length(p_OT.x), depth, curve.arc_length(top.x));
+        }
         if self.history.len() >= JOINT_HISTORY {
             self.history.pop_front();
         }
@@ -596,6 +618,7 @@ impl CutterController {
                 &X_OC,
                 s_tool,
                 blade_shift,
+                Some((&self.opening, self.options.pull)),
             ) {
                 Ok(c) => {
                     if self.vision_state.lost {

@@ -9,6 +9,7 @@
 pub mod cutter;
 pub mod force;
 pub mod law;
+pub mod opening;
 pub mod passage;
 pub mod pulling;
 pub mod supervisor;

@@ -279,6 +279,11 @@ impl VisionGeometry {
         })
     }
 
+    /// Height of the block's top face in O (m).
+    pub fn top_height(&self) -> f64 {
+        self.h
+    }
+
     /// Largest lookahead distance (m).
     pub fn lookahead_max(&self) -> f64 {
         self.look_max
@@ -287,7 +292,11 @@ impl VisionGeometry {
     /// Eqs. 17-19 for one image: `points_px` (all detected dots, distorted pixels), the camera pose
     /// X_OC at the exposure, and the arc length `s_tool` of the tool point along C. With
     /// `blade_shift` (the seen-minus-kinematic offset of the blade, a horizontal vector in O from
-    /// [`Self::foot_offset`]), the reconstructed dots are moved by its opposite first.
+    /// [`Self::foot_offset`]), the reconstructed dots are moved by its opposite first. With
+    /// `opening` (the cut's opening the controller's model predicts at each dot, and whether the
+    /// pull is on), each dot is moved back by the shift of its side
+    /// ([`crate::control::opening::OpeningEstimate::dot_shift`]) before the line is fitted.
+    #[allow(clippy::too_many_arguments)]
     pub fn correction(
         &self,
         curve: &Curve,
@@ -296,6 +305,7 @@ impl VisionGeometry {
         X_OC: &Isometry3<f64>,
         s_tool: f64,
         blade_shift: Option<Vector3<f64>>,
+        opening: Option<(&crate::control::opening::OpeningEstimate, bool)>,
     ) -> Result<VisionCorrection, VisionError> {
         let finite_pose = X_OC.translation.vector.iter().all(|v| v.is_finite())
             && X_OC.rotation.coords.iter().all(|v| v.is_finite());
@@ -328,7 +338,12 @@ impl VisionGeometry {
             if (c.y - curve.y(c.x)).abs() > LATERAL_GATE_M {
                 continue;
             }
-            let ahead = curve.arc_length(c.x) - s_tool;
+            let s_dot = curve.arc_length(c.x);
+            // The dot moved with its side of the opened cut: back onto where it was placed.
+            if let Some((model, pulling)) = opening {
+                P -= curve.left_normal(c.x) * model.dot_shift(s_dot, pulling);
+            }
+            let ahead = s_dot - s_tool;
             if ahead >= lo && ahead <= hi {
                 dots.push((ahead, Vector2::new(P.x, P.y)));
             }
@@ -476,7 +491,7 @@ pub(crate) mod tests {
         }
         // tool at x = 0.08: s_tool = 0.08; dots 0.09 .. 0.125 ahead are used.
         let c = geo
-            .correction(&curve, 1.0, &px, &X_OC, 0.08, None)
+            .correction(&curve, 1.0, &px, &X_OC, 0.08, None, None)
             .expect("correction");
         assert_eq!(c.cut_points_O.len(), 4);
         // dots at x_dot = x - offset sin(delta): the first used cut point is near x = 0.09.
@@ -494,10 +509,62 @@ pub(crate) mod tests {
             assert!((p[2] - 0.1).abs() < 1e-15);
         }
         // Too few dots ahead: typed error.
-        let e = geo.correction(&curve, 1.0, &px[..3], &X_OC, 0.08, None);
+        let e = geo.correction(&curve, 1.0, &px[..3], &X_OC, 0.08, None, None);
         assert!(matches!(e, Err(VisionError::TooFewPoints { .. })));
-        let e = geo.correction(&curve, 1.0, &px, &X_OC, f64::NAN, None);
+        let e = geo.correction(&curve, 1.0, &px, &X_OC, f64::NAN, None, None);
         assert_eq!(e, Err(VisionError::NonFinite));
+    }
+
+    /// The pull opens the cut and the dots move with their side by half the opening (the
+    /// simulated material's law, at the depth the cut reached): fitted as they are seen, the line
+    /// is off by that much and turned where the depth changes along the cut; with the opening
+    /// estimate, eqs. 18-19 give the true line's dp_y and dR again.
+    #[test]
+    fn dots_moved_by_the_opening_cut_are_moved_back_before_the_line_is_fitted() {
+        let curve = Curve::new(&CurveSpec {
+            coefficients: vec![0.1],
+            x_start_m: 0.0,
+            x_end_m: 0.2,
+        })
+        .expect("curve");
+        // The paper's block and pull on the straight curve y = 0.1 (s = x): 8 N on 20 kPa over
+        // 100 mm open the cut by 4 mm sqrt(D / 100 mm).
+        let mut plan = crate::testing::sim_plan();
+        plan.object.material.stiffness_n_per_m2 = 20_000.0;
+        plan.pull.wrench_O = nalgebra::Vector6::new(0.0, 8.0, 0.0, 0.0, 0.0, 0.0);
+        let offset = 0.01;
+        plan.object.markers.offset_m = offset;
+        let depth = |s: f64| 0.010 + 0.3 * s;
+        let mut opening = crate::control::opening::OpeningEstimate::new(&plan, 0.2);
+        // The depth reached at the dots (in the middle of the estimate's 1 mm bins).
+        let xs: Vec<f64> = (0..12).map(|i| 0.0655 + 0.01 * i as f64).collect();
+        for &x in &xs {
+            opening.record(x, depth(x));
+        }
+        let d = 0.002;
+        let X_OC = camera_pose(0.12, 0.1);
+        let geo = geometry(offset);
+        let mut px = Vec::new();
+        for &x in &xs {
+            let half = 0.5 * crate::cut_opening::opening_m(8.0, 20_000.0, 0.1, depth(x));
+            let dot = Vector3::new(x, 0.1 + d + offset + half, 0.1);
+            let p_C = X_OC.inverse_transform_point(&Point3::from(dot)).coords;
+            px.push(project(&camera(), &p_C).expect("visible"));
+        }
+        let blind = geo
+            .correction(&curve, 1.0, &px, &X_OC, 0.08, None, None)
+            .expect("correction");
+        let seen = geo
+            .correction(&curve, 1.0, &px, &X_OC, 0.08, None, Some((&opening, true)))
+            .expect("correction");
+        // The true cut line is y = 0.1 + d: dp_y = -d, no turn.
+        assert!((seen.dp_y + d).abs() < 1e-9, "dp_y = {}", seen.dp_y);
+        // (dR's angle comes through a rotation matrix: ~sqrt(eps) near zero.)
+        assert!(seen.dR.norm() < 1e-7, "dR = {}", seen.dR);
+        // Blind, the dots 35-45 mm deep put the line 1.1-1.3 mm beside the cut, turned.
+        let err = -d - blind.dp_y;
+        assert!(err > 1.0e-3 && err < 1.4e-3, "blind error {err}");
+        assert!(blind.dR.z.abs() > 1e-3, "blind dR = {}", blind.dR);
     }
 
     /// The camera's mounting error moves the dots and the blade's foot alike in what the
@@ -565,14 +632,22 @@ pub(crate) mod tests {
                     .collect();
                 let s_tool = curve.arc_length(x);
                 let blind = geo
-                    .correction(&curve, 1.0, &dots, &X_OC, s_tool, None)
+                    .correction(&curve, 1.0, &dots, &X_OC, s_tool, None, None)
                     .unwrap();
                 let seen = geo
                     .foot_offset(&feet, &X_OC, &X_OT)
                     .expect("the foot is seen");
                 assert_eq!(seen.points, 30);
                 let fixed = geo
-                    .correction(&curve, 1.0, &dots, &X_OC, s_tool, Some(y_T * seen.offset_m))
+                    .correction(
+                        &curve,
+                        1.0,
+                        &dots,
+                        &X_OC,
+                        s_tool,
+                        Some(y_T * seen.offset_m),
+                        None,
+                    )
                     .unwrap();
                 assert!(
                     blind.dp_y.abs() > 0.3e-3,

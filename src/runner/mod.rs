@@ -372,6 +372,7 @@ pub fn dry_run(
     summary.vision_model = Some(opts.vision_model);
     summary.uncut_area_mm2 = Some(sim.uncut_area_mm2());
     summary.side_cut_area_mm2 = Some(sim.side_cut_area_mm2());
+    summary.marker_opening_max_mm = Some(sim.marker_opening_max_mm());
     // The cell (and its producer) first, then the camera thread, which ends once no producer is
     // left: no rendering is still running inside OpenCV when the process exits.
     drop(sim);
@@ -441,6 +442,7 @@ impl LoopEnd {
             vision_model: None,
             uncut_area_mm2: None,
             side_cut_area_mm2: None,
+            marker_opening_max_mm: None,
             end: finish_kind.map(|k| match k {
                 FinishKind::Completed => "completed",
                 FinishKind::Withdrawn => "withdrawn",

@@ -93,6 +93,9 @@ pub struct Summary {
     /// earlier cut and made a second cut surface, measured in the simulated material; null for a
     /// real cell.
     pub side_cut_area_mm2: Option<f64>,
+    /// The most a marker dot moved with its side of the cut as the pull opened it (mm), measured
+    /// in the simulated material at the camera's frames; null for a real cell.
+    pub marker_opening_max_mm: Option<f64>,
 }
 
 /// Which controllers were on.
@@ -195,6 +198,12 @@ impl Summary {
         }
         if let Some(a) = self.side_cut_area_mm2.filter(|a| *a > 0.0) {
             let _ = writeln!(s, "  cut beside        {a:.0} mm^2 beside the farthest cut");
+        }
+        if let Some(d) = self.marker_opening_max_mm.filter(|d| *d > 0.0) {
+            let _ = writeln!(
+                s,
+                "  cut opening       dots moved up to {d:.2} mm with their side"
+            );
         }
         if self.dropped_log_messages > 0 {
             let _ = writeln!(

@@ -145,8 +145,18 @@ impl SimCell {
                     message: e.to_string(),
                 },
             )?;
+        // The real material: the plan's, with the world's stiffness.
+        let factor = world.material_stiffness_factor;
+        if !(factor.is_finite() && factor > 0.0) {
+            return Err(invalid(
+                "world.material_stiffness_factor",
+                "must be finite and > 0",
+            ));
+        }
+        let mut real = plan.clone();
+        real.object.material.stiffness_n_per_m2 *= factor;
         let material = Material::new(
-            plan,
+            &real,
             opts.blade_length_m,
             opts.deformation_min_engaged_m,
             opts.grid_ds_m,
@@ -281,6 +291,11 @@ impl SimCell {
         self.material.side_cut_area() * 1e6
     }
 
+    /// The most a marker dot moved with its side of the opened cut (mm), for summary.json.
+    pub fn marker_opening_max_mm(&self) -> f64 {
+        self.deformation.opening_max() * 1e3
+    }
+
     /// The material (crack fronts, toughness), read-only.
     pub fn material(&self) -> &Material {
         &self.material
@@ -360,6 +375,9 @@ impl Cell for SimCell {
             }
         }
         if self.opts.camera && self.t_s + 1e-12 >= self.next_frame_t {
+            // The dots beside the cut move with their side as the pull opens it.
+            self.deformation
+                .open(&self.material, self.puller.pulling_n());
             // Exposed the latency ago (the oldest view kept; the first frames of a run see the
             // earliest state there is).
             let (X_WC, dots_W, X_WT) = match self.past_views.front() {

@@ -24,7 +24,11 @@
 //!   axis. The controller removes the calibrated weight and tares at a known pose, so what is
 //!   left is the weight error's change with the tool's orientation.
 //!
-//! Drawn last, so that adding it left every earlier quantity of a seed as it was.
+//! - the material's stiffness (the plan's `material.stiffness`, which sets how far the pull opens
+//!   the cut): scaled by 1 + e, |e| <= 10 % (a foam's stiffness as its data sheet states it).
+//!
+//! Each of the last two was drawn after the others when it was added, so that adding it left
+//! every earlier quantity of a seed as it was.
 //!
 //! Not drawn: the puller's joints (the simulated puller is a Cartesian impedance at the real
 //! block's grasp, see [`super::arm`], so its joint offsets would change nothing), the lens
@@ -75,6 +79,8 @@ pub struct Tolerances {
     pub tool_mass_rel: f64,
     /// Largest error of the tool's centre of mass per axis of S (m). Default 2 mm.
     pub tool_com_m: f64,
+    /// Largest relative error of the material's stiffness. Default 0.10.
+    pub material_stiffness_rel: f64,
 }
 
 impl Default for Tolerances {
@@ -93,6 +99,7 @@ impl Default for Tolerances {
             camera_latency_s: 0.010,
             tool_mass_rel: 0.05,
             tool_com_m: 2.0e-3,
+            material_stiffness_rel: 0.10,
         }
     }
 }
@@ -127,6 +134,8 @@ pub struct World {
     pub bias_drift_S_per_s: Vector6<f64>,
     /// How long before its time stamp each image is exposed (s, whole control periods).
     pub camera_latency_s: f64,
+    /// The real material's stiffness over the plan's (1 for the ideal cell).
+    pub material_stiffness_factor: f64,
     /// What was drawn (empty for the ideal cell).
     pub drawn: Vec<MismatchEntry>,
 }
@@ -148,6 +157,7 @@ impl World {
             calibration: plan.calibration.clone(),
             bias_drift_S_per_s: Vector6::zeros(),
             camera_latency_s: 0.0,
+            material_stiffness_factor: 1.0,
             drawn: Vec::new(),
         }
     }
@@ -199,6 +209,7 @@ fn checked(t: &Tolerances) -> Result<(), SimError> {
         ("mismatch.camera_latency_s", t.camera_latency_s),
         ("mismatch.tool_mass_rel", t.tool_mass_rel),
         ("mismatch.tool_com_m", t.tool_com_m),
+        ("mismatch.material_stiffness_rel", t.material_stiffness_rel),
     ] {
         non_negative(field, v)?;
     }
@@ -206,6 +217,12 @@ fn checked(t: &Tolerances) -> Result<(), SimError> {
         return Err(invalid(
             "mismatch.tool_mass_rel",
             "must be below 1 (a mass cannot be negative)",
+        ));
+    }
+    if t.material_stiffness_rel >= 1.0 {
+        return Err(invalid(
+            "mismatch.material_stiffness_rel",
+            "must be below 1 (a stiffness cannot be negative)",
         ));
     }
     if t.intrinsics_rel >= 0.5 {
@@ -363,7 +380,7 @@ pub fn draw(plan: &Plan, tol: &Tolerances, seed: u64) -> Result<World, SimError>
         tolerance: tol.camera_latency_s * 1e3,
     });
 
-    // The tool's weight: mass and centre of mass (drawn last, see the module docs).
+    // The tool's weight: mass and centre of mass (see the module docs).
     let mass_e = uniform(&mut rng, tol.tool_mass_rel);
     let com = Vector3::from_fn(|_, _| uniform(&mut rng, tol.tool_com_m));
     cal.force_sensor.tool_mass_kg *= 1.0 + mass_e;
@@ -381,10 +398,20 @@ pub fn draw(plan: &Plan, tol: &Tolerances, seed: u64) -> Result<World, SimError>
         tolerance: tol.tool_com_m * 1e3,
     });
 
+    // The material's stiffness (drawn last, see the module docs).
+    let stiffness_e = uniform(&mut rng, tol.material_stiffness_rel);
+    drawn.push(MismatchEntry {
+        quantity: "material.stiffness",
+        value: MismatchValue::Scalar(stiffness_e * 100.0),
+        unit: "%",
+        tolerance: tol.material_stiffness_rel * 100.0,
+    });
+
     Ok(World {
         calibration: cal,
         bias_drift_S_per_s: drift,
         camera_latency_s: latency,
+        material_stiffness_factor: 1.0 + stiffness_e,
         drawn,
     })
 }
@@ -481,6 +508,13 @@ mod tests {
                 let got = w.calibration.force_sensor.tool_com_S[i] - cal.force_sensor.tool_com_S[i];
                 assert!((got * 1e3 - c[i]).abs() < 1e-9 && c[i].abs() <= 2.0);
             }
+            // The material's stiffness, as the factor the simulated material is built with.
+            let MismatchValue::Scalar(k) = entry(&w, "material.stiffness").value else {
+                panic!("the stiffness is a scalar");
+            };
+            assert!(
+                (w.material_stiffness_factor - 1.0 - k / 100.0).abs() < 1e-12 && k.abs() <= 10.0
+            );
             // Latency in whole control periods.
             let periods = w.camera_latency_s / cal.cell.control_period_s;
             assert!((periods - periods.round()).abs() < 1e-9);
@@ -569,9 +603,12 @@ mod tests {
             camera_latency_s: 0.0,
             tool_mass_rel: 0.0,
             tool_com_m: 0.0,
+            material_stiffness_rel: 0.0,
         };
         let z = draw(&plan, &zero, 5).unwrap();
         assert!(same(&z.calibration, &plan.calibration));
+        assert_eq!(z.material_stiffness_factor, 1.0);
+        assert_eq!(w.material_stiffness_factor, 1.0);
         for bad in [
             Tolerances {
                 hand_eye_translation_m: (3e-3, 1e-3),
@@ -591,6 +628,10 @@ mod tests {
             },
             Tolerances {
                 tool_mass_rel: 1.0,
+                ..Tolerances::default()
+            },
+            Tolerances {
+                material_stiffness_rel: 1.0,
                 ..Tolerances::default()
             },
         ] {
