@@ -27,7 +27,8 @@ pub fn checkout() -> tempfile::TempDir {
 }
 
 /// A checkout with tasks/slab.yaml: the paper's plan on a 20 mm slab with a stiffer force law
-/// (k_z 1 (mm/s)/N), which separates in eight passages without deforming the block, about 8 s
+/// (k_z 1.5 (mm/s)/N), which separates in ten passages without deforming the block on seeds 0
+/// and 1 (at k_z 1, seed 1's foam, drawn 8.6 % softer than the plan's, deforms once), about 6 s
 /// of wall time a dry run:
 /// for tests of what a command does with dry runs rather than of the cut itself.
 pub fn slab_checkout() -> tempfile::TempDir {
@@ -45,7 +46,7 @@ pub fn slab_checkout() -> tempfile::TempDir {
         r#"grasp: { translation: ["100 mm", "170 mm", "100 mm"]"#,
         r#"grasp: { translation: ["100 mm", "170 mm", "20 mm"]"#,
     );
-    edit(&slab, r#"k_z: "6 (mm/s)/N""#, r#"k_z: "1 (mm/s)/N""#);
+    edit(&slab, r#"k_z: "6 (mm/s)/N""#, r#"k_z: "1.5 (mm/s)/N""#);
     dir
 }
 
