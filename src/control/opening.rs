@@ -5,7 +5,9 @@
 //! these dots by a small distance"), move with their side and no longer say where the line is
 //! by their offset alone. The controller keeps a model of the deformable object (what Section VI
 //! names as future work): the opening [`crate::cut_opening::opening_m`] with the plan's
-//! stiffness, height and pull, at the depth its own passages reached. So it takes, at each dot,
+//! stiffness, height and pull, at the distance from the dot to the nearest uncut material its
+//! own passages left: the depth they reached there, or the distance behind the farthest point
+//! the edge reached on the top face, whichever is less (the law's r). So it takes, at each dot,
 //! half the opening its model predicts off the reconstructed dot before it fits the line
 //! (`control::vision`, step 4).
 //!
@@ -45,6 +47,9 @@ pub struct OpeningEstimate {
     bin: f64,
     /// The deepest the tip reached in each bin, below the top face (m).
     depth: Vec<f64>,
+    /// The farthest arc length the edge reached on the top face (m; -inf before it entered):
+    /// the top row's crack front as the controller knows it.
+    front: f64,
 }
 
 impl OpeningEstimate {
@@ -81,6 +86,7 @@ impl OpeningEstimate {
             length,
             bin,
             depth: vec![0.0; n],
+            front: f64::NEG_INFINITY,
         }
     }
 
@@ -102,8 +108,12 @@ impl OpeningEstimate {
     /// The blade's edge runs from its tip at arc length `s_tip`, `depth` below the top face, up
     /// to the top face at `s_top` (m): the cut is at least as deep as the edge at every arc
     /// length between (linear along the straight edge).
+    /// `s_top` is also the farthest the top row may be cut to.
     pub fn record_edge(&mut self, s_tip: f64, depth: f64, s_top: f64) {
         self.record(s_tip, depth);
+        if depth > 0.0 && s_top.is_finite() {
+            self.front = self.front.max(s_top);
+        }
         let span = s_top - s_tip;
         if !(depth > 0.0 && span.is_finite() && span != 0.0) {
             return;
@@ -145,20 +155,32 @@ impl OpeningEstimate {
         self.bin_of(s).map_or(0.0, |i| self.depth[i])
     }
 
+    /// The distance from arc length `s` on the top face to the nearest uncut material (m): the
+    /// depth reached there, or the distance behind the top row's front if less (none once the
+    /// front reached the curve's end: the passages run out through the far face).
+    pub fn uncut_distance(&self, s: f64) -> f64 {
+        let behind = if self.front >= self.length {
+            f64::INFINITY
+        } else {
+            self.front - s
+        };
+        self.depth_at(s).min(behind).max(0.0)
+    }
+
     /// How far the dot at arc length `s` has moved with its side, along the curve's left normal
-    /// (m): the side's sign times half the opening at the depth reached there, under the pull
+    /// (m): the side's sign times half the opening at [`Self::uncut_distance`], under the pull
     /// of [`Self::pull_n`].
     pub fn dot_shift(&self, s: f64, pulling: bool) -> f64 {
         let pull = self.pull_n(pulling);
-        self.side
-            * 0.5
-            * crate::cut_opening::opening_m(pull, self.stiffness, self.h, self.depth_at(s))
+        let r = self.uncut_distance(s);
+        self.side * 0.5 * crate::cut_opening::opening_m(pull, self.stiffness, self.h, r)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::sim::material::Material;
 
     #[test]
     fn the_dots_shift_is_half_the_opening_at_the_depth_reached_on_their_side() {
@@ -169,7 +191,21 @@ mod tests {
         plan.object.markers.offset_m = 0.015;
         let e = OpeningEstimate::new(&plan, 0.2);
         assert_eq!(e.depth.len(), 200);
+        // Before the edge entered: nothing is open.
+        assert_eq!(e.uncut_distance(0.1), 0.0);
+        // Behind the top row's front by less than the depth, the front bounds the distance to
+        // uncut material: a shallow edge reached the top face at 108 mm, the cut is 30 mm deep at
+        // 105.5 mm, so r = 2.5 mm there.
+        let mut f = e.clone();
+        f.record_edge(0.050, 0.001, 0.108);
+        f.record(0.1055, 0.030);
+        assert!((f.uncut_distance(0.1055) - 0.0025).abs() < 1e-15);
+        assert!((f.dot_shift(0.1055, true) - 0.5 * 0.004 * 0.025f64.sqrt()).abs() < 1e-15);
+        // Once the edge ran out through the curve's end, only the depth bounds it.
+        f.record_edge(0.190, 0.001, 0.2);
+        assert!((f.uncut_distance(0.1055) - 0.030).abs() < 1e-15);
         let mut e2 = e.clone();
+        e2.record_edge(0.2, 1e-6, 0.2);
         // The curve runs along +x, so +y is its left normal. A cut 25 mm deep opens sqrt(1/4) of
         // 8 / (2e4 0.1) = 4 mm, and the dots move by half of that.
         e2.record(0.1003, 0.025);
@@ -186,6 +222,9 @@ mod tests {
             e2.record(s, 0.05);
             assert_eq!(e2.depth_at(s), 0.0);
         }
+        // (Not clamped into the first or the last bin either.)
+        assert_eq!(e2.depth_at(0.0), 0.0);
+        assert_eq!(e2.depth_at(0.1995), 1e-6);
         e2.record(0.01, f64::NAN);
         assert_eq!(e2.depth_at(0.01), 0.0);
         // The tilted edge: from its tip 40 mm deep at s = 60 mm up to the top face at 70 mm, the
@@ -214,11 +253,68 @@ mod tests {
         // Dots on the other side move the other way.
         plan.object.markers.offset_m = -0.015;
         let mut e3 = OpeningEstimate::new(&plan, 0.2);
+        e3.record_edge(0.2, 1e-6, 0.2);
         e3.record(0.1003, 0.025);
         assert!((e3.dot_shift(0.1003, true) + 1.0e-3).abs() < 1e-15);
         // A curve longer than the bins allow at 1 mm gets wider bins, never more of them.
         let long = OpeningEstimate::new(&plan, 1.0e3);
         assert_eq!(long.depth.len(), MAX_DEPTH_BINS);
         assert_eq!(OpeningEstimate::new(&plan, f64::NAN).depth.len(), 1);
+    }
+
+    /// The controller's estimate against the simulated material, cut by the same blade: the
+    /// depth from the edge's kinematics against the rows the material cut through, the top
+    /// front from the edge against the material's top row. A first passage 10 mm deep stops
+    /// short at 125 mm, a second one 40 mm deep runs out through the far face.
+    #[test]
+    fn the_estimate_moves_each_dot_as_the_simulated_material_does() {
+        use crate::sim::deformation::Deformation;
+        use crate::sim::material::tests::{blade_pose, test_material};
+        use crate::sim::material::PlannedCurve;
+        let plan = crate::sim::tests::test_plan();
+        let pull = 12.0;
+        let curve = PlannedCurve::new(&plan.curve).unwrap();
+        let mut m = test_material(&plan);
+        let mut e = OpeningEstimate::new(&plan, curve.length());
+        // The pull as measured, along f_p.
+        let f = plan.pull.wrench_O.fixed_rows::<3>(0).into_owned();
+        e.measure_pull(&(f * (pull / f.norm())), 1e-3);
+        let h = plan.object.size.z;
+        let cut = |m: &mut Material, e: &mut OpeningEstimate, depth: f64, x0: f64, x1: f64| {
+            let v = 0.01;
+            let n = ((x1 - x0) / (v * 1e-3)).round() as usize;
+            for i in 0..=n {
+                let x = x0 + v * 1e-3 * i as f64;
+                m.step(
+                    &blade_pose(x, 0.1, h - depth),
+                    &nalgebra::Vector3::new(v, 0.0, 0.0),
+                    pull,
+                );
+                // The straight curve y = 0.1 from x = 0 has s = x; the edge is vertical.
+                let s = x.clamp(0.0, curve.length());
+                e.record_edge(s, depth, s);
+            }
+        };
+        let rest = Deformation::new(&plan, &curve, 0.0).unwrap();
+        let compare = |m: &Material, e: &OpeningEstimate, tol: f64| {
+            let mut d = Deformation::new(&plan, &curve, 0.0).unwrap();
+            d.open(m, pull);
+            let mut worst: f64 = 0.0;
+            for (k, (p, r)) in d.dots_M().iter().zip(rest.dots_M()).enumerate() {
+                let s = k as f64 * plan.object.markers.spacing_m;
+                let diff = (p.y - r.y) - e.dot_shift(s, true);
+                assert!(diff.abs() <= tol, "dot {k} at {s} m: {diff} m");
+                worst = worst.max(diff.abs());
+            }
+            worst
+        };
+        cut(&mut m, &mut e, 0.010, -0.01, 0.125);
+        // Up to 10 mm behind the front, the material's front trails the edge by half a cell
+        // (0.5 mm against 4.5 mm at the dot 120 mm): 0.5 (4 mm) (sqrt(0.05) - sqrt(0.045)) =
+        // 23 um. Farther behind it, the depths agree to the row.
+        let worst = compare(&m, &e, 0.025e-3);
+        assert!(worst > 0.01e-3, "the front term shows: {worst}");
+        cut(&mut m, &mut e, 0.040, -0.01, 0.23);
+        compare(&m, &e, 1e-12);
     }
 }

@@ -536,8 +536,10 @@ pub(crate) mod tests {
         plan.object.markers.offset_m = offset;
         let depth = |s: f64| 0.010 + 0.3 * s;
         let mut opening = crate::control::opening::OpeningEstimate::new(&plan, 0.2);
-        // The depth reached at the dots (in the middle of the estimate's 1 mm bins).
+        // The depth reached at the dots (in the middle of the estimate's 1 mm bins), after a
+        // first passage ran out through the curve's end.
         let xs: Vec<f64> = (0..12).map(|i| 0.0655 + 0.01 * i as f64).collect();
+        opening.record_edge(0.2, 1e-6, 0.2);
         for &x in &xs {
             opening.record(x, depth(x));
         }

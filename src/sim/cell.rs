@@ -374,10 +374,14 @@ impl Cell for SimCell {
                 self.past_views.pop_front();
             }
         }
-        if self.opts.camera && self.t_s + 1e-12 >= self.next_frame_t {
-            // The dots beside the cut move with their side as the pull opens it.
+        let frame_due = self.t_s + 1e-12 >= self.next_frame_t;
+        if frame_due {
+            // The dots beside the cut move with their side as the pull opens it (at the camera's
+            // rate, also when no camera looks).
             self.deformation
                 .open(&self.material, self.puller.pulling_n());
+        }
+        if self.opts.camera && frame_due {
             // Exposed the latency ago (the oldest view kept; the first frames of a run see the
             // earliest state there is).
             let (X_WC, dots_W, X_WT) = match self.past_views.front() {
@@ -404,6 +408,8 @@ impl Cell for SimCell {
                     image: producer(&view),
                 });
             }
+        }
+        if frame_due {
             while self.next_frame_t <= self.t_s + 1e-12 {
                 self.next_frame_t += self.camera_period_s;
             }
@@ -675,6 +681,26 @@ mod tests {
         let mut ideal = SimCell::new(&plan, opts, q0, Joints::zeros()).unwrap();
         drive(&mut ideal, &plan, 0.01, -0.005, 2000);
         assert!(ideal.truth().material.cut_deviation_rms_mm < 1e-3);
+    }
+
+    #[test]
+    fn the_simulated_material_is_as_stiff_as_the_world_not_the_plan() {
+        let (plan, q0) = plan_around_tool(0.0, -0.020);
+        let k = plan.object.material.stiffness_n_per_m2;
+        let mut world = World::ideal(&plan);
+        world.material_stiffness_factor = 0.9;
+        let cell =
+            SimCell::in_world(&plan, &world, SimOptions::default(), q0, Joints::zeros()).unwrap();
+        assert!((cell.material().stiffness() - 0.9 * k).abs() < 1e-9 * k);
+        let ideal = SimCell::new(&plan, SimOptions::default(), q0, Joints::zeros()).unwrap();
+        assert_eq!(ideal.material().stiffness(), k);
+        for bad in [0.0, -1.0, f64::NAN] {
+            world.material_stiffness_factor = bad;
+            assert!(
+                SimCell::in_world(&plan, &world, SimOptions::default(), q0, Joints::zeros())
+                    .is_err()
+            );
+        }
     }
 
     #[test]

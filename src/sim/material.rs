@@ -776,6 +776,11 @@ impl Material {
         &self.front
     }
 
+    /// The material's stiffness k (N/m^2): the world's, which may differ from the plan's.
+    pub fn stiffness(&self) -> f64 {
+        self.params.stiffness
+    }
+
     /// Height row size (m).
     pub fn dz(&self) -> f64 {
         self.dz
@@ -1267,17 +1272,21 @@ impl Material {
     }
 
     /// How deep the cut runs at arc length `s` (m): from the top face down to the lowest of the
-    /// rows cut through there without an uncut row between (the whole height once separated).
+    /// rows cut there (by any of their surfaces) without an uncut row between (the whole height
+    /// once separated).
     pub fn depth_at(&self, s: f64) -> f64 {
         if self.torn {
             return self.size.z;
         }
+        // A row is cut at s where any of its surfaces spans s (as for the friction's rows below
+        // the edge), a surface cut to the far face up to that face included.
+        let s_hi = self.s_hi;
+        let spans = |c: &Crack| c.start <= s && (s < c.front || (c.front >= s_hi && s <= s_hi));
         let through = self
-            .start
+            .cracks
             .iter()
-            .zip(&self.front)
             .rev()
-            .take_while(|(a, f)| **a <= s && (s < **f || **f >= self.s_hi) && **f > **a)
+            .take_while(|row| row.iter().any(spans))
             .count();
         let lowest = self.front.len() - through;
         if through == 0 {

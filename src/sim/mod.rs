@@ -13,7 +13,8 @@
 //!   2 L_eff tau_f w (eq. 6) with L_eff reduced by the pull, toughness regions, the
 //!   global-deformation defect (eq. 2's U term made visible) and the cut deviation.
 //! - [`deformation`]: where the real block is (placement error, lateral shift by the pull that fades
-//!   as the separation ends) and where its marker dots are.
+//!   as the separation ends) and where its marker dots are (each moved with its side of the cut
+//!   by half the opening the pull gives it).
 //! - [`sensor`]: the contact wrench mapped from T to the sensor frame S, plus bias and seeded Gaussian
 //!   noise, sample-and-hold at its own rate.
 //! - [`cell`]: [`SimCell`], the `crate::cell::Cell` implementation tying them together.
