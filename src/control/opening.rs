@@ -269,7 +269,7 @@ mod tests {
     #[test]
     fn the_estimate_moves_each_dot_as_the_simulated_material_does() {
         use crate::sim::deformation::Deformation;
-        use crate::sim::material::tests::{blade_pose, test_material};
+        use crate::sim::material::tests::{drive, test_material};
         use crate::sim::material::PlannedCurve;
         let plan = crate::sim::tests::test_plan();
         let pull = 12.0;
@@ -279,18 +279,9 @@ mod tests {
         // The pull as measured, along f_p.
         let f = plan.pull.wrench_O.fixed_rows::<3>(0).into_owned();
         e.measure_pull(&(f * (pull / f.norm())), 1e-3);
-        let h = plan.object.size.z;
         let cut = |m: &mut Material, e: &mut OpeningEstimate, depth: f64, x0: f64, x1: f64| {
-            let v = 0.01;
-            let n = ((x1 - x0) / (v * 1e-3)).round() as usize;
-            for i in 0..=n {
-                let x = x0 + v * 1e-3 * i as f64;
-                m.step(
-                    &blade_pose(x, 0.1, h - depth),
-                    &nalgebra::Vector3::new(v, 0.0, 0.0),
-                    pull,
-                );
-                // The straight curve y = 0.1 from x = 0 has s = x; the edge is vertical.
+            // At 10 mm/s along the straight curve y = 0.1 from x = 0 (s = x), the edge vertical.
+            for (x, _) in drive(m, 0.1, depth, x0, x1, 0.01, 0.0, pull) {
                 let s = x.clamp(0.0, curve.length());
                 e.record_edge(s, depth, s);
             }

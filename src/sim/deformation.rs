@@ -262,7 +262,7 @@ mod tests {
 
     #[test]
     fn the_dots_move_with_their_side_by_half_the_opening_the_cut_reached() {
-        use crate::sim::material::tests::{blade_pose, test_material};
+        use crate::sim::material::tests::{drive, test_material};
         let mut plan = crate::sim::tests::test_plan();
         let curve = PlannedCurve::new(&plan.curve).unwrap();
         let mut m = test_material(&plan);
@@ -272,17 +272,9 @@ mod tests {
         // 190 mm: the curve's length by quadrature is a hair under 200 mm).
         let (pull, h, k) = (12.0, 0.1, plan.object.material.stiffness_n_per_m2);
         assert!((crate::cut_opening::opening_far_m(pull, k, h) - 0.004).abs() < 1e-15);
+        // At 10 mm/s along the curve, the edge vertical.
         let cut = |m: &mut Material, depth: f64, x0: f64, x1: f64| {
-            let v = 0.01;
-            let n = ((x1 - x0) / (v * 1e-3)).round() as usize;
-            for i in 0..=n {
-                let x = x0 + v * 1e-3 * i as f64;
-                m.step(
-                    &blade_pose(x, 0.1, h - depth),
-                    &Vector3::new(v, 0.0, 0.0),
-                    pull,
-                );
-            }
+            drive(m, 0.1, depth, x0, x1, 0.01, 0.0, pull);
         };
         // One passage 10 mm deep, in through the near face (x = 0) to x = 125 mm.
         cut(&mut m, 0.010, -0.01, 0.125);

@@ -1350,7 +1350,7 @@ pub(crate) mod tests {
     /// Drives the blade along x at depth `depth` with feed v and slice speed vz (v_z in T), from
     /// x0 to x1, returns the contact states.
     #[allow(clippy::too_many_arguments)]
-    fn drive(
+    pub(crate) fn drive(
         m: &mut Material,
         y: f64,
         depth: f64,
