@@ -644,24 +644,37 @@ fn sources_that_cannot_be_opened_are_typed_errors() {
         Err(e) => panic!("{e}"),
         Ok(_) => panic!("a missing file opened"),
     }
-    // Nothing listens on the port: refused until the deadline.
-    let port = TcpListener::bind("127.0.0.1:0")
-        .expect("bind")
-        .local_addr()
-        .expect("addr")
-        .port();
-    let sim = CameraCapture {
-        source: CameraSource::SimCell(format!("127.0.0.1:{port}")),
-        latency_s: 0.03,
-    };
-    let opts = FeedOptions {
-        connect_timeout: Duration::from_millis(300),
-    };
-    match open_feed(&sim, &cam, detector(&cam), opts) {
-        Err(CameraError::Connect { addr, .. }) => assert!(addr.ends_with(&port.to_string())),
-        Err(e) => panic!("{e}"),
-        Ok(_) => panic!("connected to nothing"),
+    // Nothing listens on the port: refused until the deadline. The port is free once its
+    // listener is dropped, so another test of this binary (a simulated camera's server) may take
+    // it before the connection: then another port is tried.
+    let mut refused = false;
+    for _ in 0..5 {
+        let port = TcpListener::bind("127.0.0.1:0")
+            .expect("bind")
+            .local_addr()
+            .expect("addr")
+            .port();
+        let sim = CameraCapture {
+            source: CameraSource::SimCell(format!("127.0.0.1:{port}")),
+            latency_s: 0.03,
+        };
+        let opts = FeedOptions {
+            connect_timeout: Duration::from_millis(300),
+        };
+        match open_feed(&sim, &cam, detector(&cam), opts) {
+            Err(CameraError::Connect { addr, .. }) => {
+                assert!(addr.ends_with(&port.to_string()));
+                refused = true;
+                break;
+            }
+            Err(e) => panic!("{e}"),
+            Ok(_) => continue,
+        }
     }
+    assert!(
+        refused,
+        "every free port had a server by the time it was tried"
+    );
     assert!(matches!(
         CaptureFeed::open(
             &CameraSource::SimCell("127.0.0.1:1".into()),
