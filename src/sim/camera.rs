@@ -193,9 +193,8 @@ pub struct Renderer {
     outline: Vec<Point3d>,
     drawn: Vec<usize>,
     zero3: Mat,
-    /// Row buffers of the blade's coverage fill, kept between frames.
-    cov_part: Vec<f64>,
-    cov_full: Vec<f64>,
+    /// Buffers of the blade's coverage fill, kept between frames.
+    coverage: CoverageScratch,
 }
 
 /// Undistorts pixel points (OpenCV iterative inverse of Brown-Conrady) to normalized (x, y).
@@ -348,8 +347,7 @@ impl Renderer {
             outline: Vec::new(),
             drawn: Vec::new(),
             zero3: Mat::from_slice(&[0.0_f64; 3])?.try_clone()?,
-            cov_part: vec![0.0; h + 1],
-            cov_full: vec![0.0; h + 1],
+            coverage: CoverageScratch::default(),
         })
     }
 
@@ -445,11 +443,10 @@ impl Renderer {
         // Window of n samples starting at a random offset of the (cyclic) bank.
         let start = self.rng.random_range(0..bank.len());
         let first = (bank.len() - start).min(n);
-        let mut data = vec![0u8; n];
-        let (d0, d1) = data.split_at_mut(first);
+        let mut data = Vec::with_capacity(n);
         let (s0, s1) = src.split_at(first);
-        add_noise(d0, s0, &bank[start..start + first]);
-        add_noise(d1, s1, &bank[..n - first]);
+        add_noise(&mut data, s0, &bank[start..start + first]);
+        add_noise(&mut data, s1, &bank[..n - first]);
         Ok(GrayImage {
             width: self.cam.width,
             height: self.cam.height,
@@ -692,7 +689,7 @@ impl Renderer {
             (w, h),
             &poly,
             self.opts.blade_level,
-            (&mut self.cov_part, &mut self.cov_full),
+            &mut self.coverage,
         );
         Ok(())
     }
@@ -701,24 +698,48 @@ impl Renderer {
 /// Sub-columns per pixel column over which [`fill_coverage`] samples a polygon's vertical extent.
 const COVERAGE_SUBCOLUMNS: usize = 4;
 
+/// Row and sub-column buffers of [`fill_coverage`], kept by the renderer between frames.
+#[derive(Debug, Default)]
+struct CoverageScratch {
+    /// Per row of a column: the partly covered share; all zero between calls.
+    part: Vec<f64>,
+    /// Per row of a column, as differences: the sub-columns that cover it whole; all zero
+    /// between calls.
+    full: Vec<f64>,
+    /// Per sub-column of the polygon's span: the least and greatest row coordinate where an
+    /// edge crosses it.
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+    /// Per pixel column of the span: the rows [first, end) that every sub-column covers whole,
+    /// written row by row after the columns.
+    whole: Vec<(usize, usize)>,
+}
+
+/// The abscissa of sub-column `k` of pixel column `c` (the pixel spans [c - 0.5, c + 0.5]).
+#[inline]
+fn subcolumn_x(c: usize, k: usize) -> f64 {
+    c as f64 - 0.5 + (k as f64 + 0.5) / COVERAGE_SUBCOLUMNS as f64
+}
+
 /// Blends the (nearly convex) image polygon `poly` into `buf` at grey level `level`, weighted by
 /// the share of each pixel it covers: exact along each of [`COVERAGE_SUBCOLUMNS`] sub-columns of
 /// a pixel (the polygon's vertical extent there against the pixel's rows), averaged over them.
 /// OpenCV's anti-aliased fill widens a polygon by about half a pixel, which would put the edge
 /// the foot detector measures half a pixel off; this keeps every edge where it is.
+///
+/// The extent of each sub-column is gathered edge by edge (each edge visits only the
+/// sub-columns it crosses), so the cost is the polygon's perimeter in sub-columns plus its area
+/// in pixels, not its width times its number of edges.
 fn fill_coverage(
     buf: &mut [u8],
     (w, h): (usize, usize),
     poly: &[[f64; 2]],
     level: f64,
-    (part, full): (&mut Vec<f64>, &mut Vec<f64>),
+    scratch: &mut CoverageScratch,
 ) {
     if poly.len() < 3 || buf.len() != w * h || w == 0 || h == 0 {
         return;
     }
-    // The row buffers are the renderer's, kept between frames (all zero between calls).
-    part.resize(h + 1, 0.0);
-    full.resize(h + 1, 0.0);
     let (mut umin, mut umax) = (f64::MAX, f64::MIN);
     for p in poly {
         umin = umin.min(p[0]);
@@ -726,25 +747,65 @@ fn fill_coverage(
     }
     let c0 = (umin + 0.5).floor().max(0.0) as usize;
     let c1 = ((umax + 0.5).ceil().max(0.0) as usize).min(w);
+    if c0 >= c1 {
+        return;
+    }
+    let CoverageScratch {
+        part,
+        full,
+        lo,
+        hi,
+        whole,
+    } = scratch;
+    part.resize(h + 1, 0.0);
+    full.resize(h + 1, 0.0);
+    let n_sub = (c1 - c0) * COVERAGE_SUBCOLUMNS;
+    lo.clear();
+    lo.resize(n_sub, f64::MAX);
+    hi.clear();
+    hi.resize(n_sub, f64::MIN);
+    // Sub-column x crosses edge (a, b) where (a_x <= x) != (b_x <= x): x in [min, max).
+    for (i, a) in poly.iter().enumerate() {
+        let b = poly[(i + 1) % poly.len()];
+        let (xa, xb) = (a[0].min(b[0]), a[0].max(b[0]));
+        // NaN and vertical edges cross no sub-column.
+        if xa.partial_cmp(&xb) != Some(std::cmp::Ordering::Less) {
+            continue;
+        }
+        // First sub-column at or right of xa (one before the estimate, in case of rounding),
+        // as an index from c0's first.
+        let est = ((xa + 0.5) * COVERAGE_SUBCOLUMNS as f64 - 0.5).floor() - 1.0;
+        let first = (est - (c0 * COVERAGE_SUBCOLUMNS) as f64).max(0.0);
+        if first.partial_cmp(&(n_sub as f64)) != Some(std::cmp::Ordering::Less) {
+            continue;
+        }
+        for j in first as usize..n_sub {
+            let g = c0 * COVERAGE_SUBCOLUMNS + j;
+            let x = subcolumn_x(g / COVERAGE_SUBCOLUMNS, g % COVERAGE_SUBCOLUMNS);
+            if x >= xb {
+                break;
+            }
+            if (a[0] <= x) != (b[0] <= x) {
+                let v = a[1] + (b[1] - a[1]) * (x - a[0]) / (b[0] - a[0]);
+                lo[j] = lo[j].min(v);
+                hi[j] = hi[j].max(v);
+            }
+        }
+    }
     let level_u8 = level.round().clamp(0.0, 255.0) as u8;
     let share = 1.0 / COVERAGE_SUBCOLUMNS as f64;
+    whole.clear();
     // Per row of a column: the partly covered share (`part`) and, as differences, the sub-columns
-    // that cover it whole (`full`), so each pixel is touched once.
+    // that cover it whole (`full`), so each pixel is touched once. The rows every sub-column
+    // covers whole are left to a pass in memory order.
     for c in c0..c1 {
         let (mut r_lo, mut r_hi) = (h, 0usize);
+        // Rows strictly between every sub-column's first and last row touched.
+        let (mut inner_lo, mut inner_hi, mut spans) = (0usize, h, 0usize);
         for k in 0..COVERAGE_SUBCOLUMNS {
-            let x = c as f64 - 0.5 + (k as f64 + 0.5) * share;
-            let (mut v0, mut v1) = (f64::MAX, f64::MIN);
-            for (i, a) in poly.iter().enumerate() {
-                let b = poly[(i + 1) % poly.len()];
-                if (a[0] <= x) != (b[0] <= x) {
-                    let v = a[1] + (b[1] - a[1]) * (x - a[0]) / (b[0] - a[0]);
-                    v0 = v0.min(v);
-                    v1 = v1.max(v);
-                }
-            }
+            let j = (c - c0) * COVERAGE_SUBCOLUMNS + k;
             // Clipped to the image's rows [-0.5, h - 0.5].
-            let (v0, v1) = (v0.max(-0.5), v1.min(h as f64 - 0.5));
+            let (v0, v1) = (lo[j].max(-0.5), hi[j].min(h as f64 - 0.5));
             if v0.is_nan() || v1.is_nan() || v0 >= v1 {
                 continue;
             }
@@ -763,9 +824,27 @@ fn fill_coverage(
             }
             r_lo = r_lo.min(ra);
             r_hi = r_hi.max(rb + 1);
+            inner_lo = inner_lo.max(ra + 1);
+            inner_hi = inner_hi.min(rb);
+            spans += 1;
         }
+        // Rows [fa, fb) hold no part and no difference but at fa (the last sub-column's start):
+        // their coverage is exactly 1.
+        let (fa, fb) = if spans == COVERAGE_SUBCOLUMNS && inner_lo < inner_hi {
+            (inner_lo, inner_hi)
+        } else {
+            (0, 0)
+        };
+        whole.push((fa, fb));
         let mut run = 0.0;
-        for r in r_lo..r_hi {
+        let mut r = r_lo;
+        while r < r_hi {
+            if r == fa && fa < fb {
+                run += full[fa];
+                full[fa] = 0.0;
+                r = fb;
+                continue;
+            }
             run += full[r];
             let a = (run + part[r]).clamp(0.0, 1.0);
             let px = &mut buf[r * w + c];
@@ -778,9 +857,20 @@ fn fill_coverage(
             }
             part[r] = 0.0;
             full[r] = 0.0;
+            r += 1;
         }
         if r_hi <= h {
             full[r_hi] = 0.0;
+        }
+    }
+    let rows = whole.iter().filter(|(a, b)| a < b);
+    let (first, end) = rows.fold((h, 0), |(f, e), (a, b)| (f.min(*a), e.max(*b)));
+    for r in first..end {
+        let row = &mut buf[r * w + c0..r * w + c1];
+        for (px, (a, b)) in row.iter_mut().zip(whole.iter()) {
+            if *a <= r && r < *b {
+                *px = level_u8;
+            }
         }
     }
 }
@@ -1035,17 +1125,18 @@ impl Surf<'_> {
                 row.fill(self.bg);
             } else if all_in {
                 let jj = j as u32;
-                let mut uf = su.wrapping_add(ru.wrapping_mul(jj));
-                let mut vf = sv.wrapping_add(rv.wrapping_mul(jj));
-                let duf = du.wrapping_add(ddu_f.wrapping_mul(jj));
-                let dvf = dv.wrapping_add(ddv_f.wrapping_mul(jj));
-                for p in row.iter_mut() {
-                    let ta = (uf >> FRAC_BITS) as usize & TILE_MASK;
-                    let tb = (vf >> FRAC_BITS) as usize & TILE_MASK;
-                    *p = self.tex[(tb << TILE_BITS) | ta];
-                    uf = uf.wrapping_add(duf);
-                    vf = vf.wrapping_add(dvf);
-                }
+                texel_row(
+                    row,
+                    self.tex,
+                    [
+                        su.wrapping_add(ru.wrapping_mul(jj)),
+                        sv.wrapping_add(rv.wrapping_mul(jj)),
+                    ],
+                    [
+                        du.wrapping_add(ddu_f.wrapping_mul(jj)),
+                        dv.wrapping_add(ddv_f.wrapping_mul(jj)),
+                    ],
+                );
             } else {
                 let t = j as f64;
                 let mut u = a[0] + t * row_du[0];
@@ -1082,6 +1173,42 @@ fn step_fixed(d: f64) -> u32 {
     (d * (1u32 << FRAC_BITS) as f64) as i64 as u32
 }
 
+/// Pixels of a row whose texel indices [`texel_row`] computes together (two SSE lanes of four).
+const ROW_CHUNK: usize = 8;
+
+/// Writes into `row` the nearest texels along a line of the tile: pixel p reads the texel at the
+/// fixed-point surface point `start + p step` (both coordinates, wrapping). The indices of
+/// [`ROW_CHUNK`] pixels are computed as one vector before their lookups.
+#[inline]
+fn texel_row(row: &mut [u8], tex: &[u8; TILE * TILE], start: [u32; 2], step: [u32; 2]) {
+    let offsets: [[u32; ROW_CHUNK]; 2] =
+        step.map(|d| std::array::from_fn(|k| d.wrapping_mul(k as u32)));
+    let index = |u: u32, v: u32| {
+        (((v >> FRAC_BITS) as usize & TILE_MASK) << TILE_BITS)
+            | ((u >> FRAC_BITS) as usize & TILE_MASK)
+    };
+    let [mut uf, mut vf] = start;
+    let mut chunks = row.chunks_exact_mut(ROW_CHUNK);
+    for chunk in &mut chunks {
+        let idx: [usize; ROW_CHUNK] = std::array::from_fn(|k| {
+            index(
+                uf.wrapping_add(offsets[0][k]),
+                vf.wrapping_add(offsets[1][k]),
+            )
+        });
+        for (p, i) in chunk.iter_mut().zip(idx) {
+            *p = tex[i];
+        }
+        uf = uf.wrapping_add(step[0].wrapping_mul(ROW_CHUNK as u32));
+        vf = vf.wrapping_add(step[1].wrapping_mul(ROW_CHUNK as u32));
+    }
+    for p in chunks.into_remainder() {
+        *p = tex[index(uf, vf)];
+        uf = uf.wrapping_add(step[0]);
+        vf = vf.wrapping_add(step[1]);
+    }
+}
+
 /// Nearest texel of the tile at surface point (u, v) >= 0 in texel units (wraps periodically).
 #[inline]
 fn texel(tex: &[u8; TILE * TILE], u: f64, v: f64) -> u8 {
@@ -1089,11 +1216,13 @@ fn texel(tex: &[u8; TILE * TILE], u: f64, v: f64) -> u8 {
     tex[(b << TILE_BITS) | a]
 }
 
-/// `dst = clamp(src + noise, 0, 255)` elementwise.
-fn add_noise(dst: &mut [u8], src: &[u8], noise: &[i16]) {
-    for ((d, s), q) in dst.iter_mut().zip(src).zip(noise) {
-        *d = (*s as i16 + *q).clamp(0, 255) as u8;
-    }
+/// Appends `clamp(src + noise, 0, 255)` elementwise to `dst` (no zeroing of the frame first).
+fn add_noise(dst: &mut Vec<u8>, src: &[u8], noise: &[i16]) {
+    dst.extend(
+        src.iter()
+            .zip(noise)
+            .map(|(s, q)| (*s as i16 + *q).clamp(0, 255) as u8),
+    );
 }
 
 /// The texture tile: `foam + amplitude * value_noise` sampled at the texel centres, rounded.
@@ -1347,5 +1476,86 @@ mod tests {
             let rho = cov / (16.0 + 1.0 / 12.0);
             assert!(rho.abs() < 0.01, "frames {a},{b}: correlation {rho}");
         }
+    }
+
+    /// Coverage of pixel (c, r) by `poly` by its definition: the mean over the pixel's
+    /// sub-columns of the length of [r - 0.5, r + 0.5] inside the polygon's vertical extent
+    /// there (every edge tested at every sub-column), clipped to the image's rows.
+    fn coverage_by_definition(poly: &[[f64; 2]], c: usize, r: usize, h: usize) -> f64 {
+        (0..COVERAGE_SUBCOLUMNS)
+            .map(|k| {
+                let x = subcolumn_x(c, k);
+                let vs: Vec<f64> = (0..poly.len())
+                    .filter_map(|i| {
+                        let (a, b) = (poly[i], poly[(i + 1) % poly.len()]);
+                        ((a[0] <= x) != (b[0] <= x))
+                            .then(|| a[1] + (b[1] - a[1]) * (x - a[0]) / (b[0] - a[0]))
+                    })
+                    .collect();
+                if vs.is_empty() {
+                    return 0.0;
+                }
+                let v0 = vs.iter().copied().fold(f64::MAX, f64::min).max(-0.5);
+                let v1 = vs
+                    .iter()
+                    .copied()
+                    .fold(f64::MIN, f64::max)
+                    .min(h as f64 - 0.5);
+                let (top, bottom) = (v0.max(r as f64 - 0.5), v1.min(r as f64 + 0.5));
+                (bottom - top).max(0.0)
+            })
+            .sum::<f64>()
+            / COVERAGE_SUBCOLUMNS as f64
+    }
+
+    #[test]
+    fn coverage_fill_blends_each_pixel_by_its_covered_share() {
+        let (w, h) = (64usize, 48usize);
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let mut scratch = CoverageScratch::default();
+        let (mut partial, mut whole) = (0usize, 0usize);
+        for trial in 0..40 {
+            // A convex polygon (a distorted quadrilateral's outline, as draw_blade gives):
+            // points on an ellipse, centred anywhere from inside to half off the image.
+            let (cx, cy) = (rng.random_range(-20.0..84.0), rng.random_range(-15.0..63.0));
+            let (ax, ay) = (rng.random_range(2.0..40.0), rng.random_range(0.3..30.0));
+            let n = rng.random_range(3..80);
+            let phase: f64 = rng.random_range(0.0..6.3);
+            let poly: Vec<[f64; 2]> = (0..n)
+                .map(|i| {
+                    let t = phase + std::f64::consts::TAU * i as f64 / n as f64;
+                    [cx + ax * t.cos(), cy + ay * t.sin()]
+                })
+                .collect();
+            let under: Vec<u8> = (0..w * h).map(|_| rng.random_range(0..=255u8)).collect();
+            let mut buf = under.clone();
+            let level = 130.0;
+            fill_coverage(&mut buf, (w, h), &poly, level, &mut scratch);
+            for r in 0..h {
+                for c in 0..w {
+                    let a = coverage_by_definition(&poly, c, r, h).clamp(0.0, 1.0);
+                    let before = f64::from(under[r * w + c]);
+                    let want = before * (1.0 - a) + level * a;
+                    let got = f64::from(buf[r * w + c]);
+                    // Rounded once, from sums taken in another order.
+                    assert!(
+                        (got - want).abs() <= 0.5 + 1e-6,
+                        "trial {trial}, pixel ({c}, {r}): {got} against {want} (coverage {a})"
+                    );
+                    if a > 1e-3 && a < 1.0 - 1e-3 {
+                        partial += 1;
+                    } else if a >= 1.0 - 1e-3 {
+                        whole += 1;
+                    }
+                }
+            }
+            // The scratch rows are left zero for the next polygon.
+            assert!(scratch.part.iter().chain(&scratch.full).all(|v| *v == 0.0));
+        }
+        // The trials exercised both edges and interiors.
+        assert!(
+            partial > 1000 && whole > 1000,
+            "{partial} partial, {whole} whole"
+        );
     }
 }
