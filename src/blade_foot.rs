@@ -48,7 +48,11 @@ pub const MAX_CANDIDATES: usize = 512;
 
 /// The foot-line candidates of `img`: (u, v) of every rising step found in the sampled columns
 /// (distorted pixel coordinates, pixel centres at integers), bottom up in each column. Bounded
-/// work: one pass per column, at most [`MAX_CANDIDATES`].
+/// work: one pass over the image's rows, at most [`MAX_CANDIDATES`].
+///
+/// The rows are read in memory order: a first pass finds, row by row, the sampled pixels where
+/// the step test passes (skipping 64-pixel spans of a row where no pixel can pass); each column
+/// then walks its own passes bottom up, as a scan of the column would meet them.
 pub fn detect(img: &GrayImage, p: &FootParams) -> Vec<[f64; 2]> {
     let (w, h) = (img.width as usize, img.height as usize);
     let step = p.column_step.max(1);
@@ -65,16 +69,61 @@ pub fn detect(img: &GrayImage, p: &FootParams) -> Vec<[f64; 2]> {
         return out;
     }
     let at = |u: usize, v: usize| f64::from(img.data[v * w + u]);
-    for u in (border..w - border).step_by(step) {
-        // Bottom up: v from the last row that leaves room below to the first that leaves room
-        // above; every rising step, each once.
-        let mut v = h - 1 - border - reach;
-        while v >= border + reach {
-            let g = at(u, v - hs) - at(u, v + hs);
-            if g < p.min_contrast {
-                v -= 1;
+    // The step test g = I(v - hs) - I(v + hs) >= min_contrast on integer g: g >= ceil(min).
+    let threshold: i32 = if p.min_contrast.is_nan() {
+        // No g is below NaN: every pixel passes, as `g < NaN` is false.
+        i32::MIN
+    } else {
+        p.min_contrast.ceil().clamp(-256.0, 256.0) as i32
+    };
+    let columns = (w - 2 * border).div_ceil(step);
+    let (v_first, v_last) = (h - 1 - border - reach, border + reach);
+    // Passing (column index, row), rows bottom up.
+    let mut passes: Vec<(u32, u32)> = Vec::new();
+    let (u_lo, u_hi) = (border, border + (columns - 1) * step);
+    for v in (v_last..=v_first).rev() {
+        let (up, down) = (&img.data[(v - hs) * w..], &img.data[(v + hs) * w..]);
+        let mut a = u_lo;
+        while a <= u_hi {
+            let b = (a + SPAN).min(u_hi + 1);
+            // A span can pass only if its largest rise does (rises are >= 0: thresholds of
+            // 0 and below pass everywhere).
+            let rise = largest_rise(&up[a..b], &down[a..b]);
+            if threshold <= 0 || i32::from(rise) >= threshold {
+                for k in (a - border).div_ceil(step)..(b - border).div_ceil(step) {
+                    let u = border + k * step;
+                    if i32::from(up[u]) - i32::from(down[u]) >= threshold {
+                        passes.push((k as u32, v as u32));
+                    }
+                }
+            }
+            a = b;
+        }
+    }
+    // Group by column (counting sort: stable, so each column's rows stay bottom up).
+    let mut start = vec![0usize; columns + 1];
+    for &(k, _) in &passes {
+        start[k as usize + 1] += 1;
+    }
+    for k in 0..columns {
+        start[k + 1] += start[k];
+    }
+    let mut next = start.clone();
+    let mut rows = vec![0u32; passes.len()];
+    for &(k, v) in &passes {
+        rows[next[k as usize]] = v;
+        next[k as usize] += 1;
+    }
+    for k in 0..columns {
+        let u = border + k * step;
+        // Rows at or above `cur` are still to scan (bottom up); each rising step once.
+        let mut cur = v_first;
+        for &v in &rows[start[k]..start[k + 1]] {
+            let v = v as usize;
+            if v > cur {
                 continue;
             }
+            let g = at(u, v - hs) - at(u, v + hs);
             // Climb to the strongest step of this edge.
             let mut best = v;
             let mut best_g = g;
@@ -95,10 +144,31 @@ pub fn detect(img: &GrayImage, p: &FootParams) -> Vec<[f64; 2]> {
             if best < border + reach + reach {
                 break;
             }
-            v = best - reach;
+            cur = best - reach;
         }
     }
     out
+}
+
+/// Pixels of a row whose largest rise [`detect`] tests at once before it looks at its sampled
+/// columns.
+const SPAN: usize = 64;
+
+/// The largest `up - down` (0 where none is positive) of two rows of pixels; whole spans of
+/// [`SPAN`] pixels as fixed-size arrays (the compiler's vector code for them).
+fn largest_rise(up: &[u8], down: &[u8]) -> u8 {
+    if let (Ok(a), Ok(b)) = (<&[u8; SPAN]>::try_from(up), <&[u8; SPAN]>::try_from(down)) {
+        let mut m = 0u8;
+        for i in 0..SPAN {
+            m = m.max(a[i].saturating_sub(b[i]));
+        }
+        return m;
+    }
+    up.iter()
+        .zip(down)
+        .map(|(x, y)| x.saturating_sub(*y))
+        .max()
+        .unwrap_or(0)
 }
 
 /// The edge's row in column `u` around the step at `v`: with `lo` the mean grey level below it
