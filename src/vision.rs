@@ -155,6 +155,17 @@ pub(crate) fn from_mat(mat: &Mat) -> Result<GrayImage, VisionError> {
     })
 }
 
+/// Makes every OpenCV call run on the thread that calls it (`cv::setNumThreads(0)`): no pool of
+/// worker threads. softcut already runs its camera work on threads of its own, beside a control
+/// loop that must keep its period; OpenCV's workers, one per core, busy-wait between jobs and
+/// take that loop's core (on the dry run's two cores, 6 % of the run's CPU time went to a
+/// worker of the camera's blur and 3 % to those of the loop's detection). Results do not
+/// depend on it. Process-wide; the command line sets it once at start.
+pub fn single_threaded() -> Result<(), VisionError> {
+    core::set_num_threads(0)?;
+    Ok(())
+}
+
 /// Undistorts DISTORTED pixel points to normalized image coordinates (x/z, y/z) with OpenCV
 /// `undistortPoints` (iterative inverse of the Brown-Conrady model k1 k2 p1 p2 k3; here with up
 /// to 100 iterations and a 1e-10 px reprojection tolerance instead of OpenCV's default 5

@@ -140,6 +140,9 @@ pub fn main() -> ExitCode {
         cli.verbose,
         std::env::var_os(progress::TRACE_ENV).as_deref(),
     ));
+    // OpenCV's worker pool would busy-wait on the cores of the control loop and of softcut's
+    // own camera threads; a failure here only leaves OpenCV's default.
+    let _ = crate::vision::single_threaded();
     // Last line of defence: softcut never exits through a panic (101). A closed stdout (`softcut
     // plan --format json | head`) ends the command quietly with exit 2 (output not written); any
     // other panic is reported as an internal error. Library code returns typed errors; this only
