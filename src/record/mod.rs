@@ -31,13 +31,20 @@ use std::fs::File;
 use std::io::{BufWriter, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TryRecvError, TrySendError};
 use std::sync::{Arc, OnceLock};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 /// Longest time (wall clock) a chunk with messages stays open between passage boundaries.
 pub const FLUSH_INTERVAL: Duration = Duration::from_secs(5);
+
+/// How long the writer sleeps (wall clock) when it finds the queue empty. It polls rather than
+/// blocks, so that a send never has to wake it: a blocked receiver costs a futex wake-up per
+/// message on both sides (in the image dry run, 3.5 % of the run's CPU time in the writer and
+/// 2.4 % in the loop). The queue holds [`Recorder::create`]'s capacity meanwhile: 2 ms is 2
+/// ticks of a 1 kHz loop in real time, 60 at 30x.
+const POLL_INTERVAL: Duration = Duration::from_millis(2);
 
 use serde_json::Value;
 
@@ -875,10 +882,13 @@ fn writer_loop(
             dirty = false;
             last_flush = Instant::now();
         }
-        let msg = match rx.recv_timeout(FLUSH_INTERVAL) {
+        let msg = match rx.try_recv() {
             Ok(m) => m,
-            Err(RecvTimeoutError::Timeout) => continue,
-            Err(RecvTimeoutError::Disconnected) => break,
+            Err(TryRecvError::Empty) => {
+                std::thread::sleep(POLL_INTERVAL);
+                continue;
+            }
+            Err(TryRecvError::Disconnected) => break,
         };
         match msg {
             Msg::Record(r) => {
