@@ -42,8 +42,10 @@ lint: deps
 	@# crate's build script, minutes of libclang) are generated once, not once per profile.
 	$(CARGO) clippy --release --all-targets --locked -- -D warnings
 
+# The library's, the binary's and the integration tests; not the criterion benches (a minute of
+# building on two cores, and clippy above already compiles them): `make bench` runs those.
 test: deps lint
-	$(CARGO) test --release --locked --all-targets
+	$(CARGO) test --release --locked --lib --bins --tests
 
 bench: deps
 	$(CARGO) bench --locked
