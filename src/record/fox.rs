@@ -22,6 +22,12 @@ pub enum LogLevel {
     Fatal = 5,
 }
 
+/// A JSON object of `fields`, each value moved in: `json!` serializes a `Value` given to it
+/// again, a deep copy of what may be a whole list of transforms or a path of points.
+fn object<const N: usize>(fields: [(&str, Value); N]) -> Value {
+    Value::Object(fields.into_iter().map(|(k, v)| (k.to_owned(), v)).collect())
+}
+
 /// `{sec, nsec}` of `t_s` seconds since the run's start.
 pub fn time(t_s: f64) -> Value {
     let ns = super::t_ns(t_s).unwrap_or(0);
@@ -62,12 +68,16 @@ pub fn frame_transforms(t_s: f64, transforms: &[(&str, &str, &Isometry3<f64>)]) 
             })
         })
         .collect();
-    json!({ "transforms": list })
+    object([("transforms", Value::Array(list))])
 }
 
 /// foxglove.PoseInFrame: pose `X_frame_T` of the tool in `frame`.
 pub fn pose_in_frame(t_s: f64, frame: &str, X: &Isometry3<f64>) -> Value {
-    json!({ "timestamp": time(t_s), "frame_id": frame, "pose": pose(X) })
+    object([
+        ("timestamp", time(t_s)),
+        ("frame_id", Value::from(frame)),
+        ("pose", pose(X)),
+    ])
 }
 
 /// foxglove.Log (passage events, supervisor reasons).
@@ -93,8 +103,17 @@ pub fn scene_lines(t_s: f64, frame: &str, lines: &[SceneLine<'_>]) -> Value {
     let entities: Vec<Value> = lines
         .iter()
         .map(|(id, points, rgba, thickness)| {
-            let pts: Vec<Value> = points.iter().map(vec3).collect();
-            json!({
+            let mut line = json!({
+                "type": 0,
+                "pose": identity,
+                "thickness": thickness,
+                "scale_invariant": false,
+                "color": color(*rgba),
+                "colors": [],
+                "indices": [],
+            });
+            line["points"] = Value::Array(points.iter().map(vec3).collect());
+            let mut entity = json!({
                 "timestamp": ts,
                 "frame_id": frame,
                 "id": id,
@@ -102,31 +121,29 @@ pub fn scene_lines(t_s: f64, frame: &str, lines: &[SceneLine<'_>]) -> Value {
                 "frame_locked": true,
                 "metadata": [],
                 "arrows": [], "cubes": [], "spheres": [], "cylinders": [],
-                "lines": [{
-                    "type": 0,
-                    "pose": identity,
-                    "thickness": thickness,
-                    "scale_invariant": false,
-                    "points": pts,
-                    "color": color(*rgba),
-                    "colors": [],
-                    "indices": [],
-                }],
                 "triangles": [], "texts": [], "models": [],
-            })
+            });
+            entity["lines"] = Value::Array(vec![line]);
+            entity
         })
         .collect();
-    json!({ "deletions": [], "entities": entities })
+    object([
+        ("deletions", Value::Array(Vec::new())),
+        ("entities", Value::Array(entities)),
+    ])
 }
 
 /// foxglove.CompressedImage: `format` e.g. "png" or "jpeg"; the bytes are base64 in JSON.
 pub fn compressed_image(t_s: f64, frame: &str, format: &str, bytes: &[u8]) -> Value {
-    json!({
-        "timestamp": time(t_s),
-        "frame_id": frame,
-        "data": base64::engine::general_purpose::STANDARD.encode(bytes),
-        "format": format,
-    })
+    object([
+        ("timestamp", time(t_s)),
+        ("frame_id", Value::from(frame)),
+        (
+            "data",
+            Value::String(base64::engine::general_purpose::STANDARD.encode(bytes)),
+        ),
+        ("format", Value::from(format)),
+    ])
 }
 
 /// foxglove.ImageAnnotations: the detected dots (pixels) as points and the fitted line, given by
@@ -140,15 +157,21 @@ pub fn image_points_and_line(
     let green = color([0.1, 0.9, 0.2, 1.0]);
     let red = color([1.0, 0.2, 0.1, 1.0]);
     let none = color([0.0, 0.0, 0.0, 0.0]);
-    let mut annotations = vec![json!({
+    let mut dots = json!({
         "timestamp": ts,
         "type": 1,
-        "points": points_px.iter().map(|p| json!({"x": p[0], "y": p[1]})).collect::<Vec<_>>(),
         "outline_color": green,
         "outline_colors": [],
         "fill_color": green,
         "thickness": 6.0,
-    })];
+    });
+    dots["points"] = Value::Array(
+        points_px
+            .iter()
+            .map(|p| json!({"x": p[0], "y": p[1]}))
+            .collect(),
+    );
+    let mut annotations = vec![dots];
     if let Some((a, b)) = line {
         annotations.push(json!({
             "timestamp": ts,
@@ -160,7 +183,11 @@ pub fn image_points_and_line(
             "thickness": 2.0,
         }));
     }
-    json!({ "circles": [], "points": annotations, "texts": [] })
+    object([
+        ("circles", Value::Array(Vec::new())),
+        ("points", Value::Array(annotations)),
+        ("texts", Value::Array(Vec::new())),
+    ])
 }
 
 /// foxglove.CameraCalibration of the pinhole model with OpenCV's plumb-bob distortion (k1, k2, p1,
