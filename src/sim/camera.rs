@@ -711,8 +711,10 @@ struct CoverageScratch {
     lo: Vec<f64>,
     hi: Vec<f64>,
     /// Per pixel column of the span: the rows [first, end) that every sub-column covers whole,
-    /// written row by row after the columns.
-    whole: Vec<(usize, usize)>,
+    /// written row by row after the columns (two arrays, so that the test of a row against them
+    /// is vector code).
+    whole_first: Vec<i16>,
+    whole_end: Vec<i16>,
 }
 
 /// The abscissa of sub-column `k` of pixel column `c` (the pixel spans [c - 0.5, c + 0.5]).
@@ -755,7 +757,8 @@ fn fill_coverage(
         full,
         lo,
         hi,
-        whole,
+        whole_first,
+        whole_end,
     } = scratch;
     part.resize(h + 1, 0.0);
     full.resize(h + 1, 0.0);
@@ -794,7 +797,8 @@ fn fill_coverage(
     }
     let level_u8 = level.round().clamp(0.0, 255.0) as u8;
     let share = 1.0 / COVERAGE_SUBCOLUMNS as f64;
-    whole.clear();
+    whole_first.clear();
+    whole_end.clear();
     // Per row of a column: the partly covered share (`part`) and, as differences, the sub-columns
     // that cover it whole (`full`), so each pixel is touched once. The rows every sub-column
     // covers whole are left to a pass in memory order.
@@ -830,12 +834,16 @@ fn fill_coverage(
         }
         // Rows [fa, fb) hold no part and no difference but at fa (the last sub-column's start):
         // their coverage is exactly 1.
-        let (fa, fb) = if spans == COVERAGE_SUBCOLUMNS && inner_lo < inner_hi {
+        // Rows as i16 for the row pass (a camera's image has at most 10,000 rows; a taller one
+        // is filled column by column).
+        let fits = i16::try_from(inner_hi).is_ok();
+        let (fa, fb) = if fits && spans == COVERAGE_SUBCOLUMNS && inner_lo < inner_hi {
             (inner_lo, inner_hi)
         } else {
             (0, 0)
         };
-        whole.push((fa, fb));
+        whole_first.push(fa as i16);
+        whole_end.push(fb as i16);
         let mut run = 0.0;
         let mut r = r_lo;
         while r < r_hi {
@@ -863,14 +871,21 @@ fn fill_coverage(
             full[r_hi] = 0.0;
         }
     }
-    let rows = whole.iter().filter(|(a, b)| a < b);
-    let (first, end) = rows.fold((h, 0), |(f, e), (a, b)| (f.min(*a), e.max(*b)));
+    let spans = whole_first
+        .iter()
+        .zip(whole_end.iter())
+        .filter(|(a, b)| a < b);
+    let (first, end) = spans.fold((h, 0), |(f, e), (a, b)| {
+        (f.min(*a as usize), e.max(*b as usize))
+    });
     for r in first..end {
         let row = &mut buf[r * w + c0..r * w + c1];
-        for (px, (a, b)) in row.iter_mut().zip(whole.iter()) {
-            if *a <= r && r < *b {
-                *px = level_u8;
-            }
+        // r < end, which came from an i16.
+        let ri = r as i16;
+        for ((px, a), b) in row.iter_mut().zip(whole_first.iter()).zip(whole_end.iter()) {
+            // Branch-free (vector code): all ones where the row is inside the column's span.
+            let mask = 0u8.wrapping_sub(u8::from((*a <= ri) & (ri < *b)));
+            *px = (*px & !mask) | (level_u8 & mask);
         }
     }
 }
