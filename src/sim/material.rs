@@ -706,6 +706,16 @@ impl Material {
             ));
         }
         let (n_rows, n_cells) = (n_rows_f.max(1.0) as usize, n_cells_f.max(1.0) as usize);
+        // A row is cut where the edge crosses its centre (j + 1/2) dz, inside the block (below
+        // h). A height within half a row above a whole number of rows (100.3 mm in 1 mm rows)
+        // would put the top row's centre above the block, where no edge ever cuts it, and the
+        // block could never separate: the rows then share the height evenly instead (a whole
+        // number of rows keeps its grid exactly).
+        let dz = if (n_rows as f64 - 0.5) * dz >= size.z {
+            size.z / n_rows as f64
+        } else {
+            dz
+        };
         let r0 = positive("material.toughness_n_per_m", m.toughness_n_per_m)?;
         for r in &m.regions {
             positive("material.regions.toughness_n_per_m", r.toughness_n_per_m)?;
@@ -1659,6 +1669,33 @@ pub(crate) mod tests {
             // However hard the pull, the face ahead of the front rubs.
             assert!(c.f_friction_n >= 2.0 * tau * 0.020 * ahead - 1e-12);
         }
+    }
+
+    #[test]
+    fn a_block_whose_height_is_not_a_whole_number_of_rows_separates() {
+        for h in [0.1, 0.1003, 0.1007, 0.0995] {
+            let mut plan = crate::sim::tests::test_plan();
+            plan.object.size.z = h;
+            let mut m = test_material(&plan);
+            let rows = m.front.len();
+            // Every row's centre lies inside the block, and the rows cover it.
+            assert!(
+                (rows as f64 - 0.5) * m.dz < h,
+                "{h}: {rows} rows of {}",
+                m.dz
+            );
+            assert!(
+                rows as f64 * m.dz >= h - 1e-12,
+                "{h}: {rows} rows of {}",
+                m.dz
+            );
+            // One passage through the whole height from face to face separates it.
+            drive(&mut m, 0.1, h, -0.01, 0.21, 0.01, 0.0, 0.0);
+            assert!(m.separated(), "{h}: uncut {} m^2", m.uncut_area());
+        }
+        // A whole number of rows keeps the requested grid.
+        let m = test_material(&crate::sim::tests::test_plan());
+        assert_eq!(m.dz, 1e-3);
     }
 
     #[test]
