@@ -945,7 +945,15 @@ fn reading_any_prefix_or_corruption_of_a_recording_never_panics() {
         std::fs::write(&cut, &bytes[..len]).expect("write");
         match softcut::report::read_run(&cut) {
             Ok(run) => {
-                assert!(run.truncated, "a prefix of {len} bytes is truncated");
+                // Only a prefix that lacks no more than (part of) the closing magic bytes holds
+                // every record, the footer included: it reads as whole.
+                let whole = len + mcap::MAGIC.len() > bytes.len();
+                assert_eq!(
+                    run.truncated,
+                    !whole,
+                    "a prefix of {len} of {} bytes",
+                    bytes.len()
+                );
                 // Longer prefixes never yield fewer samples.
                 assert!(run.terms.len() >= last_terms);
                 last_terms = run.terms.len();
