@@ -50,9 +50,9 @@ pub const MAX_CANDIDATES: usize = 512;
 /// (distorted pixel coordinates, pixel centres at integers), bottom up in each column. Bounded
 /// work: one pass over the image's rows, at most [`MAX_CANDIDATES`].
 ///
-/// The rows are read in memory order: a first pass finds, row by row, the sampled pixels where
-/// the step test passes (skipping 64-pixel spans of a row where no pixel can pass); each column
-/// then walks its own passes bottom up, as a scan of the column would meet them.
+/// The rows are read in memory order, bottom up (skipping 64-pixel spans of a row where no pixel
+/// can pass the step test); each sampled column keeps where its own bottom-up scan stands, so
+/// it meets its steps exactly as a scan of the column would.
 pub fn detect(img: &GrayImage, p: &FootParams) -> Vec<[f64; 2]> {
     let (w, h) = (img.width as usize, img.height as usize);
     let step = p.column_step.max(1);
@@ -78,8 +78,9 @@ pub fn detect(img: &GrayImage, p: &FootParams) -> Vec<[f64; 2]> {
     };
     let columns = (w - 2 * border).div_ceil(step);
     let (v_first, v_last) = (h - 1 - border - reach, border + reach);
-    // Passing (column index, row), rows bottom up.
-    let mut passes: Vec<(u32, u32)> = Vec::new();
+    // Per column: the rows at or above `cur` are still to scan, bottom up (0 once the column
+    // is done: every step found lies at v_last >= 2 or above).
+    let mut cur = vec![v_first; columns];
     let (u_lo, u_hi) = (border, border + (columns - 1) * step);
     for v in (v_last..=v_first).rev() {
         let (up, down) = (&img.data[(v - hs) * w..], &img.data[(v + hs) * w..]);
@@ -90,63 +91,42 @@ pub fn detect(img: &GrayImage, p: &FootParams) -> Vec<[f64; 2]> {
             // 0 and below pass everywhere).
             let rise = largest_rise(&up[a..b], &down[a..b]);
             if threshold <= 0 || i32::from(rise) >= threshold {
-                for k in (a - border).div_ceil(step)..(b - border).div_ceil(step) {
+                let (ka, kb) = ((a - border).div_ceil(step), (b - border).div_ceil(step));
+                for (k, scan) in cur.iter_mut().enumerate().take(kb).skip(ka) {
                     let u = border + k * step;
-                    if i32::from(up[u]) - i32::from(down[u]) >= threshold {
-                        passes.push((k as u32, v as u32));
+                    if v > *scan || i32::from(up[u]) - i32::from(down[u]) < threshold {
+                        continue;
                     }
+                    let g = at(u, v - hs) - at(u, v + hs);
+                    // Climb to the strongest step of this edge.
+                    let mut best = v;
+                    let mut best_g = g;
+                    while best > border + reach {
+                        let g2 = at(u, best - 1 - hs) - at(u, best - 1 + hs);
+                        if g2 <= best_g {
+                            break;
+                        }
+                        best -= 1;
+                        best_g = g2;
+                    }
+                    if let Some(vc) = crossing(&at, u, best, hs, side, p.min_contrast) {
+                        out.push([u as f64, vc]);
+                    }
+                    // Past this edge and its bright side (the column is done near the top).
+                    *scan = if best < border + reach + reach {
+                        0
+                    } else {
+                        best - reach
+                    };
                 }
             }
             a = b;
         }
     }
-    // Group by column (counting sort: stable, so each column's rows stay bottom up).
-    let mut start = vec![0usize; columns + 1];
-    for &(k, _) in &passes {
-        start[k as usize + 1] += 1;
-    }
-    for k in 0..columns {
-        start[k + 1] += start[k];
-    }
-    let mut next = start.clone();
-    let mut rows = vec![0u32; passes.len()];
-    for &(k, v) in &passes {
-        rows[next[k as usize]] = v;
-        next[k as usize] += 1;
-    }
-    for k in 0..columns {
-        let u = border + k * step;
-        // Rows at or above `cur` are still to scan (bottom up); each rising step once.
-        let mut cur = v_first;
-        for &v in &rows[start[k]..start[k + 1]] {
-            let v = v as usize;
-            if v > cur {
-                continue;
-            }
-            let g = at(u, v - hs) - at(u, v + hs);
-            // Climb to the strongest step of this edge.
-            let mut best = v;
-            let mut best_g = g;
-            while best > border + reach {
-                let g2 = at(u, best - 1 - hs) - at(u, best - 1 + hs);
-                if g2 <= best_g {
-                    break;
-                }
-                best -= 1;
-                best_g = g2;
-            }
-            if let Some(vc) = crossing(&at, u, best, hs, side, p.min_contrast) {
-                if out.len() < MAX_CANDIDATES {
-                    out.push([u as f64, vc]);
-                }
-            }
-            // Past this edge and its bright side.
-            if best < border + reach + reach {
-                break;
-            }
-            cur = best - reach;
-        }
-    }
+    // Column by column, each bottom up (a stable sort of the rows' order), the first
+    // MAX_CANDIDATES.
+    out.sort_by(|p, q| p[0].total_cmp(&q[0]));
+    out.truncate(MAX_CANDIDATES);
     out
 }
 
